@@ -1,0 +1,126 @@
+//! Command-line interface (clap derive).
+
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+/// coworker: worker-motion models, uncertainty-aware robot plans, closed-loop
+/// simulation and safety reports for human-robot collaborative assembly cells.
+///
+/// Exit codes: 0 ok, 1 error, 2 usage, 3 finished with warnings.
+#[derive(Debug, Parser)]
+#[command(name = "coworker", version, about, long_about)]
+pub struct Cli {
+    /// The command to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Inspect recordings: topics, types, counts, rates, duration, data quality.
+    Inspect(InspectArgs),
+    /// Generate a scenario dataset (rosbag2 + manifest) following the paper's protocol.
+    Synth(SynthArgs),
+    /// Incremental GMM/GMR training over trial logs, a model snapshot per trial.
+    Learn(PendingArgs),
+    /// Predictor rollouts against held-out trials, with accuracy and calibration metrics.
+    Predict(PendingArgs),
+    /// The open-loop receding-horizon planner at each timestep of a trial.
+    Plan(PendingArgs),
+    /// The closed loop with the arm's dynamics, worker replayed from a log.
+    Simulate(PendingArgs),
+    /// Waiting-time, minimum-distance and abnormality tables and plots.
+    Report(PendingArgs),
+    /// Print shell completions.
+    Completions {
+        /// Shell to generate completions for.
+        shell: clap_complete::Shell,
+    },
+}
+
+/// Arguments of commands that are not built yet.
+#[derive(Debug, Args)]
+pub struct PendingArgs {
+    /// Arguments (ignored until the command is built).
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+    pub rest: Vec<String>,
+}
+
+/// CSV column layout flags.
+#[derive(Debug, Args, Clone)]
+pub struct CsvArgs {
+    /// CSV: time column in seconds (default: auto-detect t_s, time_s, time, t, timestamp).
+    #[arg(long)]
+    pub csv_time: Option<String>,
+    /// CSV: frame-number column, used when there is no time column.
+    #[arg(long, default_value = "frame")]
+    pub csv_frame: String,
+    /// CSV: frame rate of frame numbers, Hz.
+    #[arg(long, default_value_t = 29.97)]
+    pub csv_fps: f64,
+    /// CSV: x column, m.
+    #[arg(long, default_value = "x")]
+    pub csv_x: String,
+    /// CSV: y column, m.
+    #[arg(long, default_value = "y")]
+    pub csv_y: String,
+    /// CSV: person-id column ("" for none).
+    #[arg(long, default_value = "id")]
+    pub csv_id: String,
+    /// CSV: person id to keep when a file holds several.
+    #[arg(long)]
+    pub csv_person: Option<String>,
+}
+
+/// `coworker inspect`.
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// Recordings (.mcap, rosbag2 directories, .csv) or dataset directories (with manifest.toml).
+    #[arg(required = true)]
+    pub paths: Vec<PathBuf>,
+    /// Cell file (default: the dataset's cell.toml, else built-in defaults).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
+    /// Worker-position topic (default: the cell's sensor.worker_topic).
+    #[arg(long)]
+    pub topic: Option<String>,
+    /// Print JSON (an array of objects) instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Print the worker topic's messages as CSV (log_time_ns,stamp_ns,x,y,z).
+    #[arg(long, conflicts_with = "json")]
+    pub samples: bool,
+    /// CSV layout.
+    #[command(flatten)]
+    pub csv: CsvArgs,
+}
+
+/// `coworker synth`.
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// Cell file (default: built-in defaults, written to OUT/cell.toml).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
+    /// Output dataset directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Participants.
+    #[arg(long, default_value_t = 5)]
+    pub participants: usize,
+    /// Regular trials per participant (the last is the held-back test trial).
+    #[arg(long, default_value_t = 10)]
+    pub regular: usize,
+    /// Irregular trials per participant.
+    #[arg(long, default_value_t = 4)]
+    pub irregular: usize,
+    /// Tracker noise per axis, m.
+    #[arg(long, default_value_t = 0.01)]
+    pub noise_m: f64,
+    /// Replace an existing dataset in OUT.
+    #[arg(long)]
+    pub force: bool,
+}

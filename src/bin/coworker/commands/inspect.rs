@@ -1,0 +1,131 @@
+//! `coworker inspect`: per recording its topics, types, counts, rates,
+//! duration, time range and data-quality findings.
+
+use super::{dataset_cell, load_cell};
+use crate::cli::InspectArgs;
+use crate::progress::Bar;
+use crate::Outcome;
+use anyhow::{Context, Result};
+use coworker::io::manifest::Manifest;
+use coworker::io::recording::{self, ReadOptions, RecordingInfo};
+use coworker::Observe;
+use std::io::Write;
+use std::path::PathBuf;
+
+pub fn run(a: InspectArgs) -> Result<Outcome> {
+    // Expand dataset directories into their trials; each keeps its dataset's cell.
+    let mut items: Vec<(PathBuf, Option<PathBuf>)> = Vec::new();
+    for p in &a.paths {
+        if p.is_dir() && p.join("manifest.toml").is_file() {
+            let (m, mpath) = Manifest::load(p).context("reading the dataset manifest")?;
+            let root = mpath.parent().map(PathBuf::from).unwrap_or_default();
+            let cell = dataset_cell(a.cell.as_deref(), Some(&root));
+            for t in &m.trials {
+                items.push((root.join(&t.path), cell.clone()));
+            }
+        } else {
+            items.push((p.clone(), a.cell.clone()));
+        }
+    }
+    let mut out = std::io::stdout().lock();
+    let mut infos: Vec<serde_json::Value> = Vec::new();
+    let (mut failed, mut warned) = (0usize, false);
+    let bar = Bar::new(items.len() as u64, "inspect");
+    let mut cells: Vec<(Option<PathBuf>, coworker::cell::Cell)> = Vec::new();
+    for (i, (path, cell_path)) in items.iter().enumerate() {
+        let cell = match cells.iter().find(|(p, _)| p == cell_path) {
+            Some((_, c)) => c.clone(),
+            None => {
+                let c = load_cell(cell_path.as_deref())?;
+                cells.push((cell_path.clone(), c.clone()));
+                c
+            }
+        };
+        let mut opts = ReadOptions::from_cell(&cell);
+        if let Some(t) = &a.topic {
+            opts.worker_topic = t.clone();
+        }
+        opts.csv = a.csv.spec();
+        if a.samples {
+            let msgs = recording::worker_messages(path, &opts)
+                .with_context(|| format!("reading worker samples from {}", path.display()))?;
+            writeln!(out, "log_time_ns,stamp_ns,x,y,z")?;
+            for (lt, st, x, y, z) in msgs {
+                writeln!(out, "{lt},{st},{x:?},{y:?},{z:?}")?;
+            }
+            continue;
+        }
+        let s = &cell.params().sensor;
+        match recording::inspect(path, &opts, s.dt_s, s.max_gap_periods) {
+            Ok(info) => {
+                warned |= info.has_warnings();
+                if a.json {
+                    infos.push(serde_json::to_value(&info)?);
+                } else {
+                    print_info(&mut out, &info)?;
+                }
+            }
+            Err(e) => {
+                failed += 1;
+                if a.json {
+                    infos.push(serde_json::json!({"path": path, "error": e.to_string()}));
+                } else {
+                    bar.finish();
+                    eprintln!("error: {e}");
+                }
+            }
+        }
+        bar.progress(
+            i as u64 + 1,
+            items.len() as u64,
+            &path.display().to_string(),
+        );
+    }
+    bar.finish();
+    if a.json {
+        serde_json::to_writer_pretty(&mut out, &infos)?;
+        writeln!(out)?;
+    }
+    if failed > 0 {
+        anyhow::bail!("{failed} of {} recording(s) could not be read", items.len());
+    }
+    Ok(if warned {
+        Outcome::Warnings
+    } else {
+        Outcome::Ok
+    })
+}
+
+fn print_info(out: &mut impl Write, i: &RecordingInfo) -> Result<()> {
+    writeln!(
+        out,
+        "{}  [{:?}{}]  {:.2} s, {} bytes",
+        i.path.display(),
+        i.kind,
+        if i.profile.is_empty() {
+            String::new()
+        } else {
+            format!(", profile {}", i.profile)
+        },
+        i.duration_s,
+        i.bytes
+    )?;
+    for t in &i.topics {
+        writeln!(
+            out,
+            "  {:<24} {:<34} {:>8} msgs {:>8.2} Hz",
+            t.name, t.type_name, t.count, t.rate_hz
+        )?;
+    }
+    if i.issues.is_empty() {
+        writeln!(out, "  quality: ok")?;
+    }
+    for q in &i.issues {
+        let tag = if q.is_warning() { "warning" } else { "note" };
+        match q.first_t_s {
+            Some(t) => writeln!(out, "  {tag}: {} (first at {t:.3} s)", q.message)?,
+            None => writeln!(out, "  {tag}: {}", q.message)?,
+        }
+    }
+    Ok(())
+}

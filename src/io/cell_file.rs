@@ -1,0 +1,75 @@
+//! Reading the cell file (`cell.toml`): parse errors and check errors both name
+//! the file (and the line or key).
+
+use crate::cell::{Cell, CellError, CellParams};
+use std::path::{Path, PathBuf};
+
+/// Why a cell file could not be used.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CellFileError {
+    /// The file could not be read.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The TOML does not parse or has unknown keys.
+    #[error("{}: {message}", path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// A value failed its check.
+    #[error("{}: {source}", path.display())]
+    Check {
+        /// The file.
+        path: PathBuf,
+        /// The failed check, naming the key.
+        source: CellError,
+    },
+}
+
+/// Parses cell TOML text (for files and tests).
+pub fn parse(text: &str, path: &Path) -> Result<Cell, CellFileError> {
+    let params: CellParams = toml::from_str(text).map_err(|e| CellFileError::Parse {
+        path: path.to_owned(),
+        message: e.to_string().trim_end().to_owned(),
+    })?;
+    params.check().map_err(|source| CellFileError::Check {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// Reads and checks a cell file.
+pub fn load(path: &Path) -> Result<Cell, CellFileError> {
+    let text = std::fs::read_to_string(path).map_err(|source| CellFileError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    parse(&text, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_name_file_and_key() {
+        let p = Path::new("cells/x.toml");
+        let e = parse("[planner]\nw = -3.0\n", p).expect_err("w < 0");
+        let m = e.to_string();
+        assert!(m.starts_with("cells/x.toml: `planner.w`"), "{m}");
+        let e = parse("[planner]\nww = 3.0\n", p).expect_err("typo");
+        let m = e.to_string();
+        assert!(
+            m.contains("cells/x.toml") && m.contains("ww") && m.contains("line 2"),
+            "{m}"
+        );
+    }
+}

@@ -1,0 +1,227 @@
+//! Streaming MCAP scan on the mcap crate's sans-io linear reader, always with a
+//! record length limit (with default options the crate can allocate without
+//! bound or abort on a corrupt length field).
+//!
+//! The scan reads the file front to back through a fixed-size buffer, so memory
+//! stays bounded by the largest record or chunk, not the file. A file that
+//! ends mid-record (a recorder killed while writing) yields every complete
+//! message before the cut and reports [`ScanEnd::Truncated`]; any other
+//! malformation is an error naming the byte offset.
+
+use super::RecordingError;
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use std::collections::HashMap;
+use std::io::Read;
+use std::path::Path;
+
+/// A channel of an MCAP file with its schema.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelInfo {
+    /// Channel id.
+    pub id: u16,
+    /// Topic name.
+    pub topic: String,
+    /// Schema (message type) name, e.g. `geometry_msgs/msg/PointStamped`.
+    pub schema_name: String,
+    /// Schema encoding, e.g. `ros2msg`.
+    pub schema_encoding: String,
+    /// Message encoding, e.g. `cdr`.
+    pub message_encoding: String,
+}
+
+/// How a scan ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ScanEnd {
+    /// The file ended with its footer and end magic.
+    Complete,
+    /// The file ended mid-record or without its end; complete messages were kept.
+    Truncated {
+        /// Bytes read before the cut.
+        at_byte: u64,
+        /// What the reader reported.
+        reason: String,
+    },
+}
+
+/// What a scan saw besides the messages.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ScanSummary {
+    /// Header profile (`ros2` for ROS 2 recordings).
+    pub profile: String,
+    /// Header library (the writer).
+    pub library: String,
+    /// Bytes read.
+    pub bytes: u64,
+    /// How the file ended.
+    pub end: ScanEnd,
+}
+
+fn corrupt(path: &Path, offset: u64, reason: impl Into<String>) -> RecordingError {
+    RecordingError::Corrupt {
+        path: path.to_owned(),
+        offset,
+        reason: reason.into(),
+    }
+}
+
+/// Reads every message of an MCAP stream in file order and calls
+/// `visit(channel, log_time_ns, payload)`. `visit` may stop the scan with an error.
+pub fn scan<R: Read>(
+    mut src: R,
+    path: &Path,
+    record_length_limit: usize,
+    mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<ScanSummary, RecordingError> {
+    let opts = LinearReaderOptions::default().with_record_length_limit(record_length_limit);
+    let mut reader = LinearReader::new_with_options(opts);
+    let mut schemas: HashMap<u16, (String, String)> = HashMap::new();
+    let mut channels: HashMap<u16, ChannelInfo> = HashMap::new();
+    let mut pending_channels: Vec<(u16, u16, String, String)> = Vec::new();
+    let mut summary = ScanSummary {
+        profile: String::new(),
+        library: String::new(),
+        bytes: 0,
+        end: ScanEnd::Complete,
+    };
+    let mut at_eof = false;
+    let mut first_record = true;
+    const READ_CHUNK: usize = 256 * 1024;
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(e) => e,
+            Err(e) => {
+                if matches!(e, mcap::McapError::BadMagic) && summary.bytes <= 8 {
+                    return Err(RecordingError::NotMcap {
+                        path: path.to_owned(),
+                    });
+                }
+                if at_eof {
+                    if first_record {
+                        return Err(RecordingError::NotMcap {
+                            path: path.to_owned(),
+                        });
+                    }
+                    summary.end = ScanEnd::Truncated {
+                        at_byte: summary.bytes,
+                        reason: e.to_string(),
+                    };
+                    return Ok(summary);
+                }
+                return Err(corrupt(path, summary.bytes, e.to_string()));
+            }
+        };
+        match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let buf = reader.insert(need.max(READ_CHUNK));
+                let n = loop {
+                    match src.read(buf) {
+                        Ok(n) => break n,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        Err(e) => {
+                            // A truncated compressed stream (rosbag2 file compression)
+                            // surfaces as a read error from the decoder.
+                            if e.kind() == std::io::ErrorKind::UnexpectedEof && !first_record {
+                                break 0;
+                            }
+                            return Err(RecordingError::Io {
+                                path: path.to_owned(),
+                                source: e,
+                            });
+                        }
+                    }
+                };
+                if n == 0 {
+                    at_eof = true;
+                }
+                reader.notify_read(n);
+                summary.bytes += n as u64;
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                let was_first = first_record;
+                first_record = false;
+                match opcode {
+                    mcap::records::op::MESSAGE => {
+                        if data.len() < 22 {
+                            return Err(corrupt(
+                                path,
+                                summary.bytes,
+                                "message record shorter than its header",
+                            ));
+                        }
+                        let channel_id = u16::from_le_bytes([data[0], data[1]]);
+                        let mut lt = [0u8; 8];
+                        lt.copy_from_slice(&data[6..14]);
+                        let log_time = u64::from_le_bytes(lt);
+                        let Some(ch) = channels.get(&channel_id) else {
+                            return Err(corrupt(
+                                path,
+                                summary.bytes,
+                                format!("message on unknown channel {channel_id}"),
+                            ));
+                        };
+                        visit(ch, log_time, &data[22..])?;
+                    }
+                    mcap::records::op::HEADER
+                    | mcap::records::op::SCHEMA
+                    | mcap::records::op::CHANNEL => {
+                        let rec = mcap::parse_record(opcode, data).map_err(|e| {
+                            corrupt(
+                                path,
+                                summary.bytes,
+                                format!("bad record {opcode:#04x}: {e}"),
+                            )
+                        })?;
+                        match rec {
+                            mcap::records::Record::Header(h) => {
+                                summary.profile = h.profile;
+                                summary.library = h.library;
+                            }
+                            mcap::records::Record::Schema { header, .. } => {
+                                schemas.insert(header.id, (header.name, header.encoding));
+                            }
+                            mcap::records::Record::Channel(c) => {
+                                pending_channels.push((
+                                    c.id,
+                                    c.schema_id,
+                                    c.topic,
+                                    c.message_encoding,
+                                ));
+                            }
+                            _ => {}
+                        }
+                        // Resolve channels whose schema is known (schema 0 = none).
+                        pending_channels.retain(|(id, sid, topic, enc)| {
+                            let schema = if *sid == 0 {
+                                Some((String::new(), String::new()))
+                            } else {
+                                schemas.get(sid).cloned()
+                            };
+                            match schema {
+                                Some((name, encoding)) => {
+                                    channels.entry(*id).or_insert_with(|| ChannelInfo {
+                                        id: *id,
+                                        topic: topic.clone(),
+                                        schema_name: name,
+                                        schema_encoding: encoding,
+                                        message_encoding: enc.clone(),
+                                    });
+                                    false
+                                }
+                                None => true,
+                            }
+                        });
+                    }
+                    _ => {}
+                }
+                if was_first && opcode != mcap::records::op::HEADER {
+                    return Err(corrupt(
+                        path,
+                        summary.bytes,
+                        "first record is not an MCAP header",
+                    ));
+                }
+            }
+        }
+    }
+    Ok(summary)
+}

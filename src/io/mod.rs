@@ -1,0 +1,121 @@
+//! All file I/O: recordings in (MCAP, rosbag2, CSV), CDR codecs, the rosbag2
+//! writer, the dataset manifest, the cell file and atomic writes.
+
+pub mod atomic;
+pub mod cdr;
+pub mod cell_file;
+pub mod csv_track;
+pub mod manifest;
+pub mod mcap_scan;
+pub mod recording;
+pub mod rosbag2;
+
+use std::path::PathBuf;
+
+/// Why a recording could not be read. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RecordingError {
+    /// The file or directory could not be opened or read.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file is empty.
+    #[error("{}: the file is empty", path.display())]
+    Empty {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The file does not start with the MCAP magic.
+    #[error("{}: not an MCAP file (missing MCAP magic); coworker reads .mcap files, rosbag2 directories and .csv tracker exports", path.display())]
+    NotMcap {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The MCAP structure is broken before its end.
+    #[error("{}: corrupt MCAP near byte {offset}: {reason}", path.display())]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// Bytes read when the problem was found.
+        offset: u64,
+        /// What the reader reported.
+        reason: String,
+    },
+    /// The header profile is not ROS 2.
+    #[error("{}: MCAP profile is {profile:?}, expected \"ros2\" (CDR-encoded ROS 2 messages)", path.display())]
+    Profile {
+        /// The file.
+        path: PathBuf,
+        /// The profile found.
+        profile: String,
+    },
+    /// The requested topic is not in the recording.
+    #[error("{}: no topic {topic:?}; topics present: {available}; set sensor.worker_topic in the cell file or pass --topic", path.display())]
+    TopicMissing {
+        /// The file.
+        path: PathBuf,
+        /// The topic asked for.
+        topic: String,
+        /// Comma-separated topics present.
+        available: String,
+    },
+    /// The topic has a type coworker cannot use as asked.
+    #[error("{}: topic {topic:?} has type {found:?} (encoding {encoding:?}), expected {expected}", path.display())]
+    WrongType {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// Its schema name.
+        found: String,
+        /// Its message encoding.
+        encoding: String,
+        /// What was expected.
+        expected: String,
+    },
+    /// A message does not decode as its declared type.
+    #[error("{}: message {index} on {topic:?} (log time {log_time_ns} ns): {source}", path.display())]
+    BadMessage {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// Index of the message on its topic (0-based).
+        index: usize,
+        /// Its log time, ns.
+        log_time_ns: u64,
+        /// The decoding error.
+        source: cdr::CdrError,
+    },
+    /// rosbag2 `metadata.yaml` is unreadable or unsupported.
+    #[error("{}: {reason}", path.display())]
+    Metadata {
+        /// The metadata file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A CSV tracker export is malformed.
+    #[error("{}:{line}: {reason}", path.display())]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: u64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The path is none of the supported kinds.
+    #[error("{}: {reason}", path.display())]
+    Unsupported {
+        /// The path.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}

@@ -1,0 +1,481 @@
+//! Opening any supported recording: a plain `.mcap` file, a rosbag2 directory
+//! with MCAP storage, or a `.csv` tracker export. Two operations: [`inspect`]
+//! (topics, counts, rates, data quality) and [`read_worker`] (the worker's raw
+//! position samples).
+
+use super::csv_track::{self, CsvSpec};
+use super::mcap_scan::{ChannelInfo, ScanEnd, ScanSummary};
+use super::{cdr, rosbag2, RecordingError};
+use crate::cell::PositionType;
+use crate::track::{self, Issue, IssueKind, Sample};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The kind of a recording path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Kind {
+    /// A single MCAP file.
+    Mcap,
+    /// A rosbag2 directory.
+    Rosbag2,
+    /// A CSV tracker export.
+    Csv,
+}
+
+/// How to read recordings.
+#[derive(Debug, Clone)]
+pub struct ReadOptions {
+    /// Worker-position topic (MCAP/rosbag2).
+    pub worker_topic: String,
+    /// Its expected type.
+    pub worker_type: PositionType,
+    /// MCAP record length limit, bytes.
+    pub record_length_limit: usize,
+    /// CSV column layout.
+    pub csv: CsvSpec,
+}
+
+impl ReadOptions {
+    /// Options from a checked cell.
+    pub fn from_cell(cell: &crate::cell::Cell) -> Self {
+        let s = &cell.params().sensor;
+        Self {
+            worker_topic: s.worker_topic.clone(),
+            worker_type: s.worker_type,
+            record_length_limit: s.record_length_limit_bytes as usize,
+            csv: CsvSpec::default(),
+        }
+    }
+}
+
+/// Determines the kind of a path.
+pub fn kind_of(path: &Path) -> Result<Kind, RecordingError> {
+    let md = std::fs::metadata(path).map_err(|source| RecordingError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    if md.is_dir() {
+        return Ok(Kind::Rosbag2);
+    }
+    match path.extension().and_then(|e| e.to_str()) {
+        Some(e) if e.eq_ignore_ascii_case("csv") => Ok(Kind::Csv),
+        _ => Ok(Kind::Mcap),
+    }
+}
+
+/// Calls `visit` for every message of an MCAP file or rosbag2 directory.
+/// Returns the per-file scan summaries and warnings (e.g. missing metadata).
+fn for_each_message(
+    path: &Path,
+    kind: Kind,
+    limit: usize,
+    mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<(Vec<(PathBuf, ScanSummary)>, Vec<String>), RecordingError> {
+    match kind {
+        Kind::Mcap => {
+            if std::fs::metadata(path)
+                .map(|m| m.len() == 0)
+                .unwrap_or(false)
+            {
+                return Err(RecordingError::Empty {
+                    path: path.to_owned(),
+                });
+            }
+            let s = rosbag2::scan_file(path, rosbag2::Compression::None, limit, visit)?;
+            Ok((vec![(path.to_owned(), s)], Vec::new()))
+        }
+        Kind::Rosbag2 => {
+            let (files, compression, warnings) = rosbag2::bag_files(path)?;
+            let mut out = Vec::new();
+            for f in files {
+                if std::fs::metadata(&f).map(|m| m.len() == 0).unwrap_or(false) {
+                    return Err(RecordingError::Empty { path: f });
+                }
+                let s = rosbag2::scan_file(&f, compression, limit, &mut visit)?;
+                out.push((f, s));
+            }
+            Ok((out, warnings))
+        }
+        Kind::Csv => Err(RecordingError::Unsupported {
+            path: path.to_owned(),
+            reason: "CSV has no topics".into(),
+        }),
+    }
+}
+
+/// One topic of a recording.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TopicInfo {
+    /// Topic name.
+    pub name: String,
+    /// Message type.
+    #[serde(rename = "type")]
+    pub type_name: String,
+    /// Message encoding.
+    pub encoding: String,
+    /// Messages.
+    pub count: u64,
+    /// Mean rate over the topic's span, Hz (0 with fewer than two messages).
+    pub rate_hz: f64,
+}
+
+/// What `inspect` reports for one recording.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecordingInfo {
+    /// The path given.
+    pub path: PathBuf,
+    /// Its kind.
+    pub kind: Kind,
+    /// MCAP profile (empty for CSV).
+    pub profile: String,
+    /// Writer library (empty for CSV).
+    pub library: String,
+    /// Bytes read.
+    pub bytes: u64,
+    /// Topics in name order.
+    pub topics: Vec<TopicInfo>,
+    /// First to last message, s.
+    pub duration_s: f64,
+    /// First message, ns since the epoch (log time).
+    pub start_ns: u64,
+    /// Last message, ns since the epoch (log time).
+    pub end_ns: u64,
+    /// Worker samples found on the worker topic (after decoding).
+    pub worker_samples: usize,
+    /// Data-quality findings (truncation, worker-track quality).
+    pub issues: Vec<Issue>,
+}
+
+impl RecordingInfo {
+    /// Whether any finding is a warning (exit code 3).
+    pub fn has_warnings(&self) -> bool {
+        self.issues.iter().any(Issue::is_warning)
+    }
+}
+
+/// The worker's raw samples from one recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorkerTrack {
+    /// The path given.
+    pub path: PathBuf,
+    /// Stamp of the first sample, ns (times are relative to it).
+    pub origin_ns: i64,
+    /// Samples in recorded order, times relative to `origin_ns`, s.
+    pub samples: Vec<Sample>,
+    /// Raw messages (stamp ns, log time ns, x, y, z) are not kept; this is the count.
+    pub messages: usize,
+    /// Findings of the reader itself (truncation, missing metadata).
+    pub issues: Vec<Issue>,
+}
+
+fn end_issues(scans: &[(PathBuf, ScanSummary)], warnings: Vec<String>) -> Vec<Issue> {
+    let mut v: Vec<Issue> = warnings
+        .into_iter()
+        .map(|m| Issue {
+            kind: IssueKind::Truncated,
+            count: 1,
+            first_t_s: None,
+            message: m,
+        })
+        .collect();
+    for (f, s) in scans {
+        if let ScanEnd::Truncated { at_byte, reason } = &s.end {
+            v.push(Issue {
+                kind: IssueKind::Truncated,
+                count: 1,
+                first_t_s: None,
+                message: format!(
+                    "{}: truncated after {at_byte} bytes ({reason}); every complete message before the cut was kept",
+                    f.display()
+                ),
+            });
+        }
+    }
+    v
+}
+
+fn check_worker_channel(
+    path: &Path,
+    ch: &ChannelInfo,
+    expected: PositionType,
+) -> Result<PositionType, RecordingError> {
+    let found = PositionType::from_ros_name(&ch.schema_name);
+    match found {
+        Some(t) if ch.message_encoding == "cdr" => {
+            let _ = expected; // PointStamped and PoseStamped are both accepted.
+            Ok(t)
+        }
+        _ => Err(RecordingError::WrongType {
+            path: path.to_owned(),
+            topic: ch.topic.clone(),
+            found: ch.schema_name.clone(),
+            encoding: ch.message_encoding.clone(),
+            expected: format!(
+                "{} or {} with cdr encoding",
+                PositionType::PointStamped.ros_name(),
+                PositionType::PoseStamped.ros_name()
+            ),
+        }),
+    }
+}
+
+/// Reads the worker's position samples (header stamp; the log time where the
+/// stamp is zero) from any supported recording.
+pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, RecordingError> {
+    let kind = kind_of(path)?;
+    if kind == Kind::Csv {
+        let (origin_ns, samples) = csv_track::read(path, &opts.csv)?;
+        let messages = samples.len();
+        return Ok(WorkerTrack {
+            path: path.to_owned(),
+            origin_ns,
+            samples,
+            messages,
+            issues: Vec::new(),
+        });
+    }
+    let mut raw: Vec<(i64, f64, f64)> = Vec::new();
+    let mut found_topic = false;
+    let mut topics: BTreeMap<String, ()> = BTreeMap::new();
+    let mut checked: Option<u16> = None;
+    let mut profile_checked = false;
+    let (scans, warnings) =
+        for_each_message(path, kind, opts.record_length_limit, |ch, log_ns, data| {
+            if ch.topic != opts.worker_topic {
+                topics.insert(ch.topic.clone(), ());
+                return Ok(());
+            }
+            if checked != Some(ch.id) {
+                check_worker_channel(path, ch, opts.worker_type)?;
+                checked = Some(ch.id);
+            }
+            found_topic = true;
+            let (stamp, x, y, _z) =
+                cdr::decode_stamped_xy(data).map_err(|source| RecordingError::BadMessage {
+                    path: path.to_owned(),
+                    topic: ch.topic.clone(),
+                    index: raw.len(),
+                    log_time_ns: log_ns,
+                    source,
+                })?;
+            let t = if stamp == 0 { log_ns as i64 } else { stamp };
+            raw.push((t, x, y));
+            Ok(())
+        })?;
+    for (f, s) in &scans {
+        if !profile_checked && !(s.profile == "ros2" || s.profile.is_empty()) {
+            return Err(RecordingError::Profile {
+                path: f.clone(),
+                profile: s.profile.clone(),
+            });
+        }
+        profile_checked = true;
+    }
+    if !found_topic {
+        let available = if topics.is_empty() {
+            "(none)".to_string()
+        } else {
+            topics.keys().cloned().collect::<Vec<_>>().join(", ")
+        };
+        return Err(RecordingError::TopicMissing {
+            path: path.to_owned(),
+            topic: opts.worker_topic.clone(),
+            available,
+        });
+    }
+    let origin_ns = raw.first().map(|r| r.0).unwrap_or(0);
+    let samples = raw
+        .iter()
+        .map(|&(t, x, y)| Sample {
+            t_s: (t - origin_ns) as f64 * 1e-9,
+            x,
+            y,
+        })
+        .collect();
+    Ok(WorkerTrack {
+        path: path.to_owned(),
+        origin_ns,
+        messages: raw.len(),
+        samples,
+        issues: end_issues(&scans, warnings),
+    })
+}
+
+/// Inspects a recording: topics, counts, rates, duration, and the quality of
+/// the worker track when the worker topic is present (`dt_s`/`max_gap_periods`
+/// from the cell).
+pub fn inspect(
+    path: &Path,
+    opts: &ReadOptions,
+    dt_s: f64,
+    max_gap_periods: f64,
+) -> Result<RecordingInfo, RecordingError> {
+    let kind = kind_of(path)?;
+    if kind == Kind::Csv {
+        let w = read_worker(path, opts)?;
+        let (_, issues) = track::prepare(&w.samples, dt_s, max_gap_periods);
+        let n = w.samples.len();
+        let dur = match (w.samples.first(), w.samples.last()) {
+            (Some(a), Some(b)) => b.t_s - a.t_s,
+            _ => 0.0,
+        };
+        return Ok(RecordingInfo {
+            path: path.to_owned(),
+            kind,
+            profile: String::new(),
+            library: String::new(),
+            bytes: std::fs::metadata(path).map(|m| m.len()).unwrap_or(0),
+            topics: vec![TopicInfo {
+                name: "csv".into(),
+                type_name: "csv".into(),
+                encoding: "csv".into(),
+                count: n as u64,
+                rate_hz: if dur > 0.0 { (n - 1) as f64 / dur } else { 0.0 },
+            }],
+            duration_s: dur,
+            start_ns: w.origin_ns.max(0) as u64,
+            end_ns: (w.origin_ns + (dur * 1e9) as i64).max(0) as u64,
+            worker_samples: n,
+            issues,
+        });
+    }
+    struct T {
+        type_name: String,
+        encoding: String,
+        count: u64,
+        first: u64,
+        last: u64,
+    }
+    let mut topics: BTreeMap<String, T> = BTreeMap::new();
+    let mut worker: Vec<Sample> = Vec::new();
+    let mut worker_origin: Option<i64> = None;
+    let mut bad_worker: Option<RecordingError> = None;
+    let (scans, warnings) =
+        for_each_message(path, kind, opts.record_length_limit, |ch, log_ns, data| {
+            let e = topics.entry(ch.topic.clone()).or_insert_with(|| T {
+                type_name: ch.schema_name.clone(),
+                encoding: ch.message_encoding.clone(),
+                count: 0,
+                first: log_ns,
+                last: log_ns,
+            });
+            e.count += 1;
+            e.first = e.first.min(log_ns);
+            e.last = e.last.max(log_ns);
+            if ch.topic == opts.worker_topic && bad_worker.is_none() {
+                if let Err(err) = check_worker_channel(path, ch, opts.worker_type) {
+                    bad_worker = Some(err);
+                    return Ok(());
+                }
+                match cdr::decode_stamped_xy(data) {
+                    Ok((stamp, x, y, _)) => {
+                        let t = if stamp == 0 { log_ns as i64 } else { stamp };
+                        let o = *worker_origin.get_or_insert(t);
+                        worker.push(Sample {
+                            t_s: (t - o) as f64 * 1e-9,
+                            x,
+                            y,
+                        });
+                    }
+                    Err(source) => {
+                        bad_worker = Some(RecordingError::BadMessage {
+                            path: path.to_owned(),
+                            topic: ch.topic.clone(),
+                            index: worker.len(),
+                            log_time_ns: log_ns,
+                            source,
+                        })
+                    }
+                }
+            }
+            Ok(())
+        })?;
+    if let Some(e) = bad_worker {
+        return Err(e);
+    }
+    let mut issues = end_issues(&scans, warnings);
+    if !worker.is_empty() {
+        let (_, q) = track::prepare(&worker, dt_s, max_gap_periods);
+        issues.extend(q);
+    }
+    let start_ns = topics.values().map(|t| t.first).min().unwrap_or(0);
+    let end_ns = topics.values().map(|t| t.last).max().unwrap_or(0);
+    let (profile, library) = scans
+        .first()
+        .map(|(_, s)| (s.profile.clone(), s.library.clone()))
+        .unwrap_or_default();
+    Ok(RecordingInfo {
+        path: path.to_owned(),
+        kind,
+        profile,
+        library,
+        bytes: scans.iter().map(|(_, s)| s.bytes).sum(),
+        topics: topics
+            .into_iter()
+            .map(|(name, t)| {
+                let span = (t.last - t.first) as f64 * 1e-9;
+                TopicInfo {
+                    name,
+                    type_name: t.type_name,
+                    encoding: t.encoding,
+                    count: t.count,
+                    rate_hz: if t.count > 1 && span > 0.0 {
+                        (t.count - 1) as f64 / span
+                    } else {
+                        0.0
+                    },
+                }
+            })
+            .collect(),
+        duration_s: (end_ns - start_ns) as f64 * 1e-9,
+        start_ns,
+        end_ns,
+        worker_samples: worker.len(),
+        issues,
+    })
+}
+
+/// Every worker-topic message as (log time ns, stamp ns, x, y, z), for
+/// `inspect --samples` and interoperability checks.
+pub fn worker_messages(
+    path: &Path,
+    opts: &ReadOptions,
+) -> Result<Vec<(u64, i64, f64, f64, f64)>, RecordingError> {
+    let kind = kind_of(path)?;
+    let mut out = Vec::new();
+    let mut checked: Option<u16> = None;
+    for_each_message(path, kind, opts.record_length_limit, |ch, log_ns, data| {
+        if ch.topic != opts.worker_topic {
+            return Ok(());
+        }
+        if checked != Some(ch.id) {
+            check_worker_channel(path, ch, opts.worker_type)?;
+            checked = Some(ch.id);
+        }
+        let (stamp, x, y, z) =
+            cdr::decode_stamped_xy(data).map_err(|source| RecordingError::BadMessage {
+                path: path.to_owned(),
+                topic: ch.topic.clone(),
+                index: out.len(),
+                log_time_ns: log_ns,
+                source,
+            })?;
+        out.push((log_ns, stamp, x, y, z));
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// Every message of a topic with its decoded value, for tests and tools:
+/// calls `visit(channel, log_time_ns, payload)` on each.
+pub fn for_each_topic_message(
+    path: &Path,
+    limit: usize,
+    mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<Vec<Issue>, RecordingError> {
+    let kind = kind_of(path)?;
+    let (scans, warnings) = for_each_message(path, kind, limit, &mut visit)?;
+    Ok(end_issues(&scans, warnings))
+}

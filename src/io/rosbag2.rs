@@ -1,0 +1,288 @@
+//! rosbag2 directories with MCAP storage: `metadata.yaml` (versions 4-9),
+//! `compression_mode` none, `file` (each file `*.mcap.zstd`, one zstd stream)
+//! and `message` (each payload its own zstd frame), and the writer coworker
+//! uses for its own bags.
+
+use super::atomic;
+use super::mcap_scan::{scan, ChannelInfo, ScanSummary};
+use super::RecordingError;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+/// Compression of a rosbag2 bag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compression {
+    /// None (MCAP chunks may still be compressed).
+    None,
+    /// Whole files compressed with zstd.
+    File,
+    /// Each message payload compressed with zstd.
+    Message,
+}
+
+/// What coworker uses from `metadata.yaml`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Metadata {
+    /// rosbag2 metadata version.
+    pub version: u32,
+    /// Storage plugin (`mcap` is supported).
+    pub storage_identifier: String,
+    /// Data files relative to the bag directory.
+    pub relative_file_paths: Vec<String>,
+    /// Compression mode.
+    pub compression: Compression,
+}
+
+#[derive(Deserialize)]
+struct Top {
+    rosbag2_bagfile_information: Info,
+}
+
+#[derive(Deserialize)]
+struct Info {
+    version: u32,
+    storage_identifier: String,
+    #[serde(default)]
+    relative_file_paths: Vec<String>,
+    #[serde(default)]
+    compression_format: Option<String>,
+    #[serde(default)]
+    compression_mode: Option<String>,
+}
+
+/// Parses `metadata.yaml` text.
+pub fn parse_metadata(text: &str, path: &Path) -> Result<Metadata, RecordingError> {
+    let meta = |reason: String| RecordingError::Metadata {
+        path: path.to_owned(),
+        reason,
+    };
+    let top: Top =
+        serde_yaml::from_str(text).map_err(|e| meta(format!("not rosbag2 metadata: {e}")))?;
+    let info = top.rosbag2_bagfile_information;
+    if info.storage_identifier != "mcap" {
+        return Err(meta(format!(
+            "storage {:?} is not supported; coworker reads MCAP storage (convert with `ros2 bag convert`)",
+            info.storage_identifier
+        )));
+    }
+    let format = info.compression_format.unwrap_or_default();
+    let mode = info.compression_mode.unwrap_or_default();
+    let compression = match (mode.to_ascii_lowercase().as_str(), format.as_str()) {
+        ("" | "none", _) => Compression::None,
+        ("file", "zstd") => Compression::File,
+        ("message", "zstd") => Compression::Message,
+        (m, f) => {
+            return Err(meta(format!(
+                "compression mode {m:?} with format {f:?} is not supported (zstd file/message are)"
+            )))
+        }
+    };
+    if info.relative_file_paths.is_empty() {
+        return Err(meta("no relative_file_paths".into()));
+    }
+    for f in &info.relative_file_paths {
+        if Path::new(f).is_absolute() || f.contains("..") {
+            return Err(meta(format!("file path {f:?} leaves the bag directory")));
+        }
+    }
+    Ok(Metadata {
+        version: info.version,
+        storage_identifier: info.storage_identifier,
+        relative_file_paths: info.relative_file_paths,
+        compression,
+    })
+}
+
+/// A bag directory's data files and how they are compressed. A directory with
+/// no `metadata.yaml` (a recorder killed before writing it) falls back to its
+/// `*.mcap` files in name order, with a warning.
+pub fn bag_files(dir: &Path) -> Result<(Vec<PathBuf>, Compression, Vec<String>), RecordingError> {
+    let meta_path = dir.join("metadata.yaml");
+    let mut warnings = Vec::new();
+    if meta_path.is_file() {
+        let text = std::fs::read_to_string(&meta_path).map_err(|source| RecordingError::Io {
+            path: meta_path.clone(),
+            source,
+        })?;
+        let m = parse_metadata(&text, &meta_path)?;
+        let files = m.relative_file_paths.iter().map(|f| dir.join(f)).collect();
+        return Ok((files, m.compression, warnings));
+    }
+    let rd = std::fs::read_dir(dir).map_err(|source| RecordingError::Io {
+        path: dir.to_owned(),
+        source,
+    })?;
+    let mut files: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(RecordingError::Unsupported {
+            path: dir.to_owned(),
+            reason: "directory has neither metadata.yaml nor .mcap files".into(),
+        });
+    }
+    warnings.push(format!(
+        "{}: no metadata.yaml (recorder stopped early?); reading {} .mcap file(s) in name order",
+        dir.display(),
+        files.len()
+    ));
+    Ok((files, Compression::None, warnings))
+}
+
+/// Scans one data file of a bag, undoing file or message compression.
+pub fn scan_file(
+    file: &Path,
+    compression: Compression,
+    limit: usize,
+    mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<ScanSummary, RecordingError> {
+    let f = File::open(file).map_err(|source| RecordingError::Io {
+        path: file.to_owned(),
+        source,
+    })?;
+    match compression {
+        Compression::None => scan(f, file, limit, visit),
+        Compression::File => {
+            let dec = zstd::stream::read::Decoder::new(f).map_err(|source| RecordingError::Io {
+                path: file.to_owned(),
+                source,
+            })?;
+            scan(dec, file, limit, visit)
+        }
+        Compression::Message => {
+            let mut buf = Vec::new();
+            let mut dec = zstd::bulk::Decompressor::new().map_err(|source| RecordingError::Io {
+                path: file.to_owned(),
+                source,
+            })?;
+            scan(f, file, limit, |ch, t, payload| {
+                buf.clear();
+                // The frame records its content size; cap it by the record limit.
+                let size = zstd::zstd_safe::get_frame_content_size(payload)
+                    .ok()
+                    .flatten()
+                    .unwrap_or(limit as u64)
+                    .min(limit as u64) as usize;
+                buf.reserve(size);
+                dec.decompress_to_buffer(payload, &mut buf).map_err(|e| {
+                    RecordingError::Corrupt {
+                        path: file.to_owned(),
+                        offset: 0,
+                        reason: format!("message on {:?} at log time {t} ns: zstd: {e}", ch.topic),
+                    }
+                })?;
+                visit(ch, t, &buf)
+            })
+        }
+    }
+}
+
+/// One topic to declare in a bag written by coworker.
+#[derive(Debug, Clone)]
+pub struct TopicSpec {
+    /// Topic name.
+    pub name: String,
+    /// ROS 2 type name.
+    pub type_name: String,
+    /// `ros2msg` definition text.
+    pub definition: String,
+}
+
+/// Writes a rosbag2 directory (metadata.yaml version 9 + one zstd-chunked MCAP
+/// file) atomically: everything goes to a temporary sibling directory that is
+/// renamed into place at the end. `messages` is (topic index, log time ns, CDR payload).
+pub fn write_bag(
+    dir: &Path,
+    topics: &[TopicSpec],
+    messages: &[(usize, u64, Vec<u8>)],
+) -> Result<(), RecordingError> {
+    let io = |path: &Path, source: std::io::Error| RecordingError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let mcap_err = |path: &Path, e: mcap::McapError| RecordingError::Corrupt {
+        path: path.to_owned(),
+        offset: 0,
+        reason: format!("writing: {e}"),
+    };
+    let name = dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .ok_or_else(|| RecordingError::Unsupported {
+            path: dir.to_owned(),
+            reason: "bag directory needs a UTF-8 name".into(),
+        })?
+        .to_owned();
+    let tmp = atomic::TempDir::new_beside(dir).map_err(|e| io(dir, e))?;
+    let file_name = format!("{name}_0.mcap");
+    let mcap_path = tmp.path().join(&file_name);
+    let f = File::create(&mcap_path).map_err(|e| io(&mcap_path, e))?;
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .library(crate::WRITTEN_BY)
+        .compression(Some(mcap::Compression::Zstd))
+        .chunk_size(Some(768 * 1024))
+        .create(BufWriter::new(f))
+        .map_err(|e| mcap_err(&mcap_path, e))?;
+    let mut ids = Vec::with_capacity(topics.len());
+    for t in topics {
+        let sid = w
+            .add_schema(&t.type_name, "ros2msg", t.definition.as_bytes())
+            .map_err(|e| mcap_err(&mcap_path, e))?;
+        let mut meta = BTreeMap::new();
+        meta.insert("offered_qos_profiles".to_string(), String::new());
+        let cid = w
+            .add_channel(sid, &t.name, "cdr", &meta)
+            .map_err(|e| mcap_err(&mcap_path, e))?;
+        ids.push(cid);
+    }
+    let mut counts = vec![0u64; topics.len()];
+    let (mut t_min, mut t_max) = (u64::MAX, 0u64);
+    for (seq, (ti, t, data)) in messages.iter().enumerate() {
+        let header = mcap::records::MessageHeader {
+            channel_id: ids[*ti],
+            sequence: seq as u32,
+            log_time: *t,
+            publish_time: *t,
+        };
+        w.write_to_known_channel(&header, data)
+            .map_err(|e| mcap_err(&mcap_path, e))?;
+        counts[*ti] += 1;
+        t_min = t_min.min(*t);
+        t_max = t_max.max(*t);
+    }
+    w.finish().map_err(|e| mcap_err(&mcap_path, e))?;
+    drop(w);
+    if messages.is_empty() {
+        t_min = 0;
+    }
+    let mut y = String::new();
+    let total: u64 = counts.iter().sum();
+    let dur = t_max.saturating_sub(t_min);
+    // Formatting into a String cannot fail.
+    let _ = write!(
+        y,
+        "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n  duration:\n    nanoseconds: {dur}\n  starting_time:\n    nanoseconds_since_epoch: {t_min}\n  message_count: {total}\n  topics_with_message_count:\n"
+    );
+    for (t, c) in topics.iter().zip(&counts) {
+        let _ = write!(
+            y,
+            "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        offered_qos_profiles: []\n        type_description_hash: \"\"\n      message_count: {c}\n",
+            t.name, t.type_name
+        );
+    }
+    let _ = write!(
+        y,
+        "  compression_format: \"\"\n  compression_mode: \"\"\n  relative_file_paths:\n    - {file_name}\n  files:\n    - path: {file_name}\n      starting_time:\n        nanoseconds_since_epoch: {t_min}\n      duration:\n        nanoseconds: {dur}\n      message_count: {total}\n  custom_data: ~\n  ros_distro: \"\"\n"
+    );
+    let meta_path = tmp.path().join("metadata.yaml");
+    std::fs::write(&meta_path, y).map_err(|e| io(&meta_path, e))?;
+    tmp.persist(dir).map_err(|e| io(dir, e))?;
+    Ok(())
+}

@@ -1,0 +1,577 @@
+//! The scenario generator behind the shipped dataset (pure, seeded).
+//!
+//! There are no public recordings of the paper's experiment, so coworker makes
+//! its own following the paper's protocol (Sec. VI): participants each walk
+//! `regular` regular cycles and `irregular` irregular ones of
+//! Start -> Task 1 -> ... -> Goal with dwell times at the tasks.
+//!
+//! # Walking model
+//!
+//! A walk between two working positions follows a smooth path (a Catmull-Rom
+//! spline through the end points and stochastic via-points, sampled densely
+//! and parametrised by arc length) timed by a minimum-jerk profile
+//! s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 with a small random time warp, so the
+//! speed rises and falls like a person's. The duration is the path length over
+//! the participant's mean walking speed. While working, the worker sways
+//! (an Ornstein-Uhlenbeck process of a few millimetres) around a standing
+//! place offset from the scheduled position. The tracker adds white Gaussian
+//! noise (1 cm per axis by default) at the cell's sensor period.
+//!
+//! # Participants
+//!
+//! Each participant has a mean speed (0.75-1.05 m/s), a path-curvature bias,
+//! dwell times per task, a standing offset, and adapts over trials: speed up
+//! by `adapt_speed_per_trial` and dwell down by `adapt_dwell_per_trial` per
+//! trial. Every trial adds its own variation on top.
+//!
+//! # Irregular trials
+//!
+//! Irregular trials change only the Start -> Task 1 walk and still arrive:
+//! `detour` (through the arm's delivery area in front of the robot),
+//! `stop_and_go` (a stop of 0.8-1.6 s midway), `overshoot` (walks 0.5-0.7 m past
+//! Task 1 and comes back), `other_side` (loops round and approaches Task 1 from
+//! the far side).
+
+use crate::cell::Cell;
+use nalgebra::Vector2;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+use serde::Serialize;
+
+type V2 = Vector2<f64>;
+
+/// The irregular patterns, in trial order.
+pub const PATTERNS: [&str; 4] = ["detour", "stop_and_go", "overshoot", "other_side"];
+
+/// Why generation parameters are rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum SynthError {
+    /// A parameter is out of range.
+    #[error("synth parameter `{key}`: {reason}")]
+    Invalid {
+        /// Parameter name.
+        key: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Generation parameters (unchecked).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SynthParams {
+    /// Number of participants (named A, B, C, ...).
+    pub participants: usize,
+    /// Regular trials per participant; the last is the held-back test trial.
+    pub regular: usize,
+    /// Irregular trials per participant (cycle through [`PATTERNS`]).
+    pub irregular: usize,
+    /// Tracker noise, standard deviation per axis, m.
+    pub noise_m: f64,
+    /// Speed increase per trial (fraction).
+    pub adapt_speed_per_trial: f64,
+    /// Dwell decrease per trial (fraction).
+    pub adapt_dwell_per_trial: f64,
+    /// Random seed.
+    pub seed: u64,
+}
+
+impl Default for SynthParams {
+    fn default() -> Self {
+        Self {
+            participants: 5,
+            regular: 10,
+            irregular: 4,
+            noise_m: 0.01,
+            adapt_speed_per_trial: 0.01,
+            adapt_dwell_per_trial: 0.02,
+            seed: 1,
+        }
+    }
+}
+
+/// Checked generation parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ValidSynthParams(SynthParams);
+
+impl SynthParams {
+    /// Validates the parameters.
+    pub fn check(self) -> Result<ValidSynthParams, SynthError> {
+        let bad = |key, reason: &str| {
+            Err(SynthError::Invalid {
+                key,
+                reason: reason.into(),
+            })
+        };
+        if !(1..=26).contains(&self.participants) {
+            return bad("participants", "must be in 1..=26");
+        }
+        if !(1..=1000).contains(&self.regular) {
+            return bad("regular", "must be in 1..=1000");
+        }
+        if self.irregular > 1000 {
+            return bad("irregular", "must be at most 1000");
+        }
+        if !(self.noise_m.is_finite() && (0.0..=0.5).contains(&self.noise_m)) {
+            return bad("noise_m", "must be in [0, 0.5] m");
+        }
+        if !(self.adapt_speed_per_trial.is_finite()
+            && (0.0..0.2).contains(&self.adapt_speed_per_trial))
+        {
+            return bad("adapt_speed_per_trial", "must be in [0, 0.2)");
+        }
+        if !(self.adapt_dwell_per_trial.is_finite()
+            && (0.0..0.1).contains(&self.adapt_dwell_per_trial))
+        {
+            return bad("adapt_dwell_per_trial", "must be in [0, 0.1)");
+        }
+        Ok(ValidSynthParams(self))
+    }
+}
+
+impl ValidSynthParams {
+    /// The parameters.
+    pub fn get(&self) -> &SynthParams {
+        &self.0
+    }
+}
+
+/// A ground-truth dwell at a working position.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Dwell {
+    /// Index into the cell's working positions.
+    pub position: usize,
+    /// Arrival, s.
+    pub start_s: f64,
+    /// Departure, s.
+    pub end_s: f64,
+}
+
+/// One generated trial.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SynthTrial {
+    /// Participant id (A, B, ...).
+    pub participant: String,
+    /// Trial index from 1: regular first, then irregular.
+    pub index: u32,
+    /// Irregular pattern, if irregular.
+    pub pattern: Option<&'static str>,
+    /// Whether it is a learning trial (regular, not the last regular).
+    pub learn: bool,
+    /// Observed positions (t_s from 0, x, y), m, at the cell's sensor period.
+    pub samples: Vec<(f64, f64, f64)>,
+    /// Noise-free positions at the same times, m.
+    pub truth: Vec<(f64, f64)>,
+    /// Dwell intervals.
+    pub dwells: Vec<Dwell>,
+}
+
+/// A smooth path parametrised by arc length.
+struct Path {
+    pts: Vec<V2>,
+    cum: Vec<f64>,
+}
+
+impl Path {
+    /// Catmull-Rom spline through `way` (at least two points), sampled densely.
+    fn through(way: &[V2]) -> Self {
+        let n = way.len();
+        let get = |i: isize| -> V2 {
+            if i < 0 {
+                2.0 * way[0] - way[1]
+            } else if i as usize >= n {
+                2.0 * way[n - 1] - way[n - 2]
+            } else {
+                way[i as usize]
+            }
+        };
+        let mut pts = Vec::new();
+        const PER_SPAN: usize = 200;
+        for s in 0..n - 1 {
+            let (p0, p1, p2, p3) = (
+                get(s as isize - 1),
+                get(s as isize),
+                get(s as isize + 1),
+                get(s as isize + 2),
+            );
+            for k in 0..PER_SPAN {
+                let t = k as f64 / PER_SPAN as f64;
+                let (t2, t3) = (t * t, t * t * t);
+                let p = 0.5
+                    * ((2.0 * p1)
+                        + (p2 - p0) * t
+                        + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * t2
+                        + (3.0 * p1 - p0 - 3.0 * p2 + p3) * t3);
+                pts.push(p);
+            }
+        }
+        pts.push(way[n - 1]);
+        let mut cum = vec![0.0; pts.len()];
+        for i in 1..pts.len() {
+            cum[i] = cum[i - 1] + (pts[i] - pts[i - 1]).norm();
+        }
+        Self { pts, cum }
+    }
+
+    fn length(&self) -> f64 {
+        self.cum[self.cum.len() - 1]
+    }
+
+    fn at(&self, s: f64) -> V2 {
+        let s = s.clamp(0.0, self.length());
+        let i = self
+            .cum
+            .partition_point(|&c| c < s)
+            .clamp(1, self.pts.len() - 1);
+        let (a, b) = (self.cum[i - 1], self.cum[i]);
+        let u = if b > a { (s - a) / (b - a) } else { 0.0 };
+        self.pts[i - 1] + (self.pts[i] - self.pts[i - 1]) * u
+    }
+}
+
+/// Minimum-jerk progress with a monotone time warp `warp` in (-0.5, 0.5).
+fn min_jerk(tau: f64, warp: f64) -> f64 {
+    let t = tau.clamp(0.0, 1.0);
+    let t = t + warp * t * (1.0 - t);
+    t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+}
+
+/// A piece of the timeline.
+enum Piece {
+    Walk {
+        path: Path,
+        duration: f64,
+        warp: f64,
+    },
+    Stand {
+        at: V2,
+        duration: f64,
+        position: Option<usize>,
+    },
+}
+
+impl Piece {
+    fn duration(&self) -> f64 {
+        match self {
+            Piece::Walk { duration, .. } | Piece::Stand { duration, .. } => *duration,
+        }
+    }
+}
+
+struct Participant {
+    speed: f64,
+    curvature: f64,
+    dwell: Vec<f64>,
+    stand_offset: V2,
+}
+
+fn perp(a: V2, b: V2) -> V2 {
+    let d = b - a;
+    let n = d.norm().max(1e-9);
+    V2::new(-d.y / n, d.x / n)
+}
+
+/// Generates the whole dataset for a cell.
+pub fn generate(cell: &Cell, params: &ValidSynthParams) -> Vec<SynthTrial> {
+    let p = params.get();
+    let mut out = Vec::new();
+    for pi in 0..p.participants {
+        let name = ((b'A' + pi as u8) as char).to_string();
+        let mut prng = rand::rngs::StdRng::seed_from_u64(
+            p.seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(pi as u64 + 1)),
+        );
+        let n_pos = cell.positions().len();
+        let part = Participant {
+            speed: prng.gen_range(0.75..1.05),
+            curvature: prng.gen_range(-0.15..0.15),
+            dwell: (0..n_pos).map(|_| prng.gen_range(2.0..4.5)).collect(),
+            stand_offset: V2::new(prng.gen_range(-0.05..0.05), prng.gen_range(-0.04..0.04)),
+        };
+        let total = p.regular + p.irregular;
+        for k in 0..total {
+            let index = k as u32 + 1;
+            let pattern = (k >= p.regular).then(|| PATTERNS[(k - p.regular) % PATTERNS.len()]);
+            let seed =
+                p.seed ^ ((pi as u64) << 32) ^ (index as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
+            let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+            // Irregular trials come after learning, at the adapted level of the test trial.
+            let level = k.min(p.regular.saturating_sub(1)) as f64;
+            let trial = one_trial(cell, p, &part, level, pattern, &mut rng);
+            out.push(SynthTrial {
+                participant: name.clone(),
+                index,
+                pattern,
+                learn: pattern.is_none() && k + 1 < p.regular,
+                samples: trial.0,
+                truth: trial.1,
+                dwells: trial.2,
+            });
+        }
+    }
+    out
+}
+
+type TrialData = (Vec<(f64, f64, f64)>, Vec<(f64, f64)>, Vec<Dwell>);
+
+fn one_trial(
+    cell: &Cell,
+    p: &SynthParams,
+    part: &Participant,
+    level: f64,
+    pattern: Option<&'static str>,
+    rng: &mut rand::rngs::StdRng,
+) -> TrialData {
+    let speed = part.speed * (1.0 + p.adapt_speed_per_trial * level) * rng.gen_range(0.93..1.07);
+    let dwell_scale = (1.0 - p.adapt_dwell_per_trial * level).max(0.5);
+    let positions = cell.positions();
+    let stand: Vec<V2> = positions
+        .iter()
+        .map(|w| {
+            w.position
+                + part.stand_offset
+                + V2::new(rng.gen_range(-0.02..0.02), rng.gen_range(-0.02..0.02))
+        })
+        .collect();
+    let cycle = cell.cycle();
+    let mut pieces: Vec<Piece> = Vec::new();
+    pieces.push(Piece::Stand {
+        at: stand[cycle[0]],
+        duration: rng.gen_range(1.0..2.0),
+        position: Some(cycle[0]),
+    });
+    let base = cell.arm_base();
+    for leg in 0..cycle.len() - 1 {
+        let (ia, ib) = (cycle[leg], cycle[leg + 1]);
+        let (a, b) = (stand[ia], stand[ib]);
+        let walk = |way: Vec<V2>, rng: &mut rand::rngs::StdRng| {
+            let path = Path::through(&way);
+            let duration = (path.length() / speed).max(0.6);
+            Piece::Walk {
+                path,
+                duration,
+                warp: rng.gen_range(-0.25..0.25),
+            }
+        };
+        let bend = (part.curvature + rng.gen_range(-0.04..0.04)) * (b - a).norm().min(1.5) / 1.5;
+        let mid = 0.5 * (a + b) + perp(a, b) * bend;
+        match (leg, pattern) {
+            (0, Some("detour")) => {
+                // Through the arm's delivery area: pass 0.35-0.45 m from the base side.
+                let toward = (base - mid).normalize();
+                let w = mid + toward * rng.gen_range(0.35..0.45);
+                pieces.push(walk(vec![a, 0.5 * (a + w), w, b], rng));
+            }
+            (0, Some("stop_and_go")) => {
+                let m = mid;
+                pieces.push(walk(vec![a, m], rng));
+                pieces.push(Piece::Stand {
+                    at: m,
+                    duration: rng.gen_range(0.8..1.6),
+                    position: None,
+                });
+                pieces.push(walk(vec![m, b], rng));
+            }
+            (0, Some("overshoot")) => {
+                let dir = (b - a).normalize();
+                let o = b + dir * rng.gen_range(0.5..0.7);
+                pieces.push(walk(vec![a, mid, o], rng));
+                pieces.push(Piece::Stand {
+                    at: o,
+                    duration: rng.gen_range(0.2..0.5),
+                    position: None,
+                });
+                pieces.push(walk(vec![o, b], rng));
+            }
+            (0, Some("other_side")) => {
+                // Loop round behind Task 1 (away from the robot) and come in from beyond it.
+                let dir = (b - a).normalize();
+                let away = -(base - b).normalize();
+                let w1 = mid + away * 0.5;
+                let w2 = b + dir * 0.5 + away * 0.3;
+                pieces.push(walk(vec![a, w1, w2, b], rng));
+            }
+            _ => pieces.push(walk(vec![a, mid, b], rng)),
+        }
+        let d = part.dwell[ib] * dwell_scale * rng.gen_range(0.85..1.15);
+        let last = leg + 2 == cycle.len();
+        pieces.push(Piece::Stand {
+            at: b,
+            duration: if last { rng.gen_range(1.0..1.5) } else { d },
+            position: Some(ib),
+        });
+    }
+
+    // Sample the timeline at the sensor period.
+    let dt = cell.dt_s();
+    let total: f64 = pieces.iter().map(Piece::duration).sum();
+    let n = (total / dt).floor() as usize + 1;
+    let noise = Normal::new(0.0, p.noise_m.max(1e-12))
+        .unwrap_or_else(|_| Normal::new(0.0, 1e-12).expect("valid"));
+    let sway_sd = 0.003;
+    let mut sway = V2::zeros();
+    let mut samples = Vec::with_capacity(n);
+    let mut truth = Vec::with_capacity(n);
+    let mut piece = 0usize;
+    let mut piece_start = 0.0;
+    let mut dwells: Vec<Dwell> = Vec::new();
+    // Dwell intervals from the timeline.
+    let mut t_acc = 0.0;
+    for pc in &pieces {
+        if let Piece::Stand {
+            position: Some(ix),
+            duration,
+            ..
+        } = pc
+        {
+            dwells.push(Dwell {
+                position: *ix,
+                start_s: t_acc,
+                end_s: t_acc + duration,
+            });
+        }
+        t_acc += pc.duration();
+    }
+    for i in 0..n {
+        let t = i as f64 * dt;
+        while piece + 1 < pieces.len() && t >= piece_start + pieces[piece].duration() {
+            piece_start += pieces[piece].duration();
+            piece += 1;
+        }
+        let local = t - piece_start;
+        let pos = match &pieces[piece] {
+            Piece::Walk {
+                path,
+                duration,
+                warp,
+            } => {
+                sway *= 0.9;
+                path.at(path.length() * min_jerk(local / duration, *warp))
+            }
+            Piece::Stand { at, .. } => {
+                // Ornstein-Uhlenbeck sway around the standing place.
+                sway =
+                    sway * 0.97 + V2::new(rng.gen::<f64>() - 0.5, rng.gen::<f64>() - 0.5) * sway_sd;
+                at + sway
+            }
+        };
+        let obs = if p.noise_m > 0.0 {
+            pos + V2::new(noise.sample(rng), noise.sample(rng))
+        } else {
+            pos
+        };
+        truth.push((pos.x, pos.y));
+        samples.push((t, obs.x, obs.y));
+    }
+    (samples, truth, dwells)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::CellParams;
+
+    fn small() -> (Cell, ValidSynthParams) {
+        let cell = CellParams::default().check().expect("cell");
+        let p = SynthParams {
+            participants: 2,
+            regular: 3,
+            irregular: 4,
+            ..SynthParams::default()
+        }
+        .check()
+        .expect("params");
+        (cell, p)
+    }
+
+    #[test]
+    fn deterministic_for_a_seed_and_different_across_seeds() {
+        let (cell, p) = small();
+        let a = generate(&cell, &p);
+        let b = generate(&cell, &p);
+        assert_eq!(a, b);
+        let mut q = p.get().clone();
+        q.seed = 2;
+        let c = generate(&cell, &q.check().expect("ok"));
+        assert_ne!(a[0].samples, c[0].samples);
+    }
+
+    #[test]
+    fn protocol_and_plausible_walking() {
+        let (cell, p) = small();
+        let trials = generate(&cell, &p);
+        assert_eq!(trials.len(), 2 * 7);
+        for t in &trials {
+            // Visits Start, Task 1..3, Goal.
+            let order: Vec<usize> = t.dwells.iter().map(|d| d.position).collect();
+            assert_eq!(order, cell.cycle(), "trial {}{}", t.participant, t.index);
+            // Peak walking speed of a person, from the noise-free track.
+            let vmax = t
+                .truth
+                .windows(2)
+                .map(|w| ((w[1].0 - w[0].0).hypot(w[1].1 - w[0].1)) / cell.dt_s())
+                .fold(0.0, f64::max);
+            assert!(vmax > 0.8 && vmax < 2.6, "peak speed {vmax}");
+            // Arrives at each working position during its dwell.
+            for d in &t.dwells {
+                let k = ((d.start_s + d.end_s) / 2.0 / cell.dt_s()) as usize;
+                let (x, y) = t.truth[k];
+                let wp = cell.positions()[d.position].position;
+                assert!((V2::new(x, y) - wp).norm() < 0.12);
+            }
+        }
+        let learn: Vec<bool> = trials[..7].iter().map(|t| t.learn).collect();
+        assert_eq!(learn, vec![true, true, false, false, false, false, false]);
+        assert_eq!(trials[3].pattern, Some("detour"));
+    }
+
+    #[test]
+    fn detour_passes_closer_to_the_arm_than_regular() {
+        let (cell, p) = small();
+        let trials = generate(&cell, &p);
+        let base = cell.arm_base();
+        let closest = |t: &SynthTrial| {
+            let end = t.dwells[1].start_s;
+            t.truth
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| (*i as f64) * cell.dt_s() < end)
+                .map(|(_, &(x, y))| (V2::new(x, y) - base).norm())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let regular = closest(&trials[0]);
+        let detour = closest(&trials[3]);
+        assert!(detour + 0.25 < regular, "detour {detour} regular {regular}");
+    }
+
+    #[test]
+    fn invalid_parameters_are_named() {
+        for (key, p) in [
+            (
+                "participants",
+                SynthParams {
+                    participants: 0,
+                    ..SynthParams::default()
+                },
+            ),
+            (
+                "regular",
+                SynthParams {
+                    regular: 0,
+                    ..SynthParams::default()
+                },
+            ),
+            (
+                "noise_m",
+                SynthParams {
+                    noise_m: -1.0,
+                    ..SynthParams::default()
+                },
+            ),
+        ] {
+            match p.check() {
+                Err(SynthError::Invalid { key: k, .. }) => assert_eq!(k, key),
+                other => panic!("{key}: {other:?}"),
+            }
+        }
+    }
+}
