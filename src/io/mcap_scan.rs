@@ -90,7 +90,7 @@ pub fn scan<R: Read>(
         let event = match event {
             Ok(e) => e,
             Err(e) => {
-                if matches!(e, mcap::McapError::BadMagic) && summary.bytes <= 8 {
+                if matches!(e, mcap::McapError::BadMagic) && first_record {
                     return Err(RecordingError::NotMcap {
                         path: path.to_owned(),
                     });

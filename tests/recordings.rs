@@ -1,0 +1,264 @@
+//! Reading recordings through the library: truncation salvage, corruption,
+//! data-quality findings, wrong inputs, CSV import of real walking (CITR).
+
+use coworker::cell::CellParams;
+use coworker::io::recording::{inspect, read_worker, ReadOptions};
+use coworker::io::{cdr, rosbag2, RecordingError};
+use coworker::track::IssueKind;
+use std::path::{Path, PathBuf};
+
+fn opts() -> ReadOptions {
+    ReadOptions::from_cell(&CellParams::default().check().expect("cell"))
+}
+
+fn point(ns: u64, x: f64, y: f64) -> Vec<u8> {
+    let (sec, nanosec) = cdr::ns_to_time(ns as i64);
+    cdr::encode_point_stamped(&cdr::PointStamped {
+        header: cdr::Header {
+            sec,
+            nanosec,
+            frame_id: "cell".into(),
+        },
+        point: [x, y, 0.0],
+    })
+}
+
+fn worker_topic() -> rosbag2::TopicSpec {
+    rosbag2::TopicSpec {
+        name: "/worker/position".into(),
+        type_name: "geometry_msgs/msg/PointStamped".into(),
+        definition: cdr::schema::POINT_STAMPED.into(),
+    }
+}
+
+/// A bag of `n` samples every 30 ms; `tweak` may edit (time, x) pairs.
+fn bag(dir: &Path, n: usize, tweak: impl Fn(usize, &mut u64, &mut f64)) -> PathBuf {
+    let p = dir.join("bag");
+    let msgs: Vec<(usize, u64, Vec<u8>)> = (0..n)
+        .map(|i| {
+            let mut t = 1_000_000_000_000 + i as u64 * 30_000_000;
+            let mut x = i as f64 * 0.01;
+            tweak(i, &mut t, &mut x);
+            (0, t, point(t, x, 1.0))
+        })
+        .collect();
+    rosbag2::write_bag(&p, &[worker_topic()], &msgs).expect("write bag");
+    p
+}
+
+fn truncate_copies(src: &Path, step: usize) -> Vec<(usize, Result<usize, String>)> {
+    let bytes = std::fs::read(src).expect("read");
+    let d = tempfile::tempdir().expect("tmp");
+    let mut out = Vec::new();
+    for cut in (0..bytes.len()).step_by(step) {
+        let p = d.path().join("cut.mcap");
+        std::fs::write(&p, &bytes[..cut]).expect("write");
+        let r = read_worker(&p, &opts()).map(|w| {
+            if cut < bytes.len() {
+                assert!(
+                    w.issues.iter().any(|i| i.kind == IssueKind::Truncated),
+                    "cut {cut}: no truncation finding"
+                );
+            }
+            w.samples.len()
+        });
+        out.push((cut, r.map_err(|e| e.to_string())));
+    }
+    out
+}
+
+#[test]
+fn truncated_recordings_keep_every_complete_message() {
+    let d = tempfile::tempdir().expect("tmp");
+    let b = bag(d.path(), 400, |_, _, _| {});
+    let file = b.join("bag_0.mcap");
+    let full = read_worker(&file, &opts()).expect("full").samples;
+    assert_eq!(full.len(), 400);
+    let fixture =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/interop/mcap_ros2_none.mcap");
+    for src in [file, fixture] {
+        let total = read_worker(&src, &opts()).expect("full").samples.len();
+        let mut last = 0usize;
+        let results = truncate_copies(&src, 29);
+        let mut salvaged = 0;
+        for (cut, r) in results {
+            match r {
+                Ok(n) => {
+                    assert!(n >= last, "{}: cut {cut}: {n} < {last}", src.display());
+                    assert!(n <= total);
+                    last = n;
+                    salvaged += 1;
+                }
+                Err(m) => {
+                    // Only a cut inside the magic/header may fail, and it names the file.
+                    assert!(
+                        cut < 64 || m.contains("no topic"),
+                        "{}: cut {cut}: {m}",
+                        src.display()
+                    );
+                    assert!(m.contains("cut.mcap"), "{m}");
+                }
+            }
+        }
+        assert!(salvaged > 10);
+        // Cutting inside the summary section keeps every message.
+        assert_eq!(last, total, "{}", src.display());
+    }
+}
+
+#[test]
+fn bit_flips_never_panic_and_errors_name_the_file() {
+    let d = tempfile::tempdir().expect("tmp");
+    let b = bag(d.path(), 300, |_, _, _| {});
+    let bytes = std::fs::read(b.join("bag_0.mcap")).expect("read");
+    let p = d.path().join("flipped.mcap");
+    let mut state = 0x2545_F491_4F6C_DD1Du64;
+    for _ in 0..300 {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let mut c = bytes.clone();
+        let pos = (state % c.len() as u64) as usize;
+        c[pos] ^= 1 << (state >> 61);
+        std::fs::write(&p, &c).expect("write");
+        if let Err(e) = read_worker(&p, &opts()) {
+            assert!(e.to_string().contains("flipped.mcap"), "{e}");
+        }
+    }
+}
+
+#[test]
+fn nan_duplicates_backwards_and_gaps_are_reported() {
+    let d = tempfile::tempdir().expect("tmp");
+    let b = bag(d.path(), 200, |i, t, x| {
+        if i == 10 {
+            *x = f64::NAN;
+        }
+        if i == 20 {
+            *t -= 30_000_000; // duplicate of 19
+        }
+        if i == 30 {
+            *t -= 90_000_000; // goes back
+        }
+        if i >= 100 {
+            *t += 2_000_000_000; // a 2 s gap
+        }
+    });
+    let info = inspect(&b, &opts(), 0.03, 5.0).expect("inspect");
+    assert!(info.has_warnings());
+    let kinds: Vec<IssueKind> = info.issues.iter().map(|i| i.kind).collect();
+    for k in [
+        IssueKind::NonFinite,
+        IssueKind::DuplicateStamp,
+        IssueKind::NonMonotonic,
+        IssueKind::Gap,
+    ] {
+        assert!(kinds.contains(&k), "{k:?} missing from {kinds:?}");
+    }
+    let w = read_worker(&b, &opts()).expect("read");
+    let (r, _) = coworker::track::prepare(&w.samples, 0.03, 5.0);
+    assert_eq!(r.segments.len(), 2, "the gap splits the track");
+    assert!(r
+        .segments
+        .iter()
+        .all(|s| s.points.iter().all(|p| p[0].is_finite())));
+}
+
+#[test]
+fn wrong_inputs_are_clear_errors() {
+    let d = tempfile::tempdir().expect("tmp");
+    let not = d.path().join("notes.mcap");
+    std::fs::write(&not, b"hello, this is not an mcap file at all").expect("write");
+    let e = read_worker(&not, &opts()).expect_err("not mcap");
+    assert!(matches!(e, RecordingError::NotMcap { .. }), "{e}");
+    assert!(e.to_string().contains("notes.mcap"));
+    let empty = d.path().join("empty.mcap");
+    std::fs::write(&empty, b"").expect("write");
+    assert!(matches!(
+        read_worker(&empty, &opts()),
+        Err(RecordingError::Empty { .. })
+    ));
+    let b = bag(d.path(), 5, |_, _, _| {});
+    let mut o = opts();
+    o.worker_topic = "/tracker/person".into();
+    let e = read_worker(&b, &o).expect_err("missing topic");
+    let m = e.to_string();
+    assert!(
+        m.contains("/tracker/person") && m.contains("/worker/position"),
+        "{m}"
+    );
+    // A manifest given where a recording is expected.
+    let man = d.path().join("manifest.toml");
+    std::fs::write(&man, "format = \"coworker.manifest\"\n").expect("write");
+    assert!(matches!(
+        read_worker(&man, &opts()),
+        Err(RecordingError::NotMcap { .. })
+    ));
+    // sqlite3 storage.
+    let sq = d.path().join("sqlite_bag");
+    std::fs::create_dir(&sq).expect("mkdir");
+    std::fs::write(
+        sq.join("metadata.yaml"),
+        "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: sqlite3\n  relative_file_paths: [a.db3]\n",
+    )
+    .expect("write");
+    let e = read_worker(&sq, &opts()).expect_err("sqlite");
+    assert!(
+        e.to_string().contains("sqlite3") && e.to_string().contains("metadata.yaml"),
+        "{e}"
+    );
+}
+
+#[test]
+fn bag_without_metadata_is_read_with_a_warning() {
+    let d = tempfile::tempdir().expect("tmp");
+    let b = bag(d.path(), 50, |_, _, _| {});
+    std::fs::remove_file(b.join("metadata.yaml")).expect("rm");
+    let w = read_worker(&b, &opts()).expect("reads");
+    assert_eq!(w.samples.len(), 50);
+    assert!(w
+        .issues
+        .iter()
+        .any(|i| i.message.contains("no metadata.yaml")));
+}
+
+#[test]
+fn citr_csv_imports_and_resamples() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/citr-p2p-uni");
+    if !root.is_dir() {
+        eprintln!("skipping: {} is absent", root.display());
+        return;
+    }
+    let mut n = 0;
+    for clip in 1..=4 {
+        for person in 1..=8 {
+            let p = root.join(format!("unidirection_no_vehicle_{clip:02}/p{person}.csv"));
+            if !p.is_file() {
+                continue;
+            }
+            let w = read_worker(&p, &opts()).unwrap_or_else(|e| panic!("{e}"));
+            let (r, issues) = coworker::track::prepare(&w.samples, 0.03, 5.0);
+            assert!(
+                issues.iter().any(|i| i.kind == IssueKind::Resampled),
+                "{}: 29.97 fps resampled",
+                p.display()
+            );
+            let pts: Vec<[f64; 2]> = r.segments.iter().flat_map(|s| s.points.clone()).collect();
+            assert!(pts.len() > 100);
+            // Walking speeds of people: a median between 0.5 and 2.5 m/s.
+            let mut v: Vec<f64> = pts
+                .windows(2)
+                .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / 0.03)
+                .collect();
+            v.sort_by(f64::total_cmp);
+            let med = v[v.len() / 2];
+            assert!(
+                med > 0.5 && med < 2.5,
+                "{}: median speed {med}",
+                p.display()
+            );
+            n += 1;
+        }
+    }
+    assert!(n >= 20, "read {n} CITR tracks");
+}
