@@ -658,7 +658,8 @@ mod tests {
 
     #[test]
     fn each_invalid_parameter_is_named() {
-        let cases: Vec<(&str, Box<dyn Fn(&mut CellParams)>)> = vec![
+        type Mutation = Box<dyn Fn(&mut CellParams)>;
+        let cases: Vec<(&str, Mutation)> = vec![
             ("sensor.dt_s", Box::new(|c| c.sensor.dt_s = 0.0)),
             ("sensor.dt_s", Box::new(|c| c.sensor.dt_s = f64::NAN)),
             (
@@ -730,6 +731,14 @@ mod tests {
     fn unknown_keys_are_rejected() {
         let e = toml::from_str::<CellParams>("[predictor]\nalpah = 0.1\n").expect_err("typo");
         assert!(e.to_string().contains("alpah"), "{e}");
+    }
+
+    #[test]
+    fn shipped_cell_file_equals_the_defaults() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/datasets/paper-cell/cell.toml");
+        let text = std::fs::read_to_string(path).expect("shipped cell file");
+        let c: CellParams = toml::from_str(&text).expect("parses");
+        assert_eq!(c, CellParams::default());
     }
 
     #[test]

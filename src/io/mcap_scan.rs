@@ -75,7 +75,8 @@ pub fn scan<R: Read>(
     let opts = LinearReaderOptions::default().with_record_length_limit(record_length_limit);
     let mut reader = LinearReader::new_with_options(opts);
     let mut schemas: HashMap<u16, (String, String)> = HashMap::new();
-    let mut channels: HashMap<u16, ChannelInfo> = HashMap::new();
+    // Indexed by channel id: a message lookup is an array access, not a hash.
+    let mut channels: Vec<Option<ChannelInfo>> = Vec::new();
     let mut pending_channels: Vec<(u16, u16, String, String)> = Vec::new();
     let mut summary = ScanSummary {
         profile: String::new(),
@@ -85,7 +86,7 @@ pub fn scan<R: Read>(
     };
     let mut at_eof = false;
     let mut first_record = true;
-    const READ_CHUNK: usize = 256 * 1024;
+    const READ_CHUNK: usize = 1024 * 1024;
     while let Some(event) = reader.next_event() {
         let event = match event {
             Ok(e) => e,
@@ -152,7 +153,7 @@ pub fn scan<R: Read>(
                         let mut lt = [0u8; 8];
                         lt.copy_from_slice(&data[6..14]);
                         let log_time = u64::from_le_bytes(lt);
-                        let Some(ch) = channels.get(&channel_id) else {
+                        let Some(Some(ch)) = channels.get(channel_id as usize) else {
                             return Err(corrupt(
                                 path,
                                 summary.bytes,
@@ -198,13 +199,19 @@ pub fn scan<R: Read>(
                             };
                             match schema {
                                 Some((name, encoding)) => {
-                                    channels.entry(*id).or_insert_with(|| ChannelInfo {
-                                        id: *id,
-                                        topic: topic.clone(),
-                                        schema_name: name,
-                                        schema_encoding: encoding,
-                                        message_encoding: enc.clone(),
-                                    });
+                                    let ix = *id as usize;
+                                    if channels.len() <= ix {
+                                        channels.resize(ix + 1, None);
+                                    }
+                                    if channels[ix].is_none() {
+                                        channels[ix] = Some(ChannelInfo {
+                                            id: *id,
+                                            topic: topic.clone(),
+                                            schema_name: name,
+                                            schema_encoding: encoding,
+                                            message_encoding: enc.clone(),
+                                        });
+                                    }
                                     false
                                 }
                                 None => true,

@@ -65,6 +65,9 @@ pub fn kind_of(path: &Path) -> Result<Kind, RecordingError> {
     }
 }
 
+/// Per-file scan summaries and reader warnings.
+type Scans = (Vec<(PathBuf, ScanSummary)>, Vec<String>);
+
 /// Calls `visit` for every message of an MCAP file or rosbag2 directory.
 /// Returns the per-file scan summaries and warnings (e.g. missing metadata).
 fn for_each_message(
@@ -72,7 +75,7 @@ fn for_each_message(
     kind: Kind,
     limit: usize,
     mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
-) -> Result<(Vec<(PathBuf, ScanSummary)>, Vec<String>), RecordingError> {
+) -> Result<Scans, RecordingError> {
     match kind {
         Kind::Mcap => {
             if std::fs::metadata(path)
@@ -240,14 +243,19 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
     let mut found_topic = false;
     let mut topics: BTreeMap<String, ()> = BTreeMap::new();
     let mut checked: Option<u16> = None;
-    let mut profile_checked = false;
+    let mut others: Vec<u16> = Vec::new();
     let (scans, warnings) =
         for_each_message(path, kind, opts.record_length_limit, |ch, log_ns, data| {
-            if ch.topic != opts.worker_topic {
-                topics.insert(ch.topic.clone(), ());
-                return Ok(());
-            }
+            // Compare channel ids first; topic strings only once per channel.
             if checked != Some(ch.id) {
+                if others.contains(&ch.id) {
+                    return Ok(());
+                }
+                if ch.topic != opts.worker_topic {
+                    topics.insert(ch.topic.clone(), ());
+                    others.push(ch.id);
+                    return Ok(());
+                }
                 check_worker_channel(path, ch, opts.worker_type)?;
                 checked = Some(ch.id);
             }
@@ -264,14 +272,14 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
             raw.push((t, x, y));
             Ok(())
         })?;
-    for (f, s) in &scans {
-        if !profile_checked && !(s.profile == "ros2" || s.profile.is_empty()) {
-            return Err(RecordingError::Profile {
-                path: f.clone(),
-                profile: s.profile.clone(),
-            });
-        }
-        profile_checked = true;
+    if let Some((f, s)) = scans
+        .iter()
+        .find(|(_, s)| !(s.profile == "ros2" || s.profile.is_empty()))
+    {
+        return Err(RecordingError::Profile {
+            path: f.clone(),
+            profile: s.profile.clone(),
+        });
     }
     if !found_topic {
         let available = if topics.is_empty() {
@@ -437,12 +445,23 @@ pub fn inspect(
     })
 }
 
-/// Every worker-topic message as (log time ns, stamp ns, x, y, z), for
+/// One worker-topic message as recorded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorkerMessage {
+    /// MCAP log time, ns.
+    pub log_time_ns: u64,
+    /// Header stamp, ns.
+    pub stamp_ns: i64,
+    /// Position, m.
+    pub xyz: [f64; 3],
+}
+
+/// Every worker-topic message as recorded, for
 /// `inspect --samples` and interoperability checks.
 pub fn worker_messages(
     path: &Path,
     opts: &ReadOptions,
-) -> Result<Vec<(u64, i64, f64, f64, f64)>, RecordingError> {
+) -> Result<Vec<WorkerMessage>, RecordingError> {
     let kind = kind_of(path)?;
     let mut out = Vec::new();
     let mut checked: Option<u16> = None;
@@ -462,7 +481,11 @@ pub fn worker_messages(
                 log_time_ns: log_ns,
                 source,
             })?;
-        out.push((log_ns, stamp, x, y, z));
+        out.push(WorkerMessage {
+            log_time_ns: log_ns,
+            stamp_ns: stamp,
+            xyz: [x, y, z],
+        });
         Ok(())
     })?;
     Ok(out)

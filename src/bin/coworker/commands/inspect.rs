@@ -50,8 +50,9 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
             let msgs = recording::worker_messages(path, &opts)
                 .with_context(|| format!("reading worker samples from {}", path.display()))?;
             writeln!(out, "log_time_ns,stamp_ns,x,y,z")?;
-            for (lt, st, x, y, z) in msgs {
-                writeln!(out, "{lt},{st},{x:?},{y:?},{z:?}")?;
+            for m in msgs {
+                let [x, y, z] = m.xyz;
+                writeln!(out, "{},{},{x:?},{y:?},{z:?}", m.log_time_ns, m.stamp_ns)?;
             }
             continue;
         }

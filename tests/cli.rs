@@ -1,0 +1,175 @@
+//! The CLI at the process boundary: exit codes, messages naming the file,
+//! determinism of generated data, and the README's commands.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const BIN: &str = env!("CARGO_BIN_EXE_coworker");
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(BIN).args(args).current_dir(root()).output().expect("spawn coworker")
+}
+
+fn code(o: &Output) -> i32 {
+    o.status.code().expect("exit code")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn usage_errors_exit_2_and_help_exits_0() {
+    assert_eq!(code(&run(&["--help"])), 0);
+    assert_eq!(code(&run(&["inspect", "--no-such-flag", "x"])), 2);
+    assert_eq!(code(&run(&[])), 2);
+    assert_eq!(code(&run(&["completions", "bash"])), 0);
+}
+
+#[test]
+fn commands_not_built_yet_say_so_and_exit_1() {
+    for c in ["learn", "predict", "plan", "simulate", "report"] {
+        let o = run(&[c, "datasets/paper-cell"]);
+        assert_eq!(code(&o), 1, "{c}");
+        assert!(stderr(&o).contains("not built yet"), "{c}: {}", stderr(&o));
+        assert!(o.stdout.is_empty(), "{c} printed output");
+    }
+}
+
+#[test]
+fn inspect_dataset_json_has_the_documented_fields() {
+    let o = run(&["inspect", "--json", "datasets/paper-cell"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let arr = v.as_array().expect("array");
+    assert_eq!(arr.len(), 70, "5 participants x 14 trials");
+    for r in arr {
+        assert!(r["path"].is_string());
+        assert!(r["duration_s"].as_f64().expect("duration") > 5.0);
+        assert!(r["issues"].as_array().expect("issues").is_empty(), "{r}");
+        let t = &r["topics"][0];
+        assert_eq!(t["name"], "/worker/position");
+        assert_eq!(t["type"], "geometry_msgs/msg/PointStamped");
+        assert!(t["count"].as_u64().expect("count") > 100);
+        let rate = t["rate_hz"].as_f64().expect("rate");
+        assert!((rate - 1.0 / 0.03).abs() < 0.05, "{rate}");
+    }
+}
+
+#[test]
+fn truncated_recording_is_salvaged_with_exit_3() {
+    let d = tempfile::tempdir().expect("tmp");
+    let src = root().join("datasets/paper-cell/A/trial_01/trial_01_0.mcap");
+    let bytes = std::fs::read(&src).expect("read");
+    let cut = d.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).expect("write");
+    let o = run(&["inspect", cut.to_str().expect("utf8")]);
+    assert_eq!(code(&o), 3, "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("truncated") && out.contains("cut.mcap"), "{out}");
+}
+
+#[test]
+fn bad_inputs_exit_1_naming_the_file() {
+    let d = tempfile::tempdir().expect("tmp");
+    let junk = d.path().join("junk.mcap");
+    std::fs::write(&junk, vec![0x42u8; 1000]).expect("write");
+    let o = run(&["inspect", junk.to_str().expect("utf8")]);
+    assert_eq!(code(&o), 1);
+    assert!(stderr(&o).contains("junk.mcap") && stderr(&o).contains("not an MCAP"), "{}", stderr(&o));
+    let o = run(&["inspect", "does/not/exist.mcap"]);
+    assert_eq!(code(&o), 1);
+    assert!(stderr(&o).contains("does/not/exist.mcap"), "{}", stderr(&o));
+    // A bad cell file names the file and the key.
+    let cell = d.path().join("bad-cell.toml");
+    std::fs::write(&cell, "[planner]\nw = -5.0\n").expect("write");
+    let o = run(&["synth", "--cell", cell.to_str().expect("utf8"), "--out", d.path().join("x").to_str().expect("utf8")]);
+    assert_eq!(code(&o), 1);
+    let e = stderr(&o);
+    assert!(e.contains("bad-cell.toml") && e.contains("planner.w"), "{e}");
+    assert!(!d.path().join("x/manifest.toml").exists(), "nothing written on a bad cell");
+}
+
+fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("ls") {
+            let p = e.expect("entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).expect("prefix").display().to_string();
+                out.push((rel, std::fs::read(&p).expect("read")));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn synth_is_deterministic_and_refuses_to_overwrite() {
+    let d = tempfile::tempdir().expect("tmp");
+    let (a, b) = (d.path().join("a"), d.path().join("b"));
+    let cell = root().join("datasets/paper-cell/cell.toml");
+    for out in [&a, &b] {
+        let o = run(&[
+            "synth", "--cell", cell.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"),
+            "--seed", "7", "--participants", "2", "--regular", "2", "--irregular", "4",
+        ]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+    }
+    let (ta, tb) = (tree_bytes(&a), tree_bytes(&b));
+    assert_eq!(ta.len(), 2 * 6 * 2 + 2, "bags (metadata + mcap), cell and manifest");
+    assert!(ta == tb, "same seed, same bytes");
+    let o = run(&["synth", "--out", a.to_str().expect("utf8")]);
+    assert_eq!(code(&o), 1);
+    assert!(stderr(&o).contains("--force"), "{}", stderr(&o));
+    // The shipped dataset is what its documented command produces.
+    let o = run(&["inspect", "--json", a.to_str().expect("utf8")]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+}
+
+#[test]
+fn shipped_dataset_is_reproducible_from_its_command() {
+    let d = tempfile::tempdir().expect("tmp");
+    let out = d.path().join("paper-cell");
+    let o = run(&["synth", "--cell", "datasets/paper-cell/cell.toml", "--out", out.to_str().expect("utf8"), "--seed", "1"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let shipped: Vec<_> = tree_bytes(&root().join("datasets/paper-cell"))
+        .into_iter()
+        .filter(|(p, _)| p.ends_with(".mcap"))
+        .collect();
+    let fresh: Vec<_> = tree_bytes(&out).into_iter().filter(|(p, _)| p.ends_with(".mcap")).collect();
+    assert_eq!(shipped.len(), 70);
+    assert!(shipped == fresh, "datasets/paper-cell differs from `coworker synth --seed 1`; regenerate it");
+}
+
+/// The README's two set-up commands: the main job and the tests.
+#[test]
+fn readme_commands_work() {
+    let readme = std::fs::read_to_string(root().join("README.md")).expect("README.md");
+    let block = readme
+        .split("<!-- setup -->")
+        .nth(1)
+        .expect("README has a <!-- setup --> block");
+    let cmds: Vec<&str> = block
+        .lines()
+        .map(str::trim)
+        .filter(|l| l.starts_with("cargo "))
+        .collect();
+    assert_eq!(cmds.len(), 2, "two set-up commands: {cmds:?}");
+    let main = cmds[0].strip_prefix("cargo run --release -- ").expect("main command runs the binary");
+    let args: Vec<&str> = main.split_whitespace().collect();
+    let o = run(&args);
+    assert_eq!(code(&o), 0, "README main command `{}` failed: {}", cmds[0], stderr(&o));
+    assert!(!o.stdout.is_empty());
+    // The test command is what CI runs.
+    let ci = std::fs::read_to_string(root().join(".ci/run")).expect(".ci/run");
+    assert!(ci.contains(cmds[1]), ".ci/run does not run the README's test command `{}`", cmds[1]);
+}
