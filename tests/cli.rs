@@ -141,12 +141,9 @@ fn shipped_dataset_is_reproducible_from_its_command() {
     let out = d.path().join("paper-cell");
     let o = run(&["synth", "--cell", "datasets/paper-cell/cell.toml", "--out", out.to_str().expect("utf8"), "--seed", "1"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let shipped: Vec<_> = tree_bytes(&root().join("datasets/paper-cell"))
-        .into_iter()
-        .filter(|(p, _)| p.ends_with(".mcap"))
-        .collect();
-    let fresh: Vec<_> = tree_bytes(&out).into_iter().filter(|(p, _)| p.ends_with(".mcap")).collect();
-    assert_eq!(shipped.len(), 70);
+    let shipped = tree_bytes(&root().join("datasets/paper-cell"));
+    let fresh = tree_bytes(&out);
+    assert_eq!(shipped.len(), 70 * 2 + 2, "70 bags, cell and manifest");
     assert!(shipped == fresh, "datasets/paper-cell differs from `coworker synth --seed 1`; regenerate it");
 }
 

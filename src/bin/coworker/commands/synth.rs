@@ -61,8 +61,12 @@ pub fn run(a: SynthArgs) -> Result<Outcome> {
         Provenance {
             command: "coworker synth".into(),
             seed: Some(a.seed),
-            inputs: vec![InputRef::of(&cell_out)
-                .with_context(|| format!("hashing {}", cell_out.display()))?],
+            // Relative to the dataset, so the manifest does not depend on where it was written.
+            inputs: vec![InputRef {
+                path: "cell.toml".into(),
+                ..InputRef::of(&cell_out)
+                    .with_context(|| format!("hashing {}", cell_out.display()))?
+            }],
             parameters,
         },
     );
