@@ -29,7 +29,11 @@ fn recording() -> PathBuf {
             let (sec, nanosec) = cdr::ns_to_time(ns as i64);
             let t = i as f64 * 0.03;
             let m = cdr::PointStamped {
-                header: cdr::Header { sec, nanosec, frame_id: "cell".into() },
+                header: cdr::Header {
+                    sec,
+                    nanosec,
+                    frame_id: "cell".into(),
+                },
                 point: [(t * 0.5).sin() * 1.2, 0.9 + 0.1 * (t * 0.3).cos(), 0.0],
             };
             (0, ns, cdr::encode_point_stamped(&m))

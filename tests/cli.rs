@@ -11,7 +11,11 @@ fn root() -> PathBuf {
 }
 
 fn run(args: &[&str]) -> Output {
-    Command::new(BIN).args(args).current_dir(root()).output().expect("spawn coworker")
+    Command::new(BIN)
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("spawn coworker")
 }
 
 fn code(o: &Output) -> i32 {
@@ -70,7 +74,10 @@ fn truncated_recording_is_salvaged_with_exit_3() {
     let o = run(&["inspect", cut.to_str().expect("utf8")]);
     assert_eq!(code(&o), 3, "{}", stderr(&o));
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(out.contains("truncated") && out.contains("cut.mcap"), "{out}");
+    assert!(
+        out.contains("truncated") && out.contains("cut.mcap"),
+        "{out}"
+    );
 }
 
 #[test]
@@ -80,18 +87,34 @@ fn bad_inputs_exit_1_naming_the_file() {
     std::fs::write(&junk, vec![0x42u8; 1000]).expect("write");
     let o = run(&["inspect", junk.to_str().expect("utf8")]);
     assert_eq!(code(&o), 1);
-    assert!(stderr(&o).contains("junk.mcap") && stderr(&o).contains("not an MCAP"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("junk.mcap") && stderr(&o).contains("not an MCAP"),
+        "{}",
+        stderr(&o)
+    );
     let o = run(&["inspect", "does/not/exist.mcap"]);
     assert_eq!(code(&o), 1);
     assert!(stderr(&o).contains("does/not/exist.mcap"), "{}", stderr(&o));
     // A bad cell file names the file and the key.
     let cell = d.path().join("bad-cell.toml");
     std::fs::write(&cell, "[planner]\nw = -5.0\n").expect("write");
-    let o = run(&["synth", "--cell", cell.to_str().expect("utf8"), "--out", d.path().join("x").to_str().expect("utf8")]);
+    let o = run(&[
+        "synth",
+        "--cell",
+        cell.to_str().expect("utf8"),
+        "--out",
+        d.path().join("x").to_str().expect("utf8"),
+    ]);
     assert_eq!(code(&o), 1);
     let e = stderr(&o);
-    assert!(e.contains("bad-cell.toml") && e.contains("planner.w"), "{e}");
-    assert!(!d.path().join("x/manifest.toml").exists(), "nothing written on a bad cell");
+    assert!(
+        e.contains("bad-cell.toml") && e.contains("planner.w"),
+        "{e}"
+    );
+    assert!(
+        !d.path().join("x/manifest.toml").exists(),
+        "nothing written on a bad cell"
+    );
 }
 
 fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -119,13 +142,28 @@ fn synth_is_deterministic_and_refuses_to_overwrite() {
     let cell = root().join("datasets/paper-cell/cell.toml");
     for out in [&a, &b] {
         let o = run(&[
-            "synth", "--cell", cell.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"),
-            "--seed", "7", "--participants", "2", "--regular", "2", "--irregular", "4",
+            "synth",
+            "--cell",
+            cell.to_str().expect("utf8"),
+            "--out",
+            out.to_str().expect("utf8"),
+            "--seed",
+            "7",
+            "--participants",
+            "2",
+            "--regular",
+            "2",
+            "--irregular",
+            "4",
         ]);
         assert_eq!(code(&o), 0, "{}", stderr(&o));
     }
     let (ta, tb) = (tree_bytes(&a), tree_bytes(&b));
-    assert_eq!(ta.len(), 2 * 6 * 2 + 2, "bags (metadata + mcap), cell and manifest");
+    assert_eq!(
+        ta.len(),
+        2 * 6 * 2 + 2,
+        "bags (metadata + mcap), cell and manifest"
+    );
     assert!(ta == tb, "same seed, same bytes");
     let o = run(&["synth", "--out", a.to_str().expect("utf8")]);
     assert_eq!(code(&o), 1);
@@ -139,12 +177,23 @@ fn synth_is_deterministic_and_refuses_to_overwrite() {
 fn shipped_dataset_is_reproducible_from_its_command() {
     let d = tempfile::tempdir().expect("tmp");
     let out = d.path().join("paper-cell");
-    let o = run(&["synth", "--cell", "datasets/paper-cell/cell.toml", "--out", out.to_str().expect("utf8"), "--seed", "1"]);
+    let o = run(&[
+        "synth",
+        "--cell",
+        "datasets/paper-cell/cell.toml",
+        "--out",
+        out.to_str().expect("utf8"),
+        "--seed",
+        "1",
+    ]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let shipped = tree_bytes(&root().join("datasets/paper-cell"));
     let fresh = tree_bytes(&out);
     assert_eq!(shipped.len(), 70 * 2 + 2, "70 bags, cell and manifest");
-    assert!(shipped == fresh, "datasets/paper-cell differs from `coworker synth --seed 1`; regenerate it");
+    assert!(
+        shipped == fresh,
+        "datasets/paper-cell differs from `coworker synth --seed 1`; regenerate it"
+    );
 }
 
 /// The README's two set-up commands: the main job and the tests.
@@ -161,12 +210,24 @@ fn readme_commands_work() {
         .filter(|l| l.starts_with("cargo "))
         .collect();
     assert_eq!(cmds.len(), 2, "two set-up commands: {cmds:?}");
-    let main = cmds[0].strip_prefix("cargo run --release -- ").expect("main command runs the binary");
+    let main = cmds[0]
+        .strip_prefix("cargo run --release -- ")
+        .expect("main command runs the binary");
     let args: Vec<&str> = main.split_whitespace().collect();
     let o = run(&args);
-    assert_eq!(code(&o), 0, "README main command `{}` failed: {}", cmds[0], stderr(&o));
+    assert_eq!(
+        code(&o),
+        0,
+        "README main command `{}` failed: {}",
+        cmds[0],
+        stderr(&o)
+    );
     assert!(!o.stdout.is_empty());
     // The test command is what CI runs.
     let ci = std::fs::read_to_string(root().join(".ci/run")).expect(".ci/run");
-    assert!(ci.contains(cmds[1]), ".ci/run does not run the README's test command `{}`", cmds[1]);
+    assert!(
+        ci.contains(cmds[1]),
+        ".ci/run does not run the README's test command `{}`",
+        cmds[1]
+    );
 }
