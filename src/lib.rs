@@ -12,6 +12,9 @@
 //!   unchecked [`cell::CellParams`] -> [`cell::CellParams::check`] -> [`cell::Cell`].
 //! - [`track`]: worker tracks, data-quality findings and resampling to the cell's
 //!   sensor period (pure).
+//! - [`gauss`]: Gaussian primitives - Cholesky log-density, Mahalanobis
+//!   distance, chi-square thresholds, log-sum-exp responsibilities (pure).
+//! - [`predict`]: the working-position GMM with task estimation and online EM (pure).
 //! - [`synth`]: the scenario generator behind the shipped dataset (pure, seeded).
 //! - [`io`]: recordings in (MCAP, rosbag2, CSV), CDR codecs, the rosbag2 writer,
 //!   the dataset manifest and atomic file writes.
@@ -20,7 +23,9 @@
 //! never touches a terminal.
 
 pub mod cell;
+pub mod gauss;
 pub mod io;
+pub mod predict;
 pub mod synth;
 pub mod track;
 

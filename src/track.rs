@@ -391,6 +391,27 @@ mod tests {
         assert_eq!(r.segments[0].points.len(), 111);
     }
 
+    #[test]
+    fn slow_and_fast_sources_are_resampled_without_false_gaps() {
+        // A 2.5 Hz tracker: 0.4 s periods are its normal rate, not gaps.
+        let slow: Vec<Sample> = (0..26).map(|i| s(i as f64 * 0.4, i as f64 * 0.4)).collect();
+        let (r, issues) = prepare(&slow, 0.03, 5.0);
+        assert!(
+            issues.iter().all(|i| i.kind == IssueKind::Resampled),
+            "{issues:?}"
+        );
+        assert_eq!(r.segments.len(), 1);
+        assert_eq!(r.segments[0].points.len(), 334); // 10 s / 0.03 + 1
+        assert!((r.segments[0].points[100][0] - 3.0).abs() < 1e-9);
+        // A 100 Hz source is interpolated at the grid times.
+        let fast: Vec<Sample> = (0..301)
+            .map(|i| s(i as f64 * 0.01, (i as f64 * 0.01).powi(2)))
+            .collect();
+        let (r, _) = prepare(&fast, 0.03, 5.0);
+        assert_eq!(r.segments[0].points.len(), 101);
+        assert!((r.segments[0].points[50][0] - 2.25).abs() < 1e-9);
+    }
+
     proptest! {
         #[test]
         fn resampling_a_line_is_exact(v in -3.0f64..3.0, x0 in -10.0f64..10.0, period in 0.01f64..0.5, n in 2usize..200) {
