@@ -167,7 +167,7 @@ pub struct WorkerTrack {
     pub origin_ns: i64,
     /// Samples in recorded order, times relative to `origin_ns`, s.
     pub samples: Vec<Sample>,
-    /// Raw messages (stamp ns, log time ns, x, y, z) are not kept; this is the count.
+    /// Number of worker messages read.
     pub messages: usize,
     /// Findings of the reader itself (truncation, missing metadata).
     pub issues: Vec<Issue>,
@@ -199,17 +199,12 @@ fn end_issues(scans: &[(PathBuf, ScanSummary)], warnings: Vec<String>) -> Vec<Is
     v
 }
 
-fn check_worker_channel(
-    path: &Path,
-    ch: &ChannelInfo,
-    expected: PositionType,
-) -> Result<PositionType, RecordingError> {
+/// Both PointStamped and PoseStamped are accepted whatever `sensor.worker_type` says:
+/// their CDR layouts share the header and position prefix that is decoded.
+fn check_worker_channel(path: &Path, ch: &ChannelInfo) -> Result<PositionType, RecordingError> {
     let found = PositionType::from_ros_name(&ch.schema_name);
     match found {
-        Some(t) if ch.message_encoding == "cdr" => {
-            let _ = expected; // PointStamped and PoseStamped are both accepted.
-            Ok(t)
-        }
+        Some(t) if ch.message_encoding == "cdr" => Ok(t),
         _ => Err(RecordingError::WrongType {
             path: path.to_owned(),
             topic: ch.topic.clone(),
@@ -222,6 +217,23 @@ fn check_worker_channel(
             ),
         }),
     }
+}
+
+/// Decodes a worker message's (stamp ns, x, y, z); errors name the file, topic and message.
+fn decode_worker(
+    path: &Path,
+    ch: &ChannelInfo,
+    index: usize,
+    log_ns: u64,
+    data: &[u8],
+) -> Result<(i64, f64, f64, f64), RecordingError> {
+    cdr::decode_stamped_xy(data).map_err(|source| RecordingError::BadMessage {
+        path: path.to_owned(),
+        topic: ch.topic.clone(),
+        index,
+        log_time_ns: log_ns,
+        source,
+    })
 }
 
 /// Reads the worker's position samples (header stamp; the log time where the
@@ -256,18 +268,11 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
                     others.push(ch.id);
                     return Ok(());
                 }
-                check_worker_channel(path, ch, opts.worker_type)?;
+                check_worker_channel(path, ch)?;
                 checked = Some(ch.id);
             }
             found_topic = true;
-            let (stamp, x, y, _z) =
-                cdr::decode_stamped_xy(data).map_err(|source| RecordingError::BadMessage {
-                    path: path.to_owned(),
-                    topic: ch.topic.clone(),
-                    index: raw.len(),
-                    log_time_ns: log_ns,
-                    source,
-                })?;
+            let (stamp, x, y, _z) = decode_worker(path, ch, raw.len(), log_ns, data)?;
             let t = if stamp == 0 { log_ns as i64 } else { stamp };
             raw.push((t, x, y));
             Ok(())
@@ -373,11 +378,11 @@ pub fn inspect(
             e.first = e.first.min(log_ns);
             e.last = e.last.max(log_ns);
             if ch.topic == opts.worker_topic && bad_worker.is_none() {
-                if let Err(err) = check_worker_channel(path, ch, opts.worker_type) {
+                if let Err(err) = check_worker_channel(path, ch) {
                     bad_worker = Some(err);
                     return Ok(());
                 }
-                match cdr::decode_stamped_xy(data) {
+                match decode_worker(path, ch, worker.len(), log_ns, data) {
                     Ok((stamp, x, y, _)) => {
                         let t = if stamp == 0 { log_ns as i64 } else { stamp };
                         let o = *worker_origin.get_or_insert(t);
@@ -387,15 +392,7 @@ pub fn inspect(
                             y,
                         });
                     }
-                    Err(source) => {
-                        bad_worker = Some(RecordingError::BadMessage {
-                            path: path.to_owned(),
-                            topic: ch.topic.clone(),
-                            index: worker.len(),
-                            log_time_ns: log_ns,
-                            source,
-                        })
-                    }
+                    Err(e) => bad_worker = Some(e),
                 }
             }
             Ok(())
@@ -470,17 +467,10 @@ pub fn worker_messages(
             return Ok(());
         }
         if checked != Some(ch.id) {
-            check_worker_channel(path, ch, opts.worker_type)?;
+            check_worker_channel(path, ch)?;
             checked = Some(ch.id);
         }
-        let (stamp, x, y, z) =
-            cdr::decode_stamped_xy(data).map_err(|source| RecordingError::BadMessage {
-                path: path.to_owned(),
-                topic: ch.topic.clone(),
-                index: out.len(),
-                log_time_ns: log_ns,
-                source,
-            })?;
+        let (stamp, x, y, z) = decode_worker(path, ch, out.len(), log_ns, data)?;
         out.push(WorkerMessage {
             log_time_ns: log_ns,
             stamp_ns: stamp,
