@@ -437,10 +437,10 @@ impl CellParams {
         }
         finite_pos("predictor.sigma_ini_m", p.sigma_ini_m)?;
         finite_pos("predictor.v_th_m_s", p.v_th_m_s)?;
-        if !(2..=16).contains(&p.d) {
+        if !(2..=6).contains(&p.d) {
             return Err(invalid(
                 "predictor.d",
-                "autoregression order must be in 2..=16 (d-1 past positions + current)",
+                "autoregression order must be in 2..=6 (d-1 past positions + current)",
             ));
         }
         if !(p.alpha > 0.0 && p.alpha < 1.0) {

@@ -1,0 +1,1052 @@
+//! The autoregressive Gaussian mixture regression of Sec. III-B (eq. 4-13,
+//! Alg. 1) and its learning (Sec. III-C, eq. 14-24, Alg. 2), pure.
+//!
+//! # History length
+//!
+//! `d` is the number of positions in the joint vector (PAPER-NOTES 3): the
+//! joint vector is `z = [x_{t-1}, x_{t-2}, ..., x_{t-d+1}, x_t]` (most recent
+//! past first, current last), 2d-dimensional (8-D for d = 4), and the GMR
+//! predicts `x_t` from the `d-1` previous positions. Unit addition and
+//! deletion use the chi-square quantile for 2d degrees of freedom (15.51).
+//!
+//! # Storage and compiled form
+//!
+//! [`Gmr`] stores components with heap matrices (for learning and files);
+//! [`Gmr::compile`] precomputes for each component the history marginal's
+//! Cholesky factor, the regression matrix `A = S_ch S_hh^-1`, offset
+//! `b = mu_c - A mu_h` and conditional covariance `S' = S_cc - A S_hc`
+//! (eq. 10-11) in fixed-size types, so a rollout allocates nothing.
+//!
+//! # Rollout modes
+//!
+//! - [`RolloutMode::Paper`] (Alg. 1): feeds back the conditional mean; each
+//!   step's covariance is the one-step covariance of eq. 8 (PAPER-NOTES 7).
+//! - [`RolloutMode::MomentMatching`]: also propagates the covariance of the
+//!   fed-back history through each component's local linear map
+//!   (`x = A h + b + e`, `e ~ N(0, S')`), with the responsibilities evaluated at
+//!   the history mean: mean `sum w (A m + b)`, covariance
+//!   `sum w (A P A^T + S' + (mu_m - mu)(mu_m - mu)^T)`, and the cross-covariance
+//!   `sum w A P` kept so the shifted history covariance stays consistent.
+
+use crate::gauss::{chi2_threshold, log_sum_exp, responsibilities, GaussError, Gaussian};
+use nalgebra::{DMatrix, DVector, Matrix2, SMatrix, SVector, Vector2};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+/// Why a GMR could not be built, learned or compiled.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum GmrError {
+    /// A component's covariance is not SPD.
+    #[error("GMR component {index}: {source}")]
+    Gauss {
+        /// Component index.
+        index: usize,
+        /// The cause.
+        source: GaussError,
+    },
+    /// Sizes do not fit the model's d.
+    #[error("dimension mismatch: {what}")]
+    Shape {
+        /// What did not fit.
+        what: String,
+    },
+    /// Not enough data to learn from.
+    #[error("need at least {need} joint samples to learn {what}, got {got}")]
+    TooFewSamples {
+        /// Required.
+        need: usize,
+        /// Given.
+        got: usize,
+        /// What was being learned.
+        what: &'static str,
+    },
+    /// A sample is NaN or infinite.
+    #[error("joint sample {index} is not finite")]
+    NonFinite {
+        /// Sample index.
+        index: usize,
+    },
+    /// An unsupported autoregression order.
+    #[error("autoregression order d = {d} is not supported (2..=6)")]
+    UnsupportedOrder {
+        /// The order.
+        d: usize,
+    },
+}
+
+/// One component of the joint (history, current) mixture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Component {
+    /// Mixture weight pi_m.
+    pub pi: f64,
+    /// Joint mean (2d).
+    pub mean: Vec<f64>,
+    /// Joint covariance, row-major (2d x 2d).
+    pub cov: Vec<f64>,
+}
+
+impl Component {
+    fn mean_v(&self) -> DVector<f64> {
+        DVector::from_column_slice(&self.mean)
+    }
+    fn cov_m(&self, j: usize) -> DMatrix<f64> {
+        DMatrix::from_row_slice(j, j, &self.cov)
+    }
+    fn from_parts(pi: f64, mean: &DVector<f64>, cov: &DMatrix<f64>) -> Self {
+        let j = mean.len();
+        let sym = (cov + cov.transpose()) * 0.5;
+        let mut v = Vec::with_capacity(j * j);
+        for r in 0..j {
+            for c in 0..j {
+                v.push(sym[(r, c)]);
+            }
+        }
+        Self {
+            pi,
+            mean: mean.as_slice().to_vec(),
+            cov: v,
+        }
+    }
+}
+
+/// A joint GMM over (d-1 past positions, current position).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Gmr {
+    /// Positions in the joint vector.
+    pub d: usize,
+    /// Components.
+    pub components: Vec<Component>,
+}
+
+/// Per-sample log densities ln N(z_l | mean, cov) for the columns of `data`.
+fn log_pdf_columns(
+    mean: &DVector<f64>,
+    cov: &DMatrix<f64>,
+    data: &DMatrix<f64>,
+    out: &mut [f64],
+) -> Result<(), GaussError> {
+    let (l, log_det) = chol(cov)?;
+    let j = mean.len() as f64;
+    let mut dev = data.clone();
+    for mut c in dev.column_iter_mut() {
+        c -= mean;
+    }
+    l.solve_lower_triangular_mut(&mut dev);
+    let k = j * (2.0 * std::f64::consts::PI).ln() + log_det;
+    for (o, c) in out.iter_mut().zip(dev.column_iter()) {
+        *o = -0.5 * (k + c.norm_squared());
+    }
+    Ok(())
+}
+
+/// Squared Mahalanobis distances of the columns of `data`.
+fn mahalanobis2_columns(
+    mean: &DVector<f64>,
+    cov: &DMatrix<f64>,
+    data: &DMatrix<f64>,
+) -> Result<Vec<f64>, GaussError> {
+    let (l, _) = chol(cov)?;
+    let mut dev = data.clone();
+    for mut c in dev.column_iter_mut() {
+        c -= mean;
+    }
+    l.solve_lower_triangular_mut(&mut dev);
+    Ok(dev.column_iter().map(|c| c.norm_squared()).collect())
+}
+
+fn chol(cov: &DMatrix<f64>) -> Result<(DMatrix<f64>, f64), GaussError> {
+    if cov.iter().any(|v| !v.is_finite()) {
+        return Err(GaussError::NonFinite);
+    }
+    let sym = (cov + cov.transpose()) * 0.5;
+    let n = sym.nrows();
+    let c = sym.clone().cholesky().ok_or(GaussError::NotSpd {
+        ridge: 0.0,
+        min_diag: (0..n).map(|i| sym[(i, i)]).fold(f64::INFINITY, f64::min),
+    })?;
+    let l = c.l();
+    let log_det = 2.0 * (0..n).map(|i| l[(i, i)].ln()).sum::<f64>();
+    Ok((l, log_det))
+}
+
+/// Builds the joint samples of one uniformly sampled run of positions:
+/// one column `[x_{t-1}, ..., x_{t-d+1}, x_t]` per t with d positions available.
+pub fn joint_samples(points: &[[f64; 2]], d: usize, out: &mut Vec<f64>) -> usize {
+    if points.len() < d {
+        return 0;
+    }
+    let mut n = 0;
+    for t in d - 1..points.len() {
+        for k in 1..d {
+            out.extend_from_slice(&points[t - k]);
+        }
+        out.extend_from_slice(&points[t]);
+        n += 1;
+    }
+    n
+}
+
+/// Batch-EM settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EmParams {
+    /// Ridge added to every covariance, m^2.
+    pub ridge: f64,
+    /// Iteration cap.
+    pub max_iter: usize,
+    /// Stop when the mean log-likelihood improves by less than this.
+    pub tol: f64,
+}
+
+/// Online-update settings (Alg. 2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OnlineParams {
+    /// Forgetting exponent beta.
+    pub beta: f64,
+    /// Upper significance probability alpha.
+    pub alpha: f64,
+    /// Weight of a new unit.
+    pub pi_ini: f64,
+    /// Standard deviation of a new unit per coordinate, m.
+    pub sigma_ini: f64,
+    /// Ridge, m^2.
+    pub ridge: f64,
+}
+
+/// What one online update did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OnlineStats {
+    /// eta(k) applied.
+    pub eta: f64,
+    /// Units added.
+    pub added: usize,
+    /// Units deleted.
+    pub deleted: usize,
+    /// Components after the update.
+    pub components: usize,
+    /// Mean log-likelihood of the batch before the update.
+    pub mean_log_likelihood: f64,
+}
+
+impl Gmr {
+    /// Joint dimension 2d.
+    pub fn dim(&self) -> usize {
+        2 * self.d
+    }
+
+    fn check_data(&self, data: &DMatrix<f64>) -> Result<(), GmrError> {
+        if data.nrows() != self.dim() {
+            return Err(GmrError::Shape {
+                what: format!(
+                    "samples have {} rows, the model {}",
+                    data.nrows(),
+                    self.dim()
+                ),
+            });
+        }
+        if let Some(i) = data
+            .column_iter()
+            .position(|c| c.iter().any(|v| !v.is_finite()))
+        {
+            return Err(GmrError::NonFinite { index: i });
+        }
+        Ok(())
+    }
+
+    /// Mean log-likelihood of the columns of `data`.
+    pub fn mean_log_likelihood(&self, data: &DMatrix<f64>) -> Result<f64, GmrError> {
+        self.check_data(data)?;
+        let n = data.ncols();
+        let m = self.components.len();
+        let mut lp = vec![0.0; n * m];
+        self.log_joint(data, &mut lp)?;
+        let mut total = 0.0;
+        for l in 0..n {
+            total += log_sum_exp(&lp[l * m..(l + 1) * m]);
+        }
+        Ok(total / n.max(1) as f64)
+    }
+
+    /// ln(pi_m N(z_l | m)) into `out[l * M + m]`.
+    fn log_joint(&self, data: &DMatrix<f64>, out: &mut [f64]) -> Result<(), GmrError> {
+        let (n, m, j) = (data.ncols(), self.components.len(), self.dim());
+        let mut col = vec![0.0; n];
+        for (k, c) in self.components.iter().enumerate() {
+            log_pdf_columns(&c.mean_v(), &c.cov_m(j), data, &mut col)
+                .map_err(|source| GmrError::Gauss { index: k, source })?;
+            let lpi = c.pi.ln();
+            for l in 0..n {
+                out[l * m + k] = lpi + col[l];
+            }
+        }
+        Ok(())
+    }
+
+    /// k-means++ seeding and a few Lloyd iterations: the initial mixture of the
+    /// first trial (documented in the README: the paper does not say how the
+    /// first model is made). Deterministic for a seed.
+    pub fn init_kmeans(
+        d: usize,
+        data: &DMatrix<f64>,
+        m: usize,
+        seed: u64,
+        ridge: f64,
+    ) -> Result<Self, GmrError> {
+        let g = Gmr {
+            d,
+            components: Vec::new(),
+        };
+        g.check_data(data)?;
+        let n = data.ncols();
+        if n < 2 * m.max(1) {
+            return Err(GmrError::TooFewSamples {
+                need: 2 * m.max(1),
+                got: n,
+                what: "the initial mixture",
+            });
+        }
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut centres: Vec<DVector<f64>> = vec![data.column(rng.gen_range(0..n)).into_owned()];
+        let mut dist: Vec<f64> = data
+            .column_iter()
+            .map(|c| (c - &centres[0]).norm_squared())
+            .collect();
+        while centres.len() < m {
+            let total: f64 = dist.iter().sum();
+            let pick = if total > 0.0 {
+                let mut u = rng.gen::<f64>() * total;
+                let mut idx = n - 1;
+                for (i, w) in dist.iter().enumerate() {
+                    if u < *w {
+                        idx = i;
+                        break;
+                    }
+                    u -= w;
+                }
+                idx
+            } else {
+                rng.gen_range(0..n)
+            };
+            let c = data.column(pick).into_owned();
+            for (dv, col) in dist.iter_mut().zip(data.column_iter()) {
+                *dv = dv.min((col - &c).norm_squared());
+            }
+            centres.push(c);
+        }
+        let mut assign = vec![0usize; n];
+        for _ in 0..10 {
+            for (a, col) in assign.iter_mut().zip(data.column_iter()) {
+                *a = (0..m)
+                    .min_by(|&x, &y| {
+                        (col - &centres[x])
+                            .norm_squared()
+                            .total_cmp(&(col - &centres[y]).norm_squared())
+                    })
+                    .unwrap_or(0);
+            }
+            for (k, c) in centres.iter_mut().enumerate() {
+                let idx: Vec<usize> = (0..n).filter(|&i| assign[i] == k).collect();
+                if !idx.is_empty() {
+                    let mut s = DVector::zeros(data.nrows());
+                    for &i in &idx {
+                        s += data.column(i);
+                    }
+                    *c = s / idx.len() as f64;
+                }
+            }
+        }
+        let j = data.nrows();
+        let mut comps = Vec::with_capacity(m);
+        for (k, c) in centres.iter().enumerate() {
+            let idx: Vec<usize> = (0..n).filter(|&i| assign[i] == k).collect();
+            let mut cov = DMatrix::identity(j, j) * ridge;
+            for &i in &idx {
+                let dv = data.column(i) - c;
+                cov += &dv * dv.transpose() / idx.len().max(1) as f64;
+            }
+            comps.push(Component::from_parts(
+                (idx.len().max(1)) as f64 / n as f64,
+                c,
+                &cov,
+            ));
+        }
+        let total: f64 = comps.iter().map(|c| c.pi).sum();
+        comps.iter_mut().for_each(|c| c.pi /= total);
+        Ok(Gmr {
+            d,
+            components: comps,
+        })
+    }
+
+    /// Batch EM from the current components; returns the mean log-likelihood
+    /// before each iteration (never decreasing, up to round-off).
+    pub fn batch_em(&mut self, data: &DMatrix<f64>, p: &EmParams) -> Result<Vec<f64>, GmrError> {
+        self.check_data(data)?;
+        let (n, j) = (data.ncols(), self.dim());
+        let mut trace = Vec::new();
+        for _ in 0..p.max_iter {
+            let m = self.components.len();
+            let mut r = vec![0.0; n * m];
+            self.log_joint(data, &mut r)?;
+            let mut ll = 0.0;
+            for l in 0..n {
+                ll += responsibilities(&mut r[l * m..(l + 1) * m]);
+            }
+            trace.push(ll / n as f64);
+            let mut next = Vec::with_capacity(m);
+            for k in 0..m {
+                let s: f64 = (0..n).map(|l| r[l * m + k]).sum();
+                if s < 1e-9 {
+                    next.push(self.components[k].clone());
+                    continue;
+                }
+                let w = DVector::from_iterator(n, (0..n).map(|l| r[l * m + k]));
+                let mean = data * &w / s;
+                let mut dev = data.clone();
+                for (mut c, wl) in dev.column_iter_mut().zip(w.iter()) {
+                    c -= &mean;
+                    c *= wl.sqrt();
+                }
+                let mut cov = &dev * dev.transpose() / s;
+                for i in 0..j {
+                    cov[(i, i)] += p.ridge;
+                }
+                next.push(Component::from_parts(s / n as f64, &mean, &cov));
+            }
+            self.components = next;
+            if trace.len() >= 2 && trace[trace.len() - 1] - trace[trace.len() - 2] < p.tol {
+                break;
+            }
+        }
+        Ok(trace)
+    }
+
+    /// Alg. 2: unit addition, E-step, unit deletion, M-step, and the
+    /// forgetting-factor blend eta(k) = (k+2)^-beta (with the errata of
+    /// PAPER-NOTES 1-3). `k` counts the updates before this one.
+    pub fn online_update(
+        &mut self,
+        data: &DMatrix<f64>,
+        k: u64,
+        p: &OnlineParams,
+    ) -> Result<OnlineStats, GmrError> {
+        self.check_data(data)?;
+        let (n, j) = (data.ncols(), self.dim());
+        let a_th =
+            chi2_threshold(j, p.alpha).map_err(|source| GmrError::Gauss { index: 0, source })?;
+        let eta = ((k + 2) as f64).powf(-p.beta);
+        let before = if n > 0 {
+            self.mean_log_likelihood(data)?
+        } else {
+            f64::NAN
+        };
+        if n == 0 {
+            return Ok(OnlineStats {
+                eta,
+                added: 0,
+                deleted: 0,
+                components: self.components.len(),
+                mean_log_likelihood: before,
+            });
+        }
+        // 1) Unit addition, sample by sample (a new unit counts for later samples).
+        let sigma_ini = DMatrix::identity(j, j) * (p.sigma_ini * p.sigma_ini);
+        let mut factors: Vec<(DVector<f64>, DMatrix<f64>)> =
+            Vec::with_capacity(self.components.len());
+        for (idx, c) in self.components.iter().enumerate() {
+            let (l, _) =
+                chol(&c.cov_m(j)).map_err(|source| GmrError::Gauss { index: idx, source })?;
+            factors.push((c.mean_v(), l));
+        }
+        let mut added = 0;
+        for col in data.column_iter() {
+            let min_d2 = factors
+                .iter()
+                .map(|(mu, l)| {
+                    let mut dv = col - mu;
+                    l.solve_lower_triangular_mut(&mut dv);
+                    dv.norm_squared()
+                })
+                .fold(f64::INFINITY, f64::min);
+            if min_d2 > a_th {
+                let mean = col.into_owned();
+                self.components
+                    .push(Component::from_parts(p.pi_ini, &mean, &sigma_ini));
+                factors.push((mean, DMatrix::identity(j, j) * p.sigma_ini));
+                added += 1;
+            }
+        }
+        let total: f64 = self.components.iter().map(|c| c.pi).sum();
+        self.components.iter_mut().for_each(|c| c.pi /= total);
+        // 2) E-step over all units.
+        let m = self.components.len();
+        let mut r = vec![0.0; n * m];
+        self.log_joint(data, &mut r)?;
+        for l in 0..n {
+            responsibilities(&mut r[l * m..(l + 1) * m]);
+        }
+        // 3) Deletion and M-step with the forgetting blend.
+        let mut next: Vec<Component> = Vec::with_capacity(m);
+        let mut deleted = 0;
+        for kk in 0..m {
+            let c = &self.components[kk];
+            let d2 = mahalanobis2_columns(&c.mean_v(), &c.cov_m(j), data)
+                .map_err(|source| GmrError::Gauss { index: kk, source })?;
+            let p_del = d2.iter().copied().fold(f64::INFINITY, f64::min);
+            let remaining_after = m - deleted - 1;
+            if p_del > a_th && (next.len() + remaining_after) >= 1 {
+                deleted += 1;
+                continue;
+            }
+            let s: f64 = (0..n).map(|l| r[l * m + kk]).sum();
+            if s < 1e-9 {
+                next.push(c.clone());
+                continue;
+            }
+            let w = DVector::from_iterator(n, (0..n).map(|l| r[l * m + kk]));
+            let mu_est = data * &w / s;
+            let mut dev = data.clone();
+            for (mut col, wl) in dev.column_iter_mut().zip(w.iter()) {
+                col -= &mu_est;
+                col *= wl.sqrt();
+            }
+            let sigma_est = &dev * dev.transpose() / s;
+            let mu = c.mean_v() * (1.0 - eta) + &mu_est * eta;
+            let mut sigma = c.cov_m(j) * (1.0 - eta) + sigma_est * eta;
+            for i in 0..j {
+                sigma[(i, i)] += p.ridge * eta;
+            }
+            let pi = c.pi * (1.0 - eta) + (s / n as f64) * eta;
+            next.push(Component::from_parts(pi, &mu, &sigma));
+        }
+        let total: f64 = next.iter().map(|c| c.pi).sum();
+        next.iter_mut().for_each(|c| c.pi /= total);
+        for (idx, c) in next.iter().enumerate() {
+            chol(&c.cov_m(j)).map_err(|source| GmrError::Gauss { index: idx, source })?;
+        }
+        self.components = next;
+        Ok(OnlineStats {
+            eta,
+            added,
+            deleted,
+            components: self.components.len(),
+            mean_log_likelihood: before,
+        })
+    }
+
+    /// Reference conditional E[x_c | x_h], V[x_c | x_h] (eq. 7-11) with heap
+    /// matrices and explicit inverses; for tests against the compiled form.
+    pub fn conditional_reference(
+        &self,
+        hist: &[f64],
+    ) -> Result<(Vector2<f64>, Matrix2<f64>), GmrError> {
+        let (j, hd) = (self.dim(), self.dim() - 2);
+        if hist.len() != hd {
+            return Err(GmrError::Shape {
+                what: format!("history has {} values, need {hd}", hist.len()),
+            });
+        }
+        let xh = DVector::from_column_slice(hist);
+        let mut logw = Vec::new();
+        let mut mus = Vec::new();
+        let mut covs = Vec::new();
+        for (idx, c) in self.components.iter().enumerate() {
+            let mu = c.mean_v();
+            let s = c.cov_m(j);
+            let shh = s.view((0, 0), (hd, hd)).into_owned();
+            let sch = s.view((hd, 0), (2, hd)).into_owned();
+            let scc = s.view((hd, hd), (2, 2)).into_owned();
+            let inv = shh.clone().try_inverse().ok_or(GmrError::Gauss {
+                index: idx,
+                source: GaussError::NotSpd {
+                    ridge: 0.0,
+                    min_diag: 0.0,
+                },
+            })?;
+            let muh = mu.rows(0, hd).into_owned();
+            let muc = mu.rows(hd, 2).into_owned();
+            let dv = &xh - &muh;
+            let m2 = (dv.transpose() * &inv * &dv)[0];
+            let logdet = shh.determinant().ln();
+            logw.push(
+                c.pi.ln() - 0.5 * (hd as f64 * (2.0 * std::f64::consts::PI).ln() + logdet + m2),
+            );
+            mus.push(&muc + &sch * &inv * &dv);
+            covs.push(&scc - &sch * &inv * sch.transpose());
+        }
+        responsibilities(&mut logw);
+        let mut mean = Vector2::zeros();
+        for (w, m) in logw.iter().zip(&mus) {
+            mean += Vector2::new(m[0], m[1]) * *w;
+        }
+        let mut cov = Matrix2::zeros();
+        for ((w, m), s) in logw.iter().zip(&mus).zip(&covs) {
+            let dm = Vector2::new(m[0], m[1]) - mean;
+            cov += (Matrix2::new(s[(0, 0)], s[(0, 1)], s[(1, 0)], s[(1, 1)]) + dm * dm.transpose())
+                * *w;
+        }
+        Ok((mean, cov))
+    }
+
+    /// Precomputes the regression of every component (see the module header).
+    pub fn compile(&self, ridge: f64) -> Result<Compiled, GmrError> {
+        Ok(match self.d {
+            2 => Compiled::D2(CompiledH::new(self, ridge)?),
+            3 => Compiled::D3(CompiledH::new(self, ridge)?),
+            4 => Compiled::D4(CompiledH::new(self, ridge)?),
+            5 => Compiled::D5(CompiledH::new(self, ridge)?),
+            6 => Compiled::D6(CompiledH::new(self, ridge)?),
+            d => return Err(GmrError::UnsupportedOrder { d }),
+        })
+    }
+}
+
+/// One predicted position: a 2-D Gaussian (eq. 13).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Step {
+    /// Mean, m.
+    pub mean: Vector2<f64>,
+    /// Covariance, m^2.
+    pub cov: Matrix2<f64>,
+}
+
+/// How the rollout treats uncertainty (module header).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum RolloutMode {
+    /// Alg. 1 as printed: mean fed back, one-step covariances.
+    Paper,
+    /// Covariance propagated through the components' local linear maps.
+    #[default]
+    MomentMatching,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct Reg<const H: usize> {
+    log_pi: f64,
+    hist: Gaussian<H>,
+    a: SMatrix<f64, 2, H>,
+    b: Vector2<f64>,
+    cov: Matrix2<f64>,
+}
+
+/// The compiled regressions for a history of H = 2(d-1) values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CompiledH<const H: usize> {
+    regs: Vec<Reg<H>>,
+    /// Scratch for responsibilities (sized once).
+    w: Vec<f64>,
+}
+
+impl<const H: usize> CompiledH<H> {
+    fn new(g: &Gmr, ridge: f64) -> Result<Self, GmrError> {
+        let j = g.dim();
+        if H + 2 != j {
+            return Err(GmrError::Shape {
+                what: format!("history dimension {H} for d = {}", g.d),
+            });
+        }
+        let mut regs = Vec::with_capacity(g.components.len());
+        for (idx, c) in g.components.iter().enumerate() {
+            let s = c.cov_m(j);
+            let mu = c.mean_v();
+            let shh = SMatrix::<f64, H, H>::from_fn(|r, q| s[(r, q)]);
+            let sch = SMatrix::<f64, 2, H>::from_fn(|r, q| s[(H + r, q)]);
+            let scc = Matrix2::new(s[(H, H)], s[(H, H + 1)], s[(H + 1, H)], s[(H + 1, H + 1)]);
+            let muh = SVector::<f64, H>::from_fn(|r, _| mu[r]);
+            let muc = Vector2::new(mu[H], mu[H + 1]);
+            let hist = Gaussian::new(muh, shh, ridge)
+                .map_err(|source| GmrError::Gauss { index: idx, source })?;
+            let ch = hist.cov().cholesky().ok_or(GmrError::Gauss {
+                index: idx,
+                source: GaussError::NotSpd {
+                    ridge,
+                    min_diag: 0.0,
+                },
+            })?;
+            // A = S_ch S_hh^-1  <=>  S_hh A^T = S_hc.
+            let a = ch.solve(&sch.transpose()).transpose();
+            let mut cov = scc - a * sch.transpose();
+            cov = (cov + cov.transpose()) * 0.5;
+            for i in 0..2 {
+                cov[(i, i)] = cov[(i, i)].max(0.0) + ridge;
+            }
+            regs.push(Reg {
+                log_pi: c.pi.ln(),
+                hist,
+                a,
+                b: muc - a * muh,
+                cov,
+            });
+        }
+        let w = vec![0.0; regs.len()];
+        Ok(Self { regs, w })
+    }
+
+    /// Eq. 7-11 at history `h`, with the history covariance `p` propagated
+    /// (zero for the paper's rule); returns the step and the cross-covariance.
+    fn step(
+        &mut self,
+        h: &SVector<f64, H>,
+        p: Option<&SMatrix<f64, H, H>>,
+    ) -> (Step, SMatrix<f64, 2, H>) {
+        for (w, r) in self.w.iter_mut().zip(&self.regs) {
+            *w = r.log_pi + r.hist.log_pdf(h);
+        }
+        responsibilities(&mut self.w);
+        let mut mean = Vector2::zeros();
+        for (w, r) in self.w.iter().zip(&self.regs) {
+            mean += (r.a * h + r.b) * *w;
+        }
+        let mut cov = Matrix2::zeros();
+        let mut cross = SMatrix::<f64, 2, H>::zeros();
+        for (w, r) in self.w.iter().zip(&self.regs) {
+            if *w < 1e-12 {
+                continue;
+            }
+            let dm = r.a * h + r.b - mean;
+            let mut c = r.cov + dm * dm.transpose();
+            if let Some(p) = p {
+                let ap = r.a * p;
+                c += ap * r.a.transpose();
+                cross += ap * *w;
+            }
+            cov += c * *w;
+        }
+        (
+            Step {
+                mean,
+                cov: (cov + cov.transpose()) * 0.5,
+            },
+            cross,
+        )
+    }
+
+    fn rollout(&mut self, recent: &[Vector2<f64>], mode: RolloutMode, out: &mut [Step]) {
+        let mut h = SVector::<f64, H>::from_fn(|r, _| recent[r / 2][r % 2]);
+        let mut p = SMatrix::<f64, H, H>::zeros();
+        for o in out.iter_mut() {
+            let (s, cross) = match mode {
+                RolloutMode::Paper => self.step(&h, None),
+                RolloutMode::MomentMatching => self.step(&h, Some(&p)),
+            };
+            *o = s;
+            // Shift the history: newest first.
+            let mut h2 = SVector::<f64, H>::zeros();
+            h2[0] = s.mean.x;
+            h2[1] = s.mean.y;
+            for i in 2..H {
+                h2[i] = h[i - 2];
+            }
+            h = h2;
+            if mode == RolloutMode::MomentMatching {
+                let mut p2 = SMatrix::<f64, H, H>::zeros();
+                for r in 0..H {
+                    for c in 0..H {
+                        p2[(r, c)] = match (r < 2, c < 2) {
+                            (true, true) => s.cov[(r, c)],
+                            (true, false) => cross[(r, c - 2)],
+                            (false, true) => cross[(c, r - 2)],
+                            (false, false) => p[(r - 2, c - 2)],
+                        };
+                    }
+                }
+                p = p2;
+            }
+        }
+    }
+}
+
+/// A compiled GMR for d in 2..=6.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Compiled {
+    /// d = 2.
+    D2(CompiledH<2>),
+    /// d = 3.
+    D3(CompiledH<4>),
+    /// d = 4.
+    D4(CompiledH<6>),
+    /// d = 5.
+    D5(CompiledH<8>),
+    /// d = 6.
+    D6(CompiledH<10>),
+}
+
+macro_rules! dispatch {
+    ($self:ident, $c:ident => $e:expr) => {
+        match $self {
+            Compiled::D2($c) => $e,
+            Compiled::D3($c) => $e,
+            Compiled::D4($c) => $e,
+            Compiled::D5($c) => $e,
+            Compiled::D6($c) => $e,
+        }
+    };
+}
+
+impl Compiled {
+    /// Positions of history the model needs (d - 1).
+    pub fn history_len(&self) -> usize {
+        dispatch!(self, c => c.regs.first().map(|r| r.a.ncols()).unwrap_or(0) / 2)
+    }
+
+    /// One-step conditional (eq. 7-11) from `recent` (most recent first, d-1 positions).
+    pub fn conditional(&mut self, recent: &[Vector2<f64>]) -> Step {
+        let mut out = [Step::default()];
+        self.rollout(recent, RolloutMode::Paper, &mut out);
+        out[0]
+    }
+
+    /// Alg. 1: predicts `out.len()` steps ahead from `recent` (most recent
+    /// first, at least d-1 positions). Allocates nothing.
+    pub fn rollout(&mut self, recent: &[Vector2<f64>], mode: RolloutMode, out: &mut [Step]) {
+        dispatch!(self, c => c.rollout(recent, mode, out))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Random SPD joint mixture for d = 3 (6-D).
+    fn mixture(seed: u64, m: usize, d: usize) -> Gmr {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let j = 2 * d;
+        let comps = (0..m)
+            .map(|_| {
+                let a = DMatrix::from_fn(j, j, |_, _| rng.gen_range(-0.5..0.5));
+                let cov = &a * a.transpose() + DMatrix::identity(j, j) * 0.05;
+                let mean = DVector::from_fn(j, |_, _| rng.gen_range(-1.0..1.0));
+                Component::from_parts(rng.gen_range(0.2..1.0), &mean, &cov)
+            })
+            .collect::<Vec<_>>();
+        let total: f64 = comps.iter().map(|c| c.pi).sum();
+        Gmr {
+            d,
+            components: comps
+                .into_iter()
+                .map(|mut c| {
+                    c.pi /= total;
+                    c
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn compiled_conditional_matches_the_reference() {
+        for d in 2..=6 {
+            let g = mixture(d as u64, 5, d);
+            let mut c = g.compile(0.0).expect("compile");
+            assert_eq!(c.history_len(), d - 1);
+            let recent: Vec<Vector2<f64>> = (0..d - 1)
+                .map(|i| Vector2::new(0.1 * i as f64, -0.2))
+                .collect();
+            let flat: Vec<f64> = recent.iter().flat_map(|v| [v.x, v.y]).collect();
+            let (mr, cr) = g.conditional_reference(&flat).expect("reference");
+            let s = c.conditional(&recent);
+            assert!((s.mean - mr).norm() < 1e-9, "d={d}: {} vs {}", s.mean, mr);
+            assert!((s.cov - cr).norm() < 1e-9, "d={d}: {} vs {}", s.cov, cr);
+        }
+    }
+
+    #[test]
+    fn single_gaussian_conditional_is_brute_force_conditioning() {
+        // One component: GMR = Gaussian conditioning, checked against the
+        // precision-matrix formula: x_c | x_h ~ N(mu_c - L_cc^-1 L_ch (x_h - mu_h), L_cc^-1).
+        let g = mixture(11, 1, 4);
+        let j = 8;
+        let s = g.components[0].cov_m(j);
+        let mu = g.components[0].mean_v();
+        let lam = s.clone().try_inverse().expect("inv");
+        let lcc = lam.view((6, 6), (2, 2)).into_owned();
+        let lch = lam.view((6, 0), (2, 6)).into_owned();
+        let xh = DVector::from_vec(vec![0.3, -0.1, 0.2, 0.0, -0.4, 0.5]);
+        let lcc_inv = lcc.try_inverse().expect("inv");
+        let want = mu.rows(6, 2) - &lcc_inv * lch * (&xh - mu.rows(0, 6));
+        let mut c = g.compile(0.0).expect("compile");
+        let recent: Vec<Vector2<f64>> = (0..3)
+            .map(|i| Vector2::new(xh[2 * i], xh[2 * i + 1]))
+            .collect();
+        let st = c.conditional(&recent);
+        assert!((st.mean - Vector2::new(want[0], want[1])).norm() < 1e-10);
+        assert!(
+            (st.cov
+                - Matrix2::new(
+                    lcc_inv[(0, 0)],
+                    lcc_inv[(0, 1)],
+                    lcc_inv[(1, 0)],
+                    lcc_inv[(1, 1)]
+                ))
+            .norm()
+                < 1e-10
+        );
+    }
+
+    fn walking_data(seed: u64, n_runs: usize, d: usize) -> DMatrix<f64> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut flat = Vec::new();
+        let mut n = 0;
+        for _ in 0..n_runs {
+            let v = Vector2::new(rng.gen_range(0.5..1.2), rng.gen_range(-0.2..0.2));
+            let pts: Vec<[f64; 2]> = (0..60)
+                .map(|t| {
+                    let p = v * (t as f64 * 0.03);
+                    [
+                        p.x + rng.gen_range(-0.005..0.005),
+                        p.y + rng.gen_range(-0.005..0.005),
+                    ]
+                })
+                .collect();
+            n += joint_samples(&pts, d, &mut flat);
+        }
+        DMatrix::from_column_slice(2 * d, n, &flat)
+    }
+
+    #[test]
+    fn batch_em_never_decreases_the_likelihood() {
+        let data = walking_data(1, 20, 4);
+        let mut g = Gmr::init_kmeans(4, &data, 6, 3, 1e-6).expect("init");
+        let trace = g
+            .batch_em(
+                &data,
+                &EmParams {
+                    ridge: 1e-6,
+                    max_iter: 40,
+                    tol: 0.0,
+                },
+            )
+            .expect("em");
+        for w in trace.windows(2) {
+            assert!(w[1] >= w[0] - 1e-9, "{w:?}");
+        }
+        assert!(trace.len() > 3);
+    }
+
+    #[test]
+    fn online_em_adds_on_outliers_deletes_unused_and_keeps_one() {
+        let data = walking_data(2, 10, 4);
+        let mut g = Gmr::init_kmeans(4, &data, 4, 1, 1e-6).expect("init");
+        g.batch_em(
+            &data,
+            &EmParams {
+                ridge: 1e-6,
+                max_iter: 30,
+                tol: 1e-8,
+            },
+        )
+        .expect("em");
+        let p = OnlineParams {
+            beta: 0.8,
+            alpha: 0.05,
+            pi_ini: 0.05,
+            sigma_ini: 0.05,
+            ridge: 1e-6,
+        };
+        // An outlier cluster 5 m away adds a unit.
+        let mut far = data.columns(0, 40).into_owned();
+        far.add_scalar_mut(5.0);
+        let mut both = DMatrix::zeros(8, data.ncols() + 40);
+        both.columns_mut(0, data.ncols()).copy_from(&data);
+        both.columns_mut(data.ncols(), 40).copy_from(&far);
+        let before = g.components.len();
+        let s = g.online_update(&both, 1, &p).expect("update");
+        assert!(s.added >= 1, "{s:?}");
+        assert_eq!(s.deleted, 0);
+        assert_eq!(g.components.len(), before + s.added);
+        // Data only near the original walks: the far unit is unused and deleted.
+        let s = g.online_update(&data, 2, &p).expect("update");
+        assert!(s.deleted >= 1, "{s:?}");
+        // Data far from the only unit: units are added first (Alg. 2), then the
+        // old, now unused unit is deleted; the model is never left empty.
+        let mut g1 = Gmr {
+            d: 4,
+            components: vec![g.components[0].clone()],
+        };
+        g1.components[0].pi = 1.0;
+        let s = g1.online_update(&far, 3, &p).expect("update");
+        assert!(s.added >= 1 && s.deleted == 1, "{s:?}");
+        assert_eq!(g1.components.len(), s.added, "{s:?}");
+        for c in &g1.components {
+            assert!(chol(&c.cov_m(8)).is_ok());
+        }
+    }
+
+    #[test]
+    fn online_em_on_stationary_data_approaches_the_batch_fit() {
+        let data = walking_data(4, 15, 3);
+        let mut batch = Gmr::init_kmeans(3, &data, 3, 5, 1e-6).expect("init");
+        batch
+            .batch_em(
+                &data,
+                &EmParams {
+                    ridge: 1e-6,
+                    max_iter: 200,
+                    tol: 1e-10,
+                },
+            )
+            .expect("em");
+        let target = batch.mean_log_likelihood(&data).expect("ll");
+        let mut online = Gmr::init_kmeans(3, &data, 3, 5, 1e-6).expect("init");
+        let start = online.mean_log_likelihood(&data).expect("ll");
+        // beta near 0.5 forgets fastest; alpha tiny so no units are added or deleted.
+        let p = OnlineParams {
+            beta: 0.55,
+            alpha: 1e-12,
+            pi_ini: 0.05,
+            sigma_ini: 0.05,
+            ridge: 1e-6,
+        };
+        for k in 0..300 {
+            online.online_update(&data, k, &p).expect("update");
+        }
+        let end = online.mean_log_likelihood(&data).expect("ll");
+        assert!(end > start, "{start} -> {end}");
+        assert!(
+            target - end < 0.1 * (target - start).abs().max(0.5),
+            "online {end}, batch {target}, start {start}"
+        );
+    }
+
+    #[test]
+    fn moment_matching_grows_the_covariance_and_paper_mode_does_not() {
+        let data = walking_data(6, 20, 4);
+        let mut g = Gmr::init_kmeans(4, &data, 5, 2, 1e-6).expect("init");
+        g.batch_em(
+            &data,
+            &EmParams {
+                ridge: 1e-6,
+                max_iter: 50,
+                tol: 1e-8,
+            },
+        )
+        .expect("em");
+        let mut c = g.compile(1e-9).expect("compile");
+        let recent = [
+            Vector2::new(0.09, 0.0),
+            Vector2::new(0.06, 0.0),
+            Vector2::new(0.03, 0.0),
+        ];
+        let mut paper = [Step::default(); 40];
+        let mut mm = [Step::default(); 40];
+        c.rollout(&recent, RolloutMode::Paper, &mut paper);
+        c.rollout(&recent, RolloutMode::MomentMatching, &mut mm);
+        assert!(
+            (paper[0].mean - mm[0].mean).norm() < 1e-12,
+            "first step identical"
+        );
+        let tr = |s: &Step| s.cov.trace();
+        assert!(
+            tr(&mm[39]) > 5.0 * tr(&mm[0]),
+            "{} vs {}",
+            tr(&mm[39]),
+            tr(&mm[0])
+        );
+        assert!(tr(&paper[39]) < 5.0 * tr(&paper[0]));
+        for s in mm.iter().chain(&paper) {
+            assert!(s.cov.cholesky().is_some(), "SPD");
+        }
+        // Walking continues forward at roughly the walk's speed.
+        assert!(mm[39].mean.x > 0.5, "{}", mm[39].mean);
+    }
+}
