@@ -1,8 +1,11 @@
-//! Worker motion prediction (pure): the working-position model of Sec. III-A
-//! and the autoregressive GMR with its rollout and online EM (Sec. III-B/C).
+//! Worker motion prediction (pure): the working-position model of Sec. III-A,
+//! the autoregressive GMR with its rollout and online EM (Sec. III-B/C), and
+//! the learned predictor with its causal evaluation.
 
 pub mod gmr;
+pub mod model;
 pub mod working;
 
 pub use gmr::{Compiled, Gmr, RolloutMode, Step};
+pub use model::{evaluate, Accuracy, LearnSettings, Predictor};
 pub use working::{WorkingError, WorkingPositionModel};

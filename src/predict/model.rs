@@ -1,0 +1,520 @@
+//! The whole worker-motion predictor: working-position GMM + trajectory GMR,
+//! learned trial by trial, and its causal evaluation (pure).
+//!
+//! # Learning a trial
+//!
+//! - Joint samples: every window of d consecutive grid points inside a run
+//!   without tracking loss (gaps are never bridged).
+//! - First trial (the paper does not say how the first model is made): the GMR
+//!   is initialised by k-means++ (seeded) with `gmr_init_components` units and
+//!   refined by batch EM; afterwards every trial is one online update (Alg. 2)
+//!   with eta(k) = (k+2)^-beta, k = updates so far.
+//! - Working positions: the stationary samples of the trial (speed below
+//!   v_th) update the GMM after the cycle (Sec. III-A step 3).
+//!
+//! # Causal evaluation
+//!
+//! At every `stride`-th grid point t with d-1 observed positions up to t, the
+//! rollout predicts t+1..t+T_p from observations up to t only; the truth is the
+//! observed track. Per horizon h it accumulates the displacement error, the
+//! negative log-likelihood and whether the truth lies in the 50/90/95 %
+//! ellipses (squared Mahalanobis distance below the 2-D chi-square quantile).
+//! ADE@T averages the error over h <= T steps; FDE@T is the error at T.
+
+use super::gmr::{
+    joint_samples, Compiled, EmParams, Gmr, GmrError, OnlineParams, RolloutMode, Step,
+};
+use super::working::{WorkingError, WorkingPositionModel};
+use crate::cell::Cell;
+use crate::track::Resampled;
+use nalgebra::{DMatrix, Vector2};
+use serde::Serialize;
+
+/// Why learning failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ModelError {
+    /// The trajectory model.
+    #[error("trajectory model: {0}")]
+    Gmr(#[from] GmrError),
+    /// The working-position model.
+    #[error("working-position model: {0}")]
+    Working(#[from] WorkingError),
+}
+
+/// Learning settings beyond the cell (seed and first-trial initialisation).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LearnSettings {
+    /// Units of the first trial's mixture.
+    pub init_components: usize,
+    /// Seed of the k-means++ initialisation.
+    pub seed: u64,
+    /// Batch-EM settings for the first trial.
+    pub em: EmParams,
+}
+
+impl Default for LearnSettings {
+    fn default() -> Self {
+        Self {
+            init_components: 12,
+            seed: 1,
+            em: EmParams {
+                ridge: 1e-6,
+                max_iter: 100,
+                tol: 1e-4,
+            },
+        }
+    }
+}
+
+/// The learned predictor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Predictor {
+    /// Working positions (Sec. III-A).
+    pub working: WorkingPositionModel,
+    /// Trajectory model (Sec. III-B).
+    pub gmr: Gmr,
+    /// Online updates of the GMR so far (k).
+    pub k: u64,
+}
+
+/// What learning one trial did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LearnStats {
+    /// Joint samples used.
+    pub joint_samples: usize,
+    /// Stationary samples used for the working positions.
+    pub stationary_samples: usize,
+    /// GMR units after the trial.
+    pub components: usize,
+    /// Units added.
+    pub added: usize,
+    /// Units deleted.
+    pub deleted: usize,
+    /// eta applied (1 for the first trial's batch fit).
+    pub eta: f64,
+}
+
+fn joint_matrix(track: &Resampled, d: usize) -> DMatrix<f64> {
+    let mut flat = Vec::new();
+    let mut n = 0;
+    for s in &track.segments {
+        n += joint_samples(&s.points, d, &mut flat);
+    }
+    DMatrix::from_column_slice(2 * d, n, &flat)
+}
+
+fn stationary(track: &Resampled, v_th: f64) -> Vec<Vector2<f64>> {
+    let mut out = Vec::new();
+    for s in &track.segments {
+        for w in s.points.windows(2) {
+            let (a, b) = (Vector2::from(w[0]), Vector2::from(w[1]));
+            if (b - a).norm() / track.dt_s < v_th {
+                out.push(b);
+            }
+        }
+    }
+    out
+}
+
+impl Predictor {
+    /// Learns a first trial (None) or updates with the next one.
+    pub fn learn(
+        prev: Option<Predictor>,
+        track: &Resampled,
+        cell: &Cell,
+        s: &LearnSettings,
+    ) -> Result<(Predictor, LearnStats), ModelError> {
+        let p = &cell.params().predictor;
+        let data = joint_matrix(track, p.d);
+        let still = stationary(track, p.v_th_m_s);
+        let online = OnlineParams {
+            beta: p.beta,
+            alpha: p.alpha,
+            pi_ini: p.pi_ini,
+            sigma_ini: p.gmr_sigma_ini_m,
+            ridge: p.ridge_m2,
+        };
+        match prev {
+            None => {
+                let mut gmr = Gmr::init_kmeans(p.d, &data, s.init_components, s.seed, p.ridge_m2)?;
+                gmr.batch_em(
+                    &data,
+                    &EmParams {
+                        ridge: p.ridge_m2,
+                        ..s.em
+                    },
+                )?;
+                let mut working = WorkingPositionModel::from_cell(cell)?;
+                working.update(&still)?;
+                let stats = LearnStats {
+                    joint_samples: data.ncols(),
+                    stationary_samples: still.len(),
+                    components: gmr.components.len(),
+                    added: 0,
+                    deleted: 0,
+                    eta: 1.0,
+                };
+                Ok((Predictor { working, gmr, k: 1 }, stats))
+            }
+            Some(mut m) => {
+                let o = m.gmr.online_update(&data, m.k, &online)?;
+                m.working.update(&still)?;
+                m.k += 1;
+                let stats = LearnStats {
+                    joint_samples: data.ncols(),
+                    stationary_samples: still.len(),
+                    components: o.components,
+                    added: o.added,
+                    deleted: o.deleted,
+                    eta: o.eta,
+                };
+                Ok((m, stats))
+            }
+        }
+    }
+}
+
+/// 2-D chi-square quantiles for the 50, 90 and 95 % ellipses.
+pub const COVERAGE_LEVELS: [(f64, f64); 3] = [
+    (0.50, 1.386_294_361_119_890_6),
+    (0.90, 4.605_170_185_988_091),
+    (0.95, 5.991_464_547_107_979),
+];
+
+/// Per-horizon accumulated accuracy and calibration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Accuracy {
+    /// Sensor period, s.
+    pub dt_s: f64,
+    /// Samples per horizon step (index h-1).
+    pub count: Vec<u64>,
+    /// Sum of displacement errors per horizon, m.
+    pub err_sum: Vec<f64>,
+    /// Sum of negative log-likelihoods per horizon.
+    pub nll_sum: Vec<f64>,
+    /// Hits inside the 50/90/95 % ellipses per horizon.
+    pub inside: Vec<[u64; 3]>,
+    /// Every NLL at h = T_p/2 and T_p, for medians.
+    pub nll_all: Vec<f64>,
+}
+
+impl Accuracy {
+    /// Empty accumulators for `t_p` horizon steps.
+    pub fn new(t_p: usize, dt_s: f64) -> Self {
+        Self {
+            dt_s,
+            count: vec![0; t_p],
+            err_sum: vec![0.0; t_p],
+            nll_sum: vec![0.0; t_p],
+            inside: vec![[0; 3]; t_p],
+            nll_all: Vec::new(),
+        }
+    }
+
+    /// Adds one predicted step against the truth.
+    pub fn add(&mut self, h: usize, pred: &Step, truth: &Vector2<f64>) {
+        let e = truth - pred.mean;
+        let Some(ch) = pred.cov.cholesky() else {
+            return;
+        };
+        let inv = ch.inverse();
+        let m2 = (e.transpose() * inv * e)[0];
+        let logdet = pred.cov.determinant().ln();
+        let nll = 0.5 * (2.0 * (2.0 * std::f64::consts::PI).ln() + logdet + m2);
+        self.count[h - 1] += 1;
+        self.err_sum[h - 1] += e.norm();
+        self.nll_sum[h - 1] += nll;
+        for (k, (_, q)) in COVERAGE_LEVELS.iter().enumerate() {
+            if m2 < *q {
+                self.inside[h - 1][k] += 1;
+            }
+        }
+        self.nll_all.push(nll);
+    }
+
+    /// Merges another accumulator.
+    pub fn merge(&mut self, o: &Accuracy) {
+        for h in 0..self.count.len().min(o.count.len()) {
+            self.count[h] += o.count[h];
+            self.err_sum[h] += o.err_sum[h];
+            self.nll_sum[h] += o.nll_sum[h];
+            for k in 0..3 {
+                self.inside[h][k] += o.inside[h][k];
+            }
+        }
+        self.nll_all.extend_from_slice(&o.nll_all);
+    }
+
+    fn steps(&self, horizon_s: f64) -> usize {
+        ((horizon_s / self.dt_s).round() as usize).clamp(1, self.count.len())
+    }
+
+    /// Average displacement error over horizons up to `horizon_s`, m.
+    pub fn ade(&self, horizon_s: f64) -> f64 {
+        let t = self.steps(horizon_s);
+        let (s, n) = (0..t).fold((0.0, 0u64), |(s, n), h| {
+            (s + self.err_sum[h], n + self.count[h])
+        });
+        s / n.max(1) as f64
+    }
+
+    /// Final displacement error at `horizon_s`, m.
+    pub fn fde(&self, horizon_s: f64) -> f64 {
+        let h = self.steps(horizon_s) - 1;
+        self.err_sum[h] / self.count[h].max(1) as f64
+    }
+
+    /// Mean NLL over all horizons.
+    pub fn mean_nll(&self) -> f64 {
+        self.nll_sum.iter().sum::<f64>() / self.count.iter().sum::<u64>().max(1) as f64
+    }
+
+    /// Median NLL over all predicted steps.
+    pub fn median_nll(&self) -> f64 {
+        if self.nll_all.is_empty() {
+            return f64::NAN;
+        }
+        let mut v = self.nll_all.clone();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    }
+
+    /// Fraction of truths inside the ellipse of level index `k` (0: 50 %, 1: 90 %, 2: 95 %) at `horizon_s`.
+    pub fn coverage(&self, k: usize, horizon_s: f64) -> f64 {
+        let h = self.steps(horizon_s) - 1;
+        self.inside[h][k] as f64 / self.count[h].max(1) as f64
+    }
+
+    /// Predictions evaluated.
+    pub fn anchors(&self) -> u64 {
+        self.count.first().copied().unwrap_or(0)
+    }
+}
+
+/// Anything that predicts T steps from the recent history (GMR or a baseline).
+pub trait Forecaster {
+    /// Predicts `out.len()` steps from `recent` (most recent first).
+    fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]);
+    /// Positions of history it needs.
+    fn history_len(&self) -> usize;
+}
+
+/// The compiled GMR in a rollout mode.
+pub struct GmrForecaster {
+    /// Compiled model.
+    pub compiled: Compiled,
+    /// Rollout mode.
+    pub mode: RolloutMode,
+}
+
+impl Forecaster for GmrForecaster {
+    fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
+        self.compiled.rollout(recent, self.mode, out);
+    }
+    fn history_len(&self) -> usize {
+        self.compiled.history_len()
+    }
+}
+
+/// Constant-velocity baseline: velocity from the last two positions, isotropic
+/// variance per horizon step fitted on training trials.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConstantVelocity {
+    /// Variance per axis at each horizon step, m^2.
+    pub var: Vec<f64>,
+}
+
+impl ConstantVelocity {
+    /// Fits the per-horizon variance (mean squared error per axis) on tracks.
+    pub fn fit(tracks: &[&Resampled], t_p: usize) -> Self {
+        let mut sum = vec![0.0; t_p];
+        let mut n = vec![0u64; t_p];
+        for tr in tracks {
+            for s in &tr.segments {
+                let p = &s.points;
+                for t in 1..p.len() {
+                    let (x, xp) = (Vector2::from(p[t]), Vector2::from(p[t - 1]));
+                    for h in 1..=t_p.min(p.len() - 1 - t) {
+                        let pred = x + (x - xp) * h as f64;
+                        sum[h - 1] += (Vector2::from(p[t + h]) - pred).norm_squared() / 2.0;
+                        n[h - 1] += 1;
+                    }
+                }
+            }
+        }
+        let mut var: Vec<f64> = sum
+            .iter()
+            .zip(&n)
+            .map(|(s, n)| if *n > 0 { s / *n as f64 } else { f64::NAN })
+            .collect();
+        // Horizons never seen take the last seen variance; at least 1e-6 m^2.
+        let mut last = 1e-4;
+        for v in &mut var {
+            if v.is_finite() {
+                *v = v.max(1e-6);
+                last = *v;
+            } else {
+                *v = last;
+            }
+        }
+        Self { var }
+    }
+}
+
+impl Forecaster for ConstantVelocity {
+    fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
+        let v = recent[0] - recent[1];
+        for (h, o) in out.iter_mut().enumerate() {
+            let var = self.var.get(h).copied().unwrap_or(1e-4);
+            *o = Step {
+                mean: recent[0] + v * (h + 1) as f64,
+                cov: nalgebra::Matrix2::identity() * var,
+            };
+        }
+    }
+    fn history_len(&self) -> usize {
+        2
+    }
+}
+
+/// Causal evaluation of a forecaster on a track (module header).
+pub fn evaluate(f: &mut dyn Forecaster, track: &Resampled, t_p: usize, stride: usize) -> Accuracy {
+    let mut acc = Accuracy::new(t_p, track.dt_s);
+    let need = f.history_len().max(2);
+    let mut out = vec![Step::default(); t_p];
+    let mut recent = vec![Vector2::zeros(); need];
+    for s in &track.segments {
+        let p = &s.points;
+        let mut t = need - 1;
+        while t + 1 < p.len() {
+            for (k, r) in recent.iter_mut().enumerate() {
+                *r = Vector2::from(p[t - k]);
+            }
+            let horizon = t_p.min(p.len() - 1 - t);
+            f.forecast(&recent, &mut out[..horizon]);
+            for h in 1..=horizon {
+                acc.add(h, &out[h - 1], &Vector2::from(p[t + h]));
+            }
+            t += stride.max(1);
+        }
+    }
+    acc
+}
+
+/// Abnormality of one trial (the paper's future work, Sec. VI-B-3 and VII):
+/// at every step t the squared Mahalanobis distance of the observed position
+/// under the prediction made `h` steps earlier, for a short and a long `h`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Abnormality {
+    /// Horizon, steps.
+    pub h: usize,
+    /// D_M^2 per scored step (time order), with the step index in its run.
+    pub d2: Vec<f64>,
+    /// Log-likelihood of each observation under its prediction.
+    pub log_lik: Vec<f64>,
+    /// 2-D chi-square threshold a_th,2(alpha) used for `fraction_above`.
+    pub threshold: f64,
+}
+
+impl Abnormality {
+    /// Largest D_M^2.
+    pub fn max(&self) -> f64 {
+        self.d2.iter().copied().fold(0.0, f64::max)
+    }
+    /// Mean D_M^2.
+    pub fn mean(&self) -> f64 {
+        self.d2.iter().sum::<f64>() / self.d2.len().max(1) as f64
+    }
+    /// Fraction of steps with D_M^2 above the threshold.
+    pub fn fraction_above(&self) -> f64 {
+        self.d2.iter().filter(|&&v| v > self.threshold).count() as f64 / self.d2.len().max(1) as f64
+    }
+}
+
+/// Scores a track: for every step with `h` predicted steps behind it, the
+/// prediction made at t - h (from observations up to t - h only) is compared
+/// with the observation at t. `threshold` is a_th,2(alpha).
+pub fn abnormality(
+    f: &mut dyn Forecaster,
+    track: &Resampled,
+    h: usize,
+    threshold: f64,
+) -> Abnormality {
+    let need = f.history_len().max(2);
+    let mut out = vec![Step::default(); h.max(1)];
+    let mut recent = vec![Vector2::zeros(); need];
+    let (mut d2, mut log_lik) = (Vec::new(), Vec::new());
+    for s in &track.segments {
+        let p = &s.points;
+        for t0 in need - 1..p.len().saturating_sub(h) {
+            for (k, r) in recent.iter_mut().enumerate() {
+                *r = Vector2::from(p[t0 - k]);
+            }
+            f.forecast(&recent, &mut out);
+            let pred = &out[h - 1];
+            let e = Vector2::from(p[t0 + h]) - pred.mean;
+            let Some(inv) = pred.cov.try_inverse() else {
+                continue;
+            };
+            let m2 = (e.transpose() * inv * e)[0];
+            d2.push(m2);
+            log_lik.push(
+                -0.5 * (2.0 * (2.0 * std::f64::consts::PI).ln() + pred.cov.determinant().ln() + m2),
+            );
+        }
+    }
+    Abnormality {
+        h,
+        d2,
+        log_lik,
+        threshold,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::Segment;
+
+    fn line(v: f64, n: usize) -> Resampled {
+        Resampled {
+            dt_s: 0.03,
+            segments: vec![Segment {
+                t0_s: 0.0,
+                points: (0..n).map(|i| [v * i as f64 * 0.03, 1.0]).collect(),
+            }],
+        }
+    }
+
+    #[test]
+    fn constant_velocity_is_exact_on_a_line_and_its_metrics_by_hand() {
+        let tr = line(1.0, 200);
+        let mut cv = ConstantVelocity::fit(&[&tr], 70);
+        assert!(
+            cv.var.iter().all(|v| (*v - 1e-6).abs() < 1e-12),
+            "zero error -> floor variance"
+        );
+        let acc = evaluate(&mut cv, &tr, 70, 1);
+        assert!(acc.ade(2.0) < 1e-9 && acc.fde(1.0) < 1e-9);
+        assert!((acc.coverage(2, 1.0) - 1.0).abs() < 1e-12);
+        // Anchors: t = 1..198, each with at least one future step.
+        assert_eq!(acc.anchors(), 198);
+    }
+
+    #[test]
+    fn accuracy_by_hand() {
+        let mut a = Accuracy::new(2, 0.5);
+        let s = Step {
+            mean: Vector2::zeros(),
+            cov: nalgebra::Matrix2::identity(),
+        };
+        a.add(1, &s, &Vector2::new(1.0, 0.0)); // m2 = 1: inside 50 %? 1 < 1.386 yes
+        a.add(2, &s, &Vector2::new(2.0, 0.0)); // m2 = 4: inside 90 % and 95 %, not 50 %
+        assert_eq!(a.inside, vec![[1, 1, 1], [0, 1, 1]]);
+        assert!((a.ade(1.0) - 1.5).abs() < 1e-12);
+        assert!((a.fde(1.0) - 2.0).abs() < 1e-12);
+        let nll1 = (2.0 * std::f64::consts::PI).ln() + 0.5;
+        assert!((a.nll_sum[0] - nll1).abs() < 1e-12);
+    }
+}
