@@ -134,13 +134,27 @@ pub struct InputRef {
 }
 
 impl InputRef {
-    /// Hashes a file.
+    /// Hashes a file, or every file of a directory (a rosbag2 bag) in name order.
     pub fn of(path: &Path) -> std::io::Result<Self> {
-        let bytes = std::fs::read(path)?;
+        let mut files = vec![path.to_owned()];
+        if path.is_dir() {
+            files = std::fs::read_dir(path)?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_file())
+                .collect();
+            files.sort();
+        }
+        let mut h = Sha256::new();
+        let mut bytes = 0;
+        for f in files {
+            let b = std::fs::read(&f)?;
+            bytes += b.len() as u64;
+            h.update(&b);
+        }
         Ok(Self {
             path: path.display().to_string(),
-            bytes: bytes.len() as u64,
-            sha256: hex(&Sha256::digest(&bytes)),
+            bytes,
+            sha256: hex(&h.finalize()),
         })
     }
 }

@@ -7,6 +7,7 @@ pub mod cell_file;
 pub mod csv_track;
 pub mod manifest;
 pub mod mcap_scan;
+pub mod model_file;
 pub mod recording;
 pub mod rosbag2;
 

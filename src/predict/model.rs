@@ -28,7 +28,7 @@ use super::working::{WorkingError, WorkingPositionModel};
 use crate::cell::Cell;
 use crate::track::Resampled;
 use nalgebra::{DMatrix, Vector2};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Why learning failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -43,7 +43,7 @@ pub enum ModelError {
 }
 
 /// Learning settings beyond the cell (seed and first-trial initialisation).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LearnSettings {
     /// Units of the first trial's mixture.
     pub init_components: usize,
@@ -79,7 +79,7 @@ pub struct Predictor {
 }
 
 /// What learning one trial did.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LearnStats {
     /// Joint samples used.
     pub joint_samples: usize,
@@ -173,6 +173,76 @@ impl Predictor {
             }
         }
     }
+}
+
+/// The prequential score of a trial under the model learned before it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Prequential {
+    /// Mean log-likelihood of the trial's joint samples under the GMR.
+    pub joint_log_likelihood: f64,
+    /// Rollout ADE up to 1 s, m.
+    pub ade_1s: f64,
+    /// Rollout ADE up to 2 s, m.
+    pub ade_2s: f64,
+    /// Median rollout NLL.
+    pub median_nll: f64,
+    /// Coverage of the 95 % ellipse at 1 s.
+    pub coverage95_1s: f64,
+}
+
+/// One row of a learning run: the snapshot after a trial, what the update did,
+/// and the trial's prequential score (None for the first trial).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnStep {
+    /// The model after the trial.
+    pub model: Predictor,
+    /// What the update did.
+    pub stats: LearnStats,
+    /// Score of the trial under the model before it.
+    pub prequential: Option<Prequential>,
+}
+
+/// Learns `tracks` in order, scoring each (from the second on) under the
+/// model before its update, with rollouts every `stride` steps in `mode`.
+pub fn learn_sequence(
+    tracks: &[Resampled],
+    cell: &Cell,
+    s: &LearnSettings,
+    mode: RolloutMode,
+    stride: usize,
+    observer: &dyn crate::Observe,
+) -> Result<Vec<LearnStep>, ModelError> {
+    let t_p = cell.params().predictor.t_p_steps;
+    let mut out: Vec<LearnStep> = Vec::with_capacity(tracks.len());
+    for (i, tr) in tracks.iter().enumerate() {
+        let prev = out.last().map(|st| st.model.clone());
+        let prequential = match &prev {
+            Some(m) => {
+                let mut f = GmrForecaster {
+                    compiled: m.gmr.compile(1e-9)?,
+                    mode,
+                };
+                let a = evaluate(&mut f, tr, t_p, stride);
+                let data = joint_matrix(tr, m.gmr.d);
+                Some(Prequential {
+                    joint_log_likelihood: m.gmr.mean_log_likelihood(&data)?,
+                    ade_1s: a.ade(1.0),
+                    ade_2s: a.ade(2.0),
+                    median_nll: a.median_nll(),
+                    coverage95_1s: a.coverage(2, 1.0),
+                })
+            }
+            None => None,
+        };
+        let (model, stats) = Predictor::learn(prev, tr, cell, s)?;
+        out.push(LearnStep {
+            model,
+            stats,
+            prequential,
+        });
+        observer.progress(i as u64 + 1, tracks.len() as u64, "trial");
+    }
+    Ok(out)
 }
 
 /// 2-D chi-square quantiles for the 50, 90 and 95 % ellipses.

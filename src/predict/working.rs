@@ -31,6 +31,14 @@ pub enum WorkingError {
         /// The cause.
         source: GaussError,
     },
+    /// A stored model has another number of working positions than the cell.
+    #[error("the model has {found} working positions, the cell {expected}")]
+    Count {
+        /// In the model.
+        found: usize,
+        /// In the cell.
+        expected: usize,
+    },
     /// A sample is NaN or infinite.
     #[error("sample {index} is not finite")]
     NonFinite {
@@ -103,6 +111,34 @@ impl WorkingPositionModel {
             ridge: p.ridge_m2,
             k: 0,
         })
+    }
+
+    /// Rebuilds a learned model (from a model file) for a cell: `parts` are
+    /// (pi, mean, covariance) in the cell's working-position order, `k` the
+    /// updates applied so far.
+    pub fn from_parts(
+        cell: &Cell,
+        parts: &[(f64, Vector2<f64>, Matrix2<f64>)],
+        k: u64,
+    ) -> Result<Self, WorkingError> {
+        let mut m = Self::from_cell(cell)?;
+        if parts.len() != m.components.len() {
+            return Err(WorkingError::Count {
+                found: parts.len(),
+                expected: m.components.len(),
+            });
+        }
+        m.components = parts
+            .iter()
+            .enumerate()
+            .map(|(index, (pi, mean, cov))| {
+                Gaussian::new(*mean, *cov, 0.0)
+                    .map(|gauss| Component { pi: *pi, gauss })
+                    .map_err(|source| WorkingError::Gauss { index, source })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        m.k = k;
+        Ok(m)
     }
 
     /// The components, in the cell's working-position order.

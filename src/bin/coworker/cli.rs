@@ -23,7 +23,7 @@ pub enum Command {
     /// Generate a scenario dataset (rosbag2 + manifest) following the paper's protocol.
     Synth(SynthArgs),
     /// Incremental GMM/GMR training over trial logs, a model snapshot per trial.
-    Learn(PendingArgs),
+    Learn(LearnArgs),
     /// Predictor rollouts against held-out trials, with accuracy and calibration metrics.
     Predict(PendingArgs),
     /// The open-loop receding-horizon planner at each timestep of a trial.
@@ -121,6 +121,34 @@ pub struct SynthArgs {
     #[arg(long, default_value_t = 0.01)]
     pub noise_m: f64,
     /// Replace an existing dataset in OUT.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `coworker learn`.
+#[derive(Debug, Args)]
+pub struct LearnArgs {
+    /// Dataset directory (with manifest.toml and cell.toml).
+    pub dataset: PathBuf,
+    /// Participant (default: every participant, each learned separately).
+    #[arg(long)]
+    pub participant: Option<String>,
+    /// Trial indices, e.g. 1-9 (default: the manifest's learning trials).
+    #[arg(long)]
+    pub trials: Option<String>,
+    /// Output directory: <out>/<participant>/model_trial_NN.json and learning_curve.csv.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Cell file (default: the dataset's cell.toml).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
+    /// Seed of the first trial's k-means++ initialisation.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Units of the first trial's mixture.
+    #[arg(long, default_value_t = 12)]
+    pub init_components: usize,
+    /// Replace existing snapshots.
     #[arg(long)]
     pub force: bool,
 }

@@ -2,6 +2,7 @@
 //! one library call -> outputs -> a short summary.
 
 mod inspect;
+mod learn;
 mod synth;
 
 use crate::cli::{Cli, Command, CsvArgs};
@@ -16,7 +17,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
     match cli.command {
         Command::Inspect(a) => inspect::run(a),
         Command::Synth(a) => synth::run(a),
-        Command::Learn(_) => pending("learn"),
+        Command::Learn(a) => learn::run(a),
         Command::Predict(_) => pending("predict"),
         Command::Plan(_) => pending("plan"),
         Command::Simulate(_) => pending("simulate"),

@@ -1,0 +1,124 @@
+//! `coworker learn`: incremental GMM/GMR training over a participant's trials,
+//! a model snapshot per trial and the prequential learning curve.
+
+use super::{dataset_cell, load_cell};
+use crate::cli::LearnArgs;
+use crate::progress::Bar;
+use crate::Outcome;
+use anyhow::{Context, Result};
+use coworker::io::manifest::{parse_indices, InputRef, Manifest, Provenance, Role, Selection};
+use coworker::io::model_file::ModelFile;
+use coworker::io::recording::{read_worker, ReadOptions};
+use coworker::predict::gmr::RolloutMode;
+use coworker::predict::model::{learn_sequence, LearnSettings};
+use coworker::track::prepare;
+use std::fmt::Write as _;
+
+pub fn run(a: LearnArgs) -> Result<Outcome> {
+    let (m, mpath) = Manifest::load(&a.dataset).context("reading the dataset manifest")?;
+    let root = mpath
+        .parent()
+        .map(std::path::PathBuf::from)
+        .unwrap_or_default();
+    let cell = load_cell(dataset_cell(a.cell.as_deref(), Some(&root)).as_deref())?;
+    let indices = a
+        .trials
+        .as_deref()
+        .map(parse_indices)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+    let settings = LearnSettings {
+        seed: a.seed,
+        init_components: a.init_components,
+        ..LearnSettings::default()
+    };
+    let participants = match &a.participant {
+        Some(p) => vec![p.clone()],
+        None => m.participants(),
+    };
+    let (s, opts) = (&cell.params().sensor, ReadOptions::from_cell(&cell));
+    let mut warned = false;
+    for p in participants {
+        let sel = Selection {
+            participant: Some(p.clone()),
+            indices: indices.clone(),
+        };
+        let trials: Vec<_> = m
+            .select(&sel, &mpath)?
+            .into_iter()
+            .filter(|t| indices.is_some() || t.role == Role::Learn)
+            .collect();
+        let mut tracks = Vec::new();
+        for t in &trials {
+            let path = root.join(&t.path);
+            let w = read_worker(&path, &opts)
+                .with_context(|| format!("reading trial {} of participant {p}", t.index))?;
+            let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
+            for i in issues.iter().chain(&w.issues).filter(|i| i.is_warning()) {
+                warned = true;
+                eprintln!("warning: {}: {}", path.display(), i.message);
+            }
+            tracks.push(r);
+        }
+        let bar = Bar::new(tracks.len() as u64, &format!("learn {p}"));
+        let steps = learn_sequence(
+            &tracks,
+            &cell,
+            &settings,
+            RolloutMode::MomentMatching,
+            5,
+            &bar,
+        )?;
+        bar.finish();
+        let dir = a.out.join(&p);
+        let mut csv = String::from("participant,trial,k,components,added,deleted,eta,joint_samples,prequential_joint_ll,prequential_ade_1s_m,prequential_ade_2s_m,prequential_median_nll,prequential_coverage95_1s\n");
+        let mut seen = Vec::new();
+        let mut inputs = Vec::new();
+        for (t, st) in trials.iter().zip(&steps) {
+            seen.push(t.path.clone());
+            let rec = root.join(&t.path);
+            inputs.push(InputRef {
+                path: t.path.clone(),
+                ..InputRef::of(&rec).with_context(|| format!("hashing {}", rec.display()))?
+            });
+            let prov = Provenance {
+                command: "coworker learn".into(),
+                seed: Some(a.seed),
+                inputs: inputs.clone(),
+                parameters: toml::Table::new(),
+            };
+            let file = ModelFile::new(&cell, &st.model, &p, seen.clone(), prov, settings, st.stats);
+            file.write(
+                &dir.join(format!("model_trial_{:02}.json", t.index)),
+                a.force,
+            )?;
+            let q = st.prequential;
+            let f = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
+            let _ = writeln!(
+                csv,
+                "{p},{},{},{},{},{},{:.6},{},{},{},{},{},{}",
+                t.index,
+                st.model.k,
+                st.stats.components,
+                st.stats.added,
+                st.stats.deleted,
+                st.stats.eta,
+                st.stats.joint_samples,
+                f(q.map(|q| q.joint_log_likelihood)),
+                f(q.map(|q| q.ade_1s)),
+                f(q.map(|q| q.ade_2s)),
+                f(q.map(|q| q.median_nll)),
+                f(q.map(|q| q.coverage95_1s))
+            );
+        }
+        let curve = dir.join("learning_curve.csv");
+        coworker::io::atomic::write_file(&curve, csv.as_bytes())
+            .with_context(|| format!("writing {}", curve.display()))?;
+        print!("{csv}");
+    }
+    Ok(if warned {
+        Outcome::Warnings
+    } else {
+        Outcome::Ok
+    })
+}

@@ -1,0 +1,120 @@
+//! `coworker learn` and the versioned model file.
+
+use coworker::cell::CellParams;
+use coworker::io::model_file::{ModelFile, ModelFileError};
+use coworker::predict::gmr::{RolloutMode, Step};
+use nalgebra::Vector2;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_coworker");
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn golden_v1_model_file_keeps_loading_and_round_trips_exactly() {
+    let path = root().join("tests/fixtures/model-v1.json");
+    let m = ModelFile::read(&path).expect("golden model file");
+    assert_eq!(m.schema_version, 1);
+    assert_eq!(m.trials_seen, vec!["B/trial_01", "B/trial_02"]);
+    let cell = CellParams::default().check().expect("cell");
+    let p = m.predictor(&cell, &path).expect("predictor");
+    let mut c = p.gmr.compile(1e-9).expect("compile");
+    let recent = [
+        Vector2::new(-1.0, 1.05),
+        Vector2::new(-1.03, 1.06),
+        Vector2::new(-1.06, 1.07),
+    ];
+    let mut out = [Step::default(); 70];
+    c.rollout(&recent, RolloutMode::MomentMatching, &mut out);
+    assert!(out
+        .iter()
+        .all(|s| s.mean.iter().all(|v| v.is_finite()) && s.cov.cholesky().is_some()));
+    // Exact f64 round trip through a write.
+    let d = tempfile::tempdir().expect("tmp");
+    let q = d.path().join("m.json");
+    m.write(&q, false).expect("write");
+    assert_eq!(ModelFile::read(&q).expect("read"), m);
+    assert!(matches!(
+        m.write(&q, false),
+        Err(ModelFileError::Exists { .. })
+    ));
+}
+
+#[test]
+fn model_file_probe_rejects_other_kinds_and_newer_versions() {
+    let p = Path::new("x.json");
+    let e = ModelFile::parse(r#"{"format":"coworker.manifest","schema_version":1}"#, p)
+        .expect_err("kind");
+    assert!(
+        e.to_string().contains("coworker.manifest") && e.to_string().contains("x.json"),
+        "{e}"
+    );
+    let e = ModelFile::parse(r#"{"format":"coworker.model","schema_version":7}"#, p)
+        .expect_err("newer");
+    assert!(e.to_string().contains("newer"), "{e}");
+    assert!(ModelFile::parse("not json", p).is_err());
+}
+
+#[test]
+fn learn_writes_a_snapshot_per_trial_and_the_learning_curve() {
+    let d = tempfile::tempdir().expect("tmp");
+    let out = d.path().join("models");
+    let args = |force: bool| {
+        let mut v = vec![
+            "learn",
+            "datasets/paper-cell",
+            "--participant",
+            "A",
+            "--trials",
+            "1-4",
+            "--out",
+            out.to_str().expect("utf8"),
+        ];
+        if force {
+            v.push("--force");
+        }
+        Command::new(BIN)
+            .args(v)
+            .current_dir(root())
+            .output()
+            .expect("spawn")
+    };
+    let o = args(false);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let curve = std::fs::read_to_string(out.join("A/learning_curve.csv")).expect("curve");
+    let rows: Vec<&str> = curve.lines().collect();
+    assert_eq!(rows.len(), 5, "header + 4 trials");
+    // The first trial has no prequential score, the others do.
+    assert!(rows[1].ends_with(",,,,,"), "{}", rows[1]);
+    let ade: f64 = rows[2]
+        .split(',')
+        .nth(9)
+        .expect("column")
+        .parse()
+        .expect("number");
+    assert!(ade > 0.0 && ade < 0.5, "{ade}");
+    for i in 1..=4 {
+        let m = ModelFile::read(&out.join(format!("A/model_trial_{i:02}.json"))).expect("snapshot");
+        assert_eq!(m.trials_seen.len(), i);
+        assert_eq!(m.k, i as u64);
+        assert_eq!(m.provenance.inputs.len(), i);
+    }
+    let o = args(false);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    // Same inputs and seed: byte-identical snapshots.
+    let before = std::fs::read(out.join("A/model_trial_04.json")).expect("read");
+    assert_eq!(args(true).status.code(), Some(0));
+    assert_eq!(
+        std::fs::read(out.join("A/model_trial_04.json")).expect("read"),
+        before
+    );
+}
