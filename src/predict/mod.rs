@@ -2,8 +2,10 @@
 //! the autoregressive GMR with its rollout and online EM (Sec. III-B/C), and
 //! the learned predictor with its causal evaluation.
 
+pub mod arrival;
 pub mod gmr;
 pub mod model;
+pub mod online;
 pub mod working;
 
 pub use gmr::{Compiled, Gmr, RolloutMode, Step};

@@ -1,0 +1,273 @@
+//! Running a learned predictor causally over a trial, as it would run online:
+//! at every grid step t it sees only observations up to t, estimates the task
+//! (eq. 3), rolls out T_p steps, predicts the arrival at the next working
+//! position (eq. 42) and scores the observation against the prediction made one
+//! step earlier (abnormality, h = 1). Pure: returns columns for the
+//! trajectory file and the per-trial metrics.
+
+use super::arrival::predicted_arrival;
+use super::gmr::Step;
+use super::model::{Accuracy, Forecaster, Predictor};
+use crate::cell::Cell;
+use crate::track::Resampled;
+use nalgebra::Vector2;
+use serde::Serialize;
+
+/// The trajectory table of one trial: one row per (anchor step, step ahead).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct TrajectoryColumns {
+    /// Anchor time, s from the recording's first sample.
+    pub t_s: Vec<f64>,
+    /// Steps ahead, 1..=T_p.
+    pub step: Vec<u32>,
+    /// Predicted mean x, m.
+    pub mean_x: Vec<f64>,
+    /// Predicted mean y, m.
+    pub mean_y: Vec<f64>,
+    /// Covariance xx, m^2.
+    pub cov_xx: Vec<f64>,
+    /// Covariance xy, m^2.
+    pub cov_xy: Vec<f64>,
+    /// Covariance yy, m^2.
+    pub cov_yy: Vec<f64>,
+    /// Observed x at the predicted time, where observed.
+    pub truth_x: Vec<Option<f64>>,
+    /// Observed y at the predicted time, where observed.
+    pub truth_y: Vec<Option<f64>>,
+    /// Task estimated at the anchor (working-position index), if any.
+    pub task: Vec<Option<u32>>,
+    /// Predicted arrival at the next working position, steps, if within T_p.
+    pub t_a_steps: Vec<Option<u32>>,
+    /// Abnormality at the anchor: D_M^2 of the observation under the
+    /// prediction made one step earlier.
+    pub abnormality_d2: Vec<Option<f64>>,
+}
+
+/// Task-detection counts against ground truth, per grid step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Detection {
+    /// Estimated task equals the true task.
+    pub true_positive: u64,
+    /// A task estimated where the truth is another task or none.
+    pub false_positive: u64,
+    /// A true task not (or wrongly) estimated.
+    pub false_negative: u64,
+}
+
+impl Detection {
+    /// TP / (TP + FP).
+    pub fn precision(&self) -> f64 {
+        self.true_positive as f64 / (self.true_positive + self.false_positive).max(1) as f64
+    }
+    /// TP / (TP + FN).
+    pub fn recall(&self) -> f64 {
+        self.true_positive as f64 / (self.true_positive + self.false_negative).max(1) as f64
+    }
+}
+
+/// What a causal run produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OnlineRun {
+    /// Rows for the trajectory file (every `table_stride`-th anchor).
+    pub table: TrajectoryColumns,
+    /// Accuracy of the forecaster over all anchors.
+    pub accuracy: Accuracy,
+    /// Abnormality D_M^2 (h = 1) per scored step.
+    pub abnormality: Vec<f64>,
+    /// Task detection against the ground truth, if given.
+    pub detection: Option<Detection>,
+}
+
+/// Runs `f` causally over `track`. `truth_task(t_s)` gives the true working
+/// position at a time (None: walking); pass None when there is no ground truth.
+pub fn run(
+    predictor: &Predictor,
+    f: &mut dyn Forecaster,
+    track: &Resampled,
+    cell: &Cell,
+    truth_task: Option<&dyn Fn(f64) -> Option<usize>>,
+    table_stride: usize,
+) -> OnlineRun {
+    let t_p = cell.params().predictor.t_p_steps;
+    let cycle = cell.cycle();
+    let mut acc = Accuracy::new(t_p, track.dt_s);
+    let mut table = TrajectoryColumns::default();
+    let mut out = vec![Step::default(); t_p];
+    let need = f.history_len().max(2);
+    let mut recent = vec![Vector2::zeros(); need];
+    let mut abnormality = Vec::new();
+    let mut det = Detection::default();
+    // Position in the cycle of the last working position the worker was at.
+    let mut cycle_pos = 0usize;
+    for seg in &track.segments {
+        let p = &seg.points;
+        let mut prev_pred: Option<Step> = None;
+        for t in 0..p.len() {
+            let t_s = seg.t0_s + t as f64 * track.dt_s;
+            let x = Vector2::from(p[t]);
+            let task = if t > 0 {
+                predictor.working.estimate(&x, &Vector2::from(p[t - 1]))
+            } else {
+                None
+            };
+            if let Some(i) = task {
+                if let Some(k) = cycle.iter().skip(cycle_pos).position(|&c| c == i) {
+                    cycle_pos += k;
+                }
+            }
+            if let Some(tt) = truth_task {
+                match (task, tt(t_s)) {
+                    (Some(a), Some(b)) if a == b => det.true_positive += 1,
+                    (Some(_), Some(_)) => {
+                        det.false_positive += 1;
+                        det.false_negative += 1;
+                    }
+                    (Some(_), None) => det.false_positive += 1,
+                    (None, Some(_)) => det.false_negative += 1,
+                    (None, None) => {}
+                }
+            }
+            let abn = prev_pred.and_then(|s| {
+                let e = x - s.mean;
+                s.cov.try_inverse().map(|inv| (e.transpose() * inv * e)[0])
+            });
+            if let Some(a) = abn {
+                abnormality.push(a);
+            }
+            if t + 1 < need {
+                prev_pred = None;
+                continue;
+            }
+            for (k, r) in recent.iter_mut().enumerate() {
+                *r = Vector2::from(p[t - k]);
+            }
+            f.forecast(&recent, &mut out);
+            prev_pred = Some(out[0]);
+            let horizon = t_p.min(p.len() - 1 - t);
+            for h in 1..=horizon {
+                acc.add(h, &out[h - 1], &Vector2::from(p[t + h]));
+            }
+            let next = cycle.get(cycle_pos + 1).copied();
+            let t_a = next.and_then(|n| predicted_arrival(&predictor.working, n, &x, &out));
+            if t % table_stride.max(1) == 0 {
+                for (h, s) in out.iter().enumerate() {
+                    table.t_s.push(t_s);
+                    table.step.push(h as u32 + 1);
+                    table.mean_x.push(s.mean.x);
+                    table.mean_y.push(s.mean.y);
+                    table.cov_xx.push(s.cov[(0, 0)]);
+                    table.cov_xy.push(s.cov[(0, 1)]);
+                    table.cov_yy.push(s.cov[(1, 1)]);
+                    let tr = p.get(t + h + 1);
+                    table.truth_x.push(tr.map(|v| v[0]));
+                    table.truth_y.push(tr.map(|v| v[1]));
+                    table.task.push(task.map(|i| i as u32));
+                    table.t_a_steps.push(t_a.map(|k| k as u32));
+                    table.abnormality_d2.push(abn);
+                }
+            }
+        }
+    }
+    OnlineRun {
+        table,
+        accuracy: acc,
+        abnormality,
+        detection: truth_task.map(|_| det),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::CellParams;
+    use crate::predict::gmr::RolloutMode;
+    use crate::predict::model::{ConstantVelocity, GmrForecaster, LearnSettings};
+    use crate::track::Segment;
+
+    /// Stand at Start, walk to Task 1 at 1 m/s, stand there.
+    fn walk(cell: &Cell) -> Resampled {
+        let (a, b) = (cell.positions()[0].position, cell.positions()[1].position);
+        let dt = cell.dt_s();
+        let n_walk = ((b - a).norm() / (1.0 * dt)).round() as usize;
+        let mut pts = vec![[a.x, a.y]; 60];
+        for k in 1..=n_walk {
+            let q = a + (b - a) * (k as f64 / n_walk as f64);
+            pts.push([q.x, q.y]);
+        }
+        pts.extend(std::iter::repeat_n([b.x, b.y], 60));
+        Resampled {
+            dt_s: dt,
+            segments: vec![Segment {
+                t0_s: 0.0,
+                points: pts,
+            }],
+        }
+    }
+
+    #[test]
+    fn causal_run_detects_tasks_and_fills_the_table() {
+        let cell = CellParams::default().check().expect("cell");
+        let tr = walk(&cell);
+        let (pred, _) = Predictor::learn(
+            None,
+            &tr,
+            &cell,
+            &LearnSettings {
+                init_components: 4,
+                ..LearnSettings::default()
+            },
+        )
+        .expect("learn");
+        let mut f = GmrForecaster {
+            compiled: pred.gmr.compile(1e-9).expect("compile"),
+            mode: RolloutMode::MomentMatching,
+        };
+        let n = tr.segments[0].points.len();
+        let walk_end = (n - 60) as f64 * cell.dt_s();
+        let truth = |t: f64| -> Option<usize> {
+            if t < 60.0 * 0.03 - 1e-9 {
+                Some(0)
+            } else if t >= walk_end - 1e-9 {
+                Some(1)
+            } else {
+                None
+            }
+        };
+        let r = run(&pred, &mut f, &tr, &cell, Some(&truth), 10);
+        let d = r.detection.expect("detection");
+        assert!(d.precision() > 0.95 && d.recall() > 0.9, "{d:?}");
+        // Rows: every 10th anchor from t = 1 (history of 2) x 70 steps.
+        let anchors = (1..n).filter(|t| t % 10 == 0).count();
+        assert_eq!(r.table.t_s.len(), anchors * 70);
+        assert!(
+            r.table.truth_x.iter().any(|v| v.is_none()),
+            "the last anchors run past the end"
+        );
+        // While walking towards Task 1, an arrival is predicted within T_p.
+        let walking_rows = r
+            .table
+            .t_s
+            .iter()
+            .zip(&r.table.t_a_steps)
+            .filter(|(t, a)| **t > 60.0 * 0.03 + 0.3 && **t < walk_end - 0.3 && a.is_some())
+            .count();
+        assert!(walking_rows > 0);
+        assert_eq!(
+            r.abnormality.len(),
+            n - 3,
+            "scored from t = 3: the first forecast needs d - 1 = 3 positions (t = 2)"
+        );
+        // A constant-velocity forecaster never decelerates, so it never predicts an arrival while walking.
+        let mut cv = ConstantVelocity::fit(&[&tr], 70);
+        let r = run(&pred, &mut cv, &tr, &cell, None, 10);
+        assert!(r.detection.is_none());
+        let walking = r
+            .table
+            .t_s
+            .iter()
+            .zip(&r.table.t_a_steps)
+            .filter(|(t, a)| **t > 60.0 * 0.03 + 0.3 && **t < walk_end - 0.3 && a.is_some())
+            .count();
+        assert_eq!(walking, 0);
+    }
+}
