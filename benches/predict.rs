@@ -74,6 +74,7 @@ fn online_update(c: &mut Criterion) {
         pi_ini: 0.05,
         sigma_ini: 0.05,
         ridge: 1e-6,
+        deletion: true,
     };
     let mut grp = c.benchmark_group("learn");
     grp.sample_size(20);

@@ -181,6 +181,9 @@ pub struct PredictorParams {
     pub v_th_m_s: f64,
     /// Autoregression order d: positions in the joint vector (d-1 past + current).
     pub d: usize,
+    /// Samples over which eq. 3's speed is measured on observed tracks (1 = the
+    /// paper's consecutive difference; tracker noise needs more).
+    pub speed_window_steps: usize,
     /// Upper significance probability alpha (Table I: 0.05).
     pub alpha: f64,
     /// Forgetting-factor exponent beta, eta(k) = (k+2)^-beta (Table I: 0.8).
@@ -189,6 +192,9 @@ pub struct PredictorParams {
     pub pi_ini: f64,
     /// Standard deviation of a newly added GMR unit per coordinate, m (not in the paper).
     pub gmr_sigma_ini_m: f64,
+    /// Unit deletion of Alg. 2: remove a GMR unit no sample of a trial comes
+    /// near. Right for a repeated cycle; it forgets motions absent from a trial.
+    pub gmr_unit_deletion: bool,
     /// Ridge added to every covariance diagonal, m^2: keeps it SPD and floors
     /// each coordinate's variance. Default (2 cm)^2, about the tracker noise plus
     /// standing sway; on the shipped data it cut held-out ADE@1 s from 0.16 m
@@ -203,10 +209,12 @@ impl Default for PredictorParams {
             sigma_ini_m: 0.1,
             v_th_m_s: 0.2,
             d: 4,
+            speed_window_steps: 5,
             alpha: 0.05,
             beta: 0.8,
             pi_ini: 0.05,
             gmr_sigma_ini_m: 0.05,
+            gmr_unit_deletion: true,
             ridge_m2: 4e-4,
         }
     }
@@ -444,6 +452,12 @@ impl CellParams {
             return Err(invalid(
                 "predictor.d",
                 "autoregression order must be in 2..=6 (d-1 past positions + current)",
+            ));
+        }
+        if !(1..=100).contains(&p.speed_window_steps) {
+            return Err(invalid(
+                "predictor.speed_window_steps",
+                "must be in 1..=100",
             ));
         }
         if !(p.alpha > 0.0 && p.alpha < 1.0) {

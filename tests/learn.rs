@@ -118,3 +118,96 @@ fn learn_writes_a_snapshot_per_trial_and_the_learning_curve() {
         before
     );
 }
+
+#[test]
+fn predict_writes_trajectories_and_metrics_with_the_baseline() {
+    let d = tempfile::tempdir().expect("tmp");
+    let (models, pred) = (d.path().join("m"), d.path().join("p"));
+    let o = Command::new(BIN)
+        .args([
+            "learn",
+            "datasets/paper-cell",
+            "--participant",
+            "C",
+            "--out",
+            models.to_str().expect("utf8"),
+        ])
+        .current_dir(root())
+        .output()
+        .expect("spawn");
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let model = models.join("C/model_trial_09.json");
+    let o = Command::new(BIN)
+        .args([
+            "predict",
+            "--model",
+            model.to_str().expect("utf8"),
+            "--dataset",
+            "datasets/paper-cell",
+            "--out",
+            pred.to_str().expect("utf8"),
+        ])
+        .current_dir(root())
+        .output()
+        .expect("spawn");
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // One trajectory file per held-out trial (10 regular, 11-14 irregular), probed on read.
+    for i in 10..=14 {
+        let p = pred.join(format!("C/trial_{i:02}.trajectory.parquet"));
+        let df =
+            coworker::io::table::read_parquet(&p, "coworker.trajectory", 1).expect("trajectory");
+        assert!(
+            df.height() > 1000 * 70 / 20,
+            "{}: {} rows",
+            p.display(),
+            df.height()
+        );
+        for c in [
+            "t_s",
+            "step",
+            "mean_x_m",
+            "cov_xx_m2",
+            "truth_x_m",
+            "task",
+            "t_a_steps",
+            "abnormality_d2",
+        ] {
+            assert!(df.column(c).is_ok(), "{c} missing");
+        }
+        assert!(coworker::io::table::read_parquet(&p, "coworker.plan", 1).is_err());
+    }
+    let csv = std::fs::read_to_string(pred.join("metrics.csv")).expect("metrics");
+    let rows: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
+    let col = |name: &str| rows[0].iter().position(|h| *h == name).expect("column");
+    let all = |method: &str| {
+        rows.iter()
+            .find(|r| r[0] == "all" && r[2] == method)
+            .expect("overall row")
+            .clone()
+    };
+    let (g, cv) = (all("gmr_MomentMatching"), all("constant_velocity"));
+    let ade = |r: &Vec<&str>, c: &str| r[col(c)].parse::<f64>().expect("number");
+    assert!(
+        ade(&g, "ade_1s_m") < ade(&cv, "ade_1s_m") && ade(&g, "ade_2s_m") < ade(&cv, "ade_2s_m")
+    );
+    // Task detection against the ground-truth segments of the regular test trial.
+    let t10 = rows
+        .iter()
+        .find(|r| r[0] == "C/10" && r[2] == "gmr_MomentMatching")
+        .expect("trial 10");
+    let (p, r) = (
+        t10[col("task_precision")].parse::<f64>().expect("p"),
+        t10[col("task_recall")].parse::<f64>().expect("r"),
+    );
+    assert!(p > 0.8 && r > 0.7, "precision {p} recall {r}");
+}

@@ -10,6 +10,7 @@ pub mod mcap_scan;
 pub mod model_file;
 pub mod recording;
 pub mod rosbag2;
+pub mod table;
 
 use std::path::PathBuf;
 

@@ -211,6 +211,8 @@ pub struct OnlineParams {
     pub sigma_ini: f64,
     /// Ridge, m^2.
     pub ridge: f64,
+    /// Unit deletion of Alg. 2 (a unit no sample of the batch comes near is removed).
+    pub deletion: bool,
 }
 
 /// What one online update did.
@@ -459,6 +461,7 @@ impl Gmr {
             factors.push((c.mean_v(), l));
         }
         let mut added = 0;
+        let born_from = self.components.len();
         for col in data.column_iter() {
             let min_d2 = factors
                 .iter()
@@ -494,7 +497,7 @@ impl Gmr {
                 .map_err(|source| GmrError::Gauss { index: kk, source })?;
             let p_del = d2.iter().copied().fold(f64::INFINITY, f64::min);
             let remaining_after = m - deleted - 1;
-            if p_del > a_th && (next.len() + remaining_after) >= 1 {
+            if p.deletion && p_del > a_th && (next.len() + remaining_after) >= 1 {
                 deleted += 1;
                 continue;
             }
@@ -511,10 +514,14 @@ impl Gmr {
                 col *= wl.sqrt();
             }
             let sigma_est = &dev * dev.transpose() / s;
-            let mu = c.mean_v() * (1.0 - eta) + &mu_est * eta;
-            let mut sigma = c.cov_m(j) * (1.0 - eta) + sigma_est * eta;
+            // A unit born in this batch has no past to keep: it takes its batch
+            // estimate (eta = 1). Blending it with the isotropic Sigma_ini would
+            // leave it without the history-current correlation the regression needs.
+            let eta_k = if kk >= born_from { 1.0 } else { eta };
+            let mu = c.mean_v() * (1.0 - eta_k) + &mu_est * eta_k;
+            let mut sigma = c.cov_m(j) * (1.0 - eta_k) + sigma_est * eta_k;
             for i in 0..j {
-                sigma[(i, i)] += p.ridge * eta;
+                sigma[(i, i)] += p.ridge * eta_k;
             }
             let pi = c.pi * (1.0 - eta) + (s / n as f64) * eta;
             next.push(Component::from_parts(pi, &mu, &sigma));
@@ -942,6 +949,7 @@ mod tests {
             pi_ini: 0.05,
             sigma_ini: 0.05,
             ridge: 1e-6,
+            deletion: true,
         };
         // An outlier cluster 5 m away adds a unit.
         let mut far = data.columns(0, 40).into_owned();
@@ -996,6 +1004,7 @@ mod tests {
             pi_ini: 0.05,
             sigma_ini: 0.05,
             ridge: 1e-6,
+            deletion: true,
         };
         for k in 0..300 {
             online.online_update(&data, k, &p).expect("update");

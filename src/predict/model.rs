@@ -104,12 +104,14 @@ fn joint_matrix(track: &Resampled, d: usize) -> DMatrix<f64> {
     DMatrix::from_column_slice(2 * d, n, &flat)
 }
 
-fn stationary(track: &Resampled, v_th: f64) -> Vec<Vector2<f64>> {
+/// Samples whose speed over `window` steps is below v_th (Sec. III-A step 2).
+fn stationary(track: &Resampled, v_th: f64, window: usize) -> Vec<Vector2<f64>> {
     let mut out = Vec::new();
+    let k = window.max(1);
     for s in &track.segments {
-        for w in s.points.windows(2) {
-            let (a, b) = (Vector2::from(w[0]), Vector2::from(w[1]));
-            if (b - a).norm() / track.dt_s < v_th {
+        for w in s.points.windows(k + 1) {
+            let (a, b) = (Vector2::from(w[0]), Vector2::from(w[k]));
+            if (b - a).norm() / (track.dt_s * k as f64) < v_th {
                 out.push(b);
             }
         }
@@ -127,13 +129,14 @@ impl Predictor {
     ) -> Result<(Predictor, LearnStats), ModelError> {
         let p = &cell.params().predictor;
         let data = joint_matrix(track, p.d);
-        let still = stationary(track, p.v_th_m_s);
+        let still = stationary(track, p.v_th_m_s, p.speed_window_steps);
         let online = OnlineParams {
             beta: p.beta,
             alpha: p.alpha,
             pi_ini: p.pi_ini,
             sigma_ini: p.gmr_sigma_ini_m,
             ridge: p.ridge_m2,
+            deletion: p.gmr_unit_deletion,
         };
         match prev {
             None => {
@@ -359,6 +362,61 @@ impl Accuracy {
     /// Predictions evaluated.
     pub fn anchors(&self) -> u64 {
         self.count.first().copied().unwrap_or(0)
+    }
+}
+
+/// The summary figures of an [`Accuracy`] (ADE/FDE in m, NLL in nats).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Predictions evaluated.
+    pub anchors: u64,
+    /// ADE up to 0.5 s.
+    pub ade_0_5s: f64,
+    /// ADE up to 1 s.
+    pub ade_1s: f64,
+    /// ADE up to 2 s.
+    pub ade_2s: f64,
+    /// FDE at 0.5 s.
+    pub fde_0_5s: f64,
+    /// FDE at 1 s.
+    pub fde_1s: f64,
+    /// FDE at 2 s.
+    pub fde_2s: f64,
+    /// Mean NLL over all horizons.
+    pub mean_nll: f64,
+    /// Median NLL over all horizons.
+    pub median_nll: f64,
+    /// 50 % ellipse coverage at 1 s.
+    pub cov50_1s: f64,
+    /// 90 % ellipse coverage at 1 s.
+    pub cov90_1s: f64,
+    /// 95 % ellipse coverage at 0.5 s.
+    pub cov95_0_5s: f64,
+    /// 95 % ellipse coverage at 1 s.
+    pub cov95_1s: f64,
+    /// 95 % ellipse coverage at 2 s.
+    pub cov95_2s: f64,
+}
+
+impl Accuracy {
+    /// The summary figures.
+    pub fn metrics(&self) -> Metrics {
+        Metrics {
+            anchors: self.anchors(),
+            ade_0_5s: self.ade(0.5),
+            ade_1s: self.ade(1.0),
+            ade_2s: self.ade(2.0),
+            fde_0_5s: self.fde(0.5),
+            fde_1s: self.fde(1.0),
+            fde_2s: self.fde(2.0),
+            mean_nll: self.mean_nll(),
+            median_nll: self.median_nll(),
+            cov50_1s: self.coverage(0, 1.0),
+            cov90_1s: self.coverage(1, 1.0),
+            cov95_0_5s: self.coverage(2, 0.5),
+            cov95_1s: self.coverage(2, 1.0),
+            cov95_2s: self.coverage(2, 2.0),
+        }
     }
 }
 

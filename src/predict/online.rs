@@ -106,7 +106,12 @@ pub fn run(
             let t_s = seg.t0_s + t as f64 * track.dt_s;
             let x = Vector2::from(p[t]);
             let task = if t > 0 {
-                predictor.working.estimate(&x, &Vector2::from(p[t - 1]))
+                {
+                    let k = predictor.working.speed_window().min(t);
+                    predictor
+                        .working
+                        .estimate_over(&x, &Vector2::from(p[t - k]), k)
+                }
             } else {
                 None
             };

@@ -8,6 +8,9 @@
 //! - Estimation (step 2, eq. 3): the worker is at position i when
 //!   D_M^2(x_t; mu_i, Sigma_i) < a_th,2(alpha) and |x_t - x_{t-1}| / dt < v_th;
 //!   where several components qualify, the one with the smallest D_M^2 wins.
+//!   On observed tracks the speed is measured over `speed_window_steps`
+//!   samples: with 1 cm tracker noise, the difference of two consecutive
+//!   samples alone reads ~0.5 m/s for a worker standing still.
 //! - Update (step 3): online EM on the stationary samples of a cycle with
 //!   forgetting factor eta(k) = (k+2)^-beta: pi_est = S_m / N_s (erratum 1),
 //!   the scatter centred on the new mean mu_est (erratum 2), then the blend of
@@ -65,6 +68,7 @@ pub struct WorkingPositionModel {
     dt_s: f64,
     beta: f64,
     ridge: f64,
+    speed_window: usize,
     /// Updates applied so far (k of eq. 22).
     k: u64,
 }
@@ -109,6 +113,7 @@ impl WorkingPositionModel {
             dt_s: cell.dt_s(),
             beta: p.beta,
             ridge: p.ridge_m2,
+            speed_window: p.speed_window_steps,
             k: 0,
         })
     }
@@ -158,12 +163,37 @@ impl WorkingPositionModel {
 
     /// Whether the worker is stationary at `x` (speed from the previous sample).
     pub fn is_stationary(&self, x: &Vector2<f64>, x_prev: &Vector2<f64>) -> bool {
-        (x - x_prev).norm() / self.dt_s < self.v_th
+        self.is_stationary_over(x, x_prev, 1)
     }
 
-    /// Eq. 3: the working position the worker is at, if any.
+    /// Whether the speed from `x_back`, `steps` samples earlier, to `x` is below v_th.
+    pub fn is_stationary_over(
+        &self,
+        x: &Vector2<f64>,
+        x_back: &Vector2<f64>,
+        steps: usize,
+    ) -> bool {
+        (x - x_back).norm() / (self.dt_s * steps.max(1) as f64) < self.v_th
+    }
+
+    /// Samples over which the speed of eq. 3 is measured on observations.
+    pub fn speed_window(&self) -> usize {
+        self.speed_window
+    }
+
+    /// Eq. 3: the working position the worker is at, if any (speed from the previous sample).
     pub fn estimate(&self, x: &Vector2<f64>, x_prev: &Vector2<f64>) -> Option<usize> {
-        if !self.is_stationary(x, x_prev) {
+        self.estimate_over(x, x_prev, 1)
+    }
+
+    /// Eq. 3 with the speed measured from `x_back`, `steps` samples earlier.
+    pub fn estimate_over(
+        &self,
+        x: &Vector2<f64>,
+        x_back: &Vector2<f64>,
+        steps: usize,
+    ) -> Option<usize> {
+        if !self.is_stationary_over(x, x_back, steps) {
             return None;
         }
         self.nearest_within(x)

@@ -25,7 +25,7 @@ pub enum Command {
     /// Incremental GMM/GMR training over trial logs, a model snapshot per trial.
     Learn(LearnArgs),
     /// Predictor rollouts against held-out trials, with accuracy and calibration metrics.
-    Predict(PendingArgs),
+    Predict(PredictArgs),
     /// The open-loop receding-horizon planner at each timestep of a trial.
     Plan(PendingArgs),
     /// The closed loop with the arm's dynamics, worker replayed from a log.
@@ -151,4 +151,39 @@ pub struct LearnArgs {
     /// Replace existing snapshots.
     #[arg(long)]
     pub force: bool,
+}
+
+/// Rollout mode flag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModeArg {
+    /// Alg. 1 as printed (mean fed back).
+    Paper,
+    /// Covariance propagated through the rollout (default).
+    MomentMatching,
+}
+
+/// `coworker predict`.
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    /// Model snapshot written by `coworker learn`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Dataset the trials come from (manifest, cell, ground truth, training trials for the baseline).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Trial indices of the model's participant (default: its test trials).
+    #[arg(long)]
+    pub trials: Option<String>,
+    /// Output directory: trajectory Parquet per trial, metrics.csv and metrics.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Rollout mode of the written trajectories.
+    #[arg(long, value_enum, default_value = "moment-matching")]
+    pub mode: ModeArg,
+    /// Write every N-th anchor's rollout to the trajectory file (metrics use every anchor).
+    #[arg(long, default_value_t = 1)]
+    pub table_stride: usize,
+    /// Cell file (default: the dataset's cell.toml).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
 }

@@ -3,6 +3,7 @@
 
 mod inspect;
 mod learn;
+mod predict;
 mod synth;
 
 use crate::cli::{Cli, Command, CsvArgs};
@@ -18,7 +19,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Inspect(a) => inspect::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Learn(a) => learn::run(a),
-        Command::Predict(_) => pending("predict"),
+        Command::Predict(a) => predict::run(a),
         Command::Plan(_) => pending("plan"),
         Command::Simulate(_) => pending("simulate"),
         Command::Report(_) => pending("report"),

@@ -1,0 +1,247 @@
+//! `coworker predict`: the predictor run causally over held-out trials, a
+//! trajectory file per trial and accuracy/calibration metrics against the
+//! constant-velocity baseline.
+
+use super::{dataset_cell, load_cell};
+use crate::cli::{ModeArg, PredictArgs};
+use crate::Outcome;
+use anyhow::{Context, Result};
+use coworker::io::manifest::{parse_indices, InputRef, Manifest, Role, Selection};
+use coworker::io::model_file::ModelFile;
+use coworker::io::recording::{read_worker, ReadOptions};
+use coworker::io::table::{write_csv, write_parquet};
+use coworker::predict::gmr::RolloutMode;
+use coworker::predict::model::{evaluate, Accuracy, ConstantVelocity, GmrForecaster, Metrics};
+use coworker::predict::online;
+use coworker::track::{prepare, Resampled};
+use polars::prelude::Column;
+
+/// Schema version of `coworker.trajectory` Parquet files.
+const TRAJECTORY_SCHEMA: u32 = 1;
+
+pub fn run(a: PredictArgs) -> Result<Outcome> {
+    let model = ModelFile::read(&a.model)?;
+    let (m, mpath) = Manifest::load(&a.dataset).context("reading the dataset manifest")?;
+    let root = mpath
+        .parent()
+        .map(std::path::PathBuf::from)
+        .unwrap_or_default();
+    let cell = load_cell(dataset_cell(a.cell.as_deref(), Some(&root)).as_deref())?;
+    let predictor = model.predictor(&cell, &a.model)?;
+    let indices = a
+        .trials
+        .as_deref()
+        .map(parse_indices)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+    let sel = Selection {
+        participant: Some(model.participant.clone()),
+        indices: indices.clone(),
+    };
+    let trials: Vec<_> = m
+        .select(&sel, &mpath)?
+        .into_iter()
+        .filter(|t| indices.is_some() || t.role == Role::Test)
+        .collect();
+    let (s, opts, t_p) = (
+        &cell.params().sensor,
+        ReadOptions::from_cell(&cell),
+        cell.params().predictor.t_p_steps,
+    );
+    let load = |rel: &str| -> Result<(Resampled, bool)> {
+        let w = read_worker(&root.join(rel), &opts).with_context(|| format!("reading {rel}"))?;
+        let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
+        Ok((r, issues.iter().chain(&w.issues).any(|i| i.is_warning())))
+    };
+    // The baseline's per-horizon variance comes from the model's own training trials.
+    let training: Vec<Resampled> = model
+        .trials_seen
+        .iter()
+        .map(|t| load(t).map(|x| x.0))
+        .collect::<Result<_>>()?;
+    let mut cv = ConstantVelocity::fit(&training.iter().collect::<Vec<_>>(), t_p);
+    let mode = match a.mode {
+        ModeArg::Paper => RolloutMode::Paper,
+        ModeArg::MomentMatching => RolloutMode::MomentMatching,
+    };
+    let other = if mode == RolloutMode::Paper {
+        RolloutMode::MomentMatching
+    } else {
+        RolloutMode::Paper
+    };
+    let mut f = GmrForecaster {
+        compiled: predictor.gmr.compile(1e-9)?,
+        mode,
+    };
+    let mut g = GmrForecaster {
+        compiled: predictor.gmr.compile(1e-9)?,
+        mode: other,
+    };
+    let names: Vec<String> = cell.positions().iter().map(|p| p.name.clone()).collect();
+    let (mut rows, mut json) = (Vec::new(), Vec::new());
+    let mut totals: Vec<(String, Accuracy)> = Vec::new();
+    let mut warned = false;
+    for t in &trials {
+        let (track, w) = load(&t.path)?;
+        warned |= w;
+        let truth = |ts: f64| {
+            t.segments
+                .iter()
+                .find(|sg| ts >= sg.start_s && ts <= sg.end_s)
+                .and_then(|sg| names.iter().position(|n| *n == sg.task))
+        };
+        let has_truth = !t.segments.is_empty();
+        let r = online::run(
+            &predictor,
+            &mut f,
+            &track,
+            &cell,
+            has_truth.then_some(&truth as &dyn Fn(f64) -> Option<usize>),
+            a.table_stride,
+        );
+        let tb = &r.table;
+        let cols = vec![
+            Column::new("t_s".into(), &tb.t_s),
+            Column::new("step".into(), &tb.step),
+            Column::new("mean_x_m".into(), &tb.mean_x),
+            Column::new("mean_y_m".into(), &tb.mean_y),
+            Column::new("cov_xx_m2".into(), &tb.cov_xx),
+            Column::new("cov_xy_m2".into(), &tb.cov_xy),
+            Column::new("cov_yy_m2".into(), &tb.cov_yy),
+            Column::new("truth_x_m".into(), &tb.truth_x),
+            Column::new("truth_y_m".into(), &tb.truth_y),
+            Column::new("task".into(), &tb.task),
+            Column::new("t_a_steps".into(), &tb.t_a_steps),
+            Column::new("abnormality_d2".into(), &tb.abnormality_d2),
+        ];
+        let prov = serde_json::json!({"command": "coworker predict", "model": InputRef::of(&a.model)?, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "participant": t.participant, "trial": t.index, "label": t.label});
+        let out = a.out.join(format!(
+            "{}/trial_{:02}.trajectory.parquet",
+            t.participant, t.index
+        ));
+        write_parquet(
+            &out,
+            cols,
+            "coworker.trajectory",
+            TRAJECTORY_SCHEMA,
+            &prov.to_string(),
+        )?;
+        let abn = &r.abnormality;
+        let abn_frac = abn
+            .iter()
+            .filter(|&&d| d > predictor.working.threshold())
+            .count() as f64
+            / abn.len().max(1) as f64;
+        let per = [
+            (format!("gmr_{mode:?}"), r.accuracy.clone()),
+            (format!("gmr_{other:?}"), evaluate(&mut g, &track, t_p, 1)),
+            (
+                "constant_velocity".to_string(),
+                evaluate(&mut cv, &track, t_p, 1),
+            ),
+        ];
+        let abn_summary = Some((
+            abn.iter().copied().fold(0.0, f64::max),
+            abn.iter().sum::<f64>() / abn.len().max(1) as f64,
+            abn_frac,
+        ));
+        // Task detection and abnormality belong to the causal run, i.e. the first row.
+        for (k, (method, acc)) in per.into_iter().enumerate() {
+            let mx = acc.metrics();
+            let det = if k == 0 { r.detection } else { None };
+            rows.push(row(
+                &format!("{}/{}", t.participant, t.index),
+                &format!("{:?}", t.label).to_lowercase(),
+                &method,
+                &mx,
+                det.map(|d| (d.precision(), d.recall())),
+                abn_summary.filter(|_| k == 0),
+            ));
+            let abn_json = abn_summary.filter(|_| k == 0).map(|(max, mean, frac)| serde_json::json!({"max": max, "mean": mean, "fraction_above": frac}));
+            json.push(serde_json::json!({"trial": t.path, "label": t.label, "method": method, "metrics": mx, "detection": det, "abnormality_h1": abn_json}));
+            match totals.iter_mut().find(|(n, _)| *n == method) {
+                Some((_, tot)) => tot.merge(&acc),
+                None => totals.push((method, acc)),
+            }
+        }
+    }
+    for (method, acc) in &totals {
+        rows.push(row("all", "", method, &acc.metrics(), None, None));
+        json.push(serde_json::json!({"trial": "all", "method": method, "metrics": acc.metrics()}));
+    }
+    let header = [
+        "trial",
+        "label",
+        "method",
+        "anchors",
+        "ade_0_5s_m",
+        "ade_1s_m",
+        "ade_2s_m",
+        "fde_0_5s_m",
+        "fde_1s_m",
+        "fde_2s_m",
+        "mean_nll",
+        "median_nll",
+        "cov50_1s",
+        "cov90_1s",
+        "cov95_0_5s",
+        "cov95_1s",
+        "cov95_2s",
+        "task_precision",
+        "task_recall",
+        "abnormality_max",
+        "abnormality_mean",
+        "abnormality_fraction",
+    ];
+    write_csv(&a.out.join("metrics.csv"), &header, &rows)?;
+    let doc = serde_json::json!({"format": "coworker.predict-metrics", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": InputRef::of(&a.model)?, "rows": json});
+    coworker::io::atomic::write_file(
+        &a.out.join("metrics.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
+    println!("{}", header[..10].join("  "));
+    for r in rows.iter().filter(|r| r[0] == "all" || trials.len() <= 5) {
+        println!("{}", r[..10].join("  "));
+    }
+    Ok(if warned {
+        Outcome::Warnings
+    } else {
+        Outcome::Ok
+    })
+}
+
+fn row(
+    trial: &str,
+    label: &str,
+    method: &str,
+    m: &Metrics,
+    det: Option<(f64, f64)>,
+    abn: Option<(f64, f64, f64)>,
+) -> Vec<String> {
+    let f = |v: f64| format!("{v:.4}");
+    let o = |v: Option<f64>| v.map(f).unwrap_or_default();
+    vec![
+        trial.into(),
+        label.into(),
+        method.into(),
+        m.anchors.to_string(),
+        f(m.ade_0_5s),
+        f(m.ade_1s),
+        f(m.ade_2s),
+        f(m.fde_0_5s),
+        f(m.fde_1s),
+        f(m.fde_2s),
+        f(m.mean_nll),
+        f(m.median_nll),
+        f(m.cov50_1s),
+        f(m.cov90_1s),
+        f(m.cov95_0_5s),
+        f(m.cov95_1s),
+        f(m.cov95_2s),
+        o(det.map(|d| d.0)),
+        o(det.map(|d| d.1)),
+        o(abn.map(|a| a.0)),
+        o(abn.map(|a| a.1)),
+        o(abn.map(|a| a.2)),
+    ]
+}
