@@ -15,6 +15,10 @@
 //! - [`gauss`]: Gaussian primitives - Cholesky log-density, Mahalanobis
 //!   distance, chi-square thresholds, log-sum-exp responsibilities (pure).
 //! - [`predict`]: the working-position GMM with task estimation and online EM (pure).
+//! - [`arm`]: the two-link planar arm - kinematics, Jacobians, M(theta), C(theta, dtheta),
+//!   the state equation and its derivatives (pure).
+//! - [`plan`]: the receding-horizon cost of eq. 26-31, its adjoint gradient,
+//!   steepest descent (Alg. 3) and iLQR, the warm-started receding step (pure).
 //! - [`synth`]: the scenario generator behind the shipped dataset (pure, seeded).
 //! - [`io`]: recordings in (MCAP, rosbag2, CSV), CDR codecs, the rosbag2 writer,
 //!   the dataset manifest and atomic file writes.
@@ -22,9 +26,11 @@
 //! Progress of long work is reported through the [`Observe`] trait so the math
 //! never touches a terminal.
 
+pub mod arm;
 pub mod cell;
 pub mod gauss;
 pub mod io;
+pub mod plan;
 pub mod predict;
 pub mod synth;
 pub mod track;

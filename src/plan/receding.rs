@@ -1,0 +1,211 @@
+//! The receding-horizon step (Sec. IV-A, Fig. 6): given the worker's
+//! predicted Gaussians, the target (eq. 43), T_o (eq. 42 with the rules of
+//! PAPER-NOTES 10) and the arm's current state, solve for the optimal
+//! trajectory, warm-started from the previous solve shifted by one step.
+//!
+//! Warm start: the previous controls move one step earlier (u_k <- u_{k+1});
+//! the freed last step and any steps added because T_o grew repeat the last
+//! control. A cold start (the first solve, or after [`Planner::reset`]) is
+//! u = 0, Alg. 3's initialisation.
+
+use super::solver::{solve, Budget, SolveOptions, SolveStats, Workspace};
+use super::{potential_points, Avoidance, CostParams, PlanError, Problem, WorkerGauss};
+use crate::arm::{Arm, LinkPoint, State};
+use crate::cell::Cell;
+use crate::predict::gmr::Step;
+use nalgebra::Vector2;
+
+/// A planner that keeps its buffers and its last solution between steps.
+#[derive(Debug, Clone)]
+pub struct Planner {
+    arm: Arm,
+    cost: CostParams,
+    dt: f64,
+    points: Vec<LinkPoint>,
+    options: SolveOptions,
+    mode: Avoidance,
+    sigma_const: f64,
+    worker: Vec<WorkerGauss>,
+    ws: Workspace,
+    warm: bool,
+    max_steps: usize,
+}
+
+/// What one receding-horizon step returns besides the trajectory.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    /// The solver's statistics.
+    pub stats: SolveStats,
+    /// Horizon T_o used, steps.
+    pub t_o: usize,
+    /// Whether the solve was warm-started.
+    pub warm: bool,
+}
+
+impl Planner {
+    /// A planner for a checked cell, an avoidance mode and solver options.
+    pub fn new(cell: &Cell, mode: Avoidance, options: SolveOptions, link_points: usize) -> Self {
+        let arm = Arm::from_cell(cell);
+        let mut cost = CostParams::from_cell(cell);
+        if mode == Avoidance::None {
+            cost.w = 0.0;
+        }
+        let t_p = cell.params().predictor.t_p_steps;
+        Self {
+            points: potential_points(&arm, link_points),
+            arm,
+            cost,
+            dt: cell.dt_s(),
+            options,
+            mode,
+            sigma_const: cell.params().planner.sigma_const_m,
+            worker: Vec::with_capacity(t_p),
+            ws: Workspace::new(t_p),
+            warm: false,
+            max_steps: t_p,
+        }
+    }
+
+    /// Overrides w (for sweeps); w = 0 disables avoidance.
+    pub fn set_w(&mut self, w: f64) {
+        self.cost.w = if self.mode == Avoidance::None { 0.0 } else { w };
+    }
+
+    /// The arm.
+    pub fn arm(&self) -> &Arm {
+        &self.arm
+    }
+
+    /// The cost weights in force.
+    pub fn cost_params(&self) -> &CostParams {
+        &self.cost
+    }
+
+    /// The avoidance mode.
+    pub fn mode(&self) -> Avoidance {
+        self.mode
+    }
+
+    /// Forgets the previous solution: the next solve starts cold.
+    pub fn reset(&mut self) {
+        self.warm = false;
+    }
+
+    /// Plans from `q` to `target` over `t_o` steps against `prediction`
+    /// (element k-1 is the worker k steps ahead; at least `t_o` of them).
+    pub fn step(
+        &mut self,
+        q: &State,
+        target: &Vector2<f64>,
+        t_o: usize,
+        prediction: &[Step],
+        budget: &dyn Budget,
+    ) -> Result<StepReport, PlanError> {
+        let t_o = t_o.min(self.max_steps.max(1));
+        if prediction.len() < t_o {
+            return Err(PlanError::ShortPrediction {
+                steps: t_o,
+                predictions: prediction.len(),
+            });
+        }
+        self.worker.clear();
+        for (k, s) in prediction.iter().take(t_o).enumerate() {
+            let g = WorkerGauss::from_step(s, self.mode, self.sigma_const).ok_or_else(|| {
+                PlanError::BadInput(format!(
+                    "worker prediction {} steps ahead has no positive-definite covariance",
+                    k + 1
+                ))
+            })?;
+            self.worker.push(g);
+        }
+        let warm = self.warm && !self.ws.is_empty();
+        if warm {
+            self.ws.u.rotate_left(1);
+            let n = self.ws.u.len();
+            if n >= 2 {
+                self.ws.u[n - 1] = self.ws.u[n - 2];
+            }
+            let last = self.ws.u[n - 1];
+            self.ws.resize(t_o);
+            for u in self.ws.u.iter_mut().skip(n) {
+                *u = last;
+            }
+        } else {
+            self.ws.resize(t_o);
+            self.ws.u.iter_mut().for_each(|u| *u = Vector2::zeros());
+        }
+        let p = Problem {
+            arm: &self.arm,
+            cost: &self.cost,
+            dt: self.dt,
+            q0: *q,
+            target: *target,
+            worker: &self.worker,
+            points: &self.points,
+        };
+        p.check(t_o)?;
+        let stats = solve(&p, &mut self.ws, &self.options, budget);
+        self.warm = stats.cost.total().is_finite();
+        if !self.warm {
+            self.ws.u.iter_mut().for_each(|u| *u = Vector2::zeros());
+        }
+        Ok(StepReport { stats, t_o, warm })
+    }
+
+    /// States x_0..x_{T_o} of the last solve.
+    pub fn states(&self) -> &[State] {
+        &self.ws.x
+    }
+
+    /// Torques u_0..u_{T_o - 1} of the last solve.
+    pub fn torques(&self) -> &[Vector2<f64>] {
+        &self.ws.u
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::solver::Unlimited;
+    use super::*;
+    use crate::cell::CellParams;
+    use nalgebra::Matrix2;
+
+    #[test]
+    fn constant_variance_replaces_the_covariance_and_none_disables_the_potential() {
+        let cell = CellParams::default().check().expect("cell");
+        let pred: Vec<Step> = (0..70)
+            .map(|k| Step {
+                mean: Vector2::new(-0.8 + 0.03 * k as f64, 0.95),
+                cov: Matrix2::identity() * 0.09,
+            })
+            .collect();
+        let q = State::new(
+            -std::f64::consts::FRAC_PI_2,
+            std::f64::consts::FRAC_PI_2,
+            0.0,
+            0.0,
+        );
+        let target = Vector2::new(0.6, 0.45);
+        let mut out = Vec::new();
+        for mode in [
+            Avoidance::Predicted,
+            Avoidance::ConstantVariance,
+            Avoidance::None,
+        ] {
+            let mut p = Planner::new(&cell, mode, SolveOptions::default(), 0);
+            let r = p.step(&q, &target, 40, &pred, &Unlimited).expect("plan");
+            out.push(r.stats.cost);
+            assert!(!r.warm);
+            let r2 = p
+                .step(&p.states()[1].clone(), &target, 39, &pred[1..], &Unlimited)
+                .expect("plan");
+            assert!(r2.warm);
+        }
+        assert_eq!(out[2].potential, 0.0, "no avoidance");
+        // Predicted sigma 0.3 m vs constant 0.1 m: the wider Gaussian costs more.
+        assert!(out[0].potential > out[1].potential, "{:?}", out);
+        // Too few predictions is an error, not a panic.
+        let mut p = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+        assert!(p.step(&q, &target, 40, &pred[..10], &Unlimited).is_err());
+    }
+}

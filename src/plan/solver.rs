@@ -1,0 +1,735 @@
+//! Solvers for [`Problem`]: the paper's fixed-step steepest descent (Alg. 3,
+//! the reference) and a Riccati-structured semi-smooth Newton method (the
+//! default).
+//!
+//! Every solve ends with a [`Termination`] saying which stop rule fired
+//! (PAPER-NOTES 5). Time budgets come in through [`Budget`] so this module
+//! never reads a clock itself.
+//!
+//! # The Newton method
+//!
+//! It works in joint accelerations a_k instead of torques: a_k = M^-1 (u_k -
+//! C(x_k)) is a bijection with u_k at each state, so the optimum over a is the
+//! optimum over u, but in a the Euler dynamics are linear (x_{k+1} = A x_k +
+//! B a_k, a double integrator), the acceleration penalty is a hinge on the
+//! decision variable itself, the speed penalty a hinge on a linear function of
+//! it, and M^-1 no longer conditions the problem. Only the potential and phi
+//! are nonlinear, through the kinematics.
+//!
+//! Each outer iteration builds a model of J around the current a: the
+//! potential and phi by their exact second-order expansions (indefinite in
+//! general), the hinges *exactly* (they are piecewise quadratic in a). The
+//! model is minimised by an inner semi-smooth Newton loop: fix every hinge's
+//! side (below, inside, above its limit), solve the resulting LQ problem by a
+//! Riccati recursion (regularised by mu I on Q_aa, Levenberg-Marquardt
+//! style), move each hinge to the side the solution lands on, repeat until no
+//! side changes. The step is then taken along the straight line a + alpha
+//! delta (the states follow exactly, the dynamics being linear) with an
+//! Armijo backtracking search on the true J. Why the hinges exactly: the cost
+//! has no control term, so a Gauss-Newton model that only sees the hinges
+//! active at the current iterate proposes deadbeat steps far past the limits
+//! and the line search cuts them to nothing.
+//!
+//! It stops when the directional derivative along the step (the Newton
+//! decrement, about twice the gap to the local optimum) falls below
+//! `tolerance` |J| (Converged), at the iteration cap, on the budget, or when
+//! no step decreases J (Stalled). One outer iteration costs one evaluation of
+//! the potential's derivatives, one to a few Riccati passes and one to a few
+//! cost evaluations, all O(N) with fixed-size 2 x 2 and 4 x 4 matrices;
+//! nothing is allocated after the [`Workspace`] has been sized.
+
+use super::{CostParts, Problem};
+use crate::arm::State;
+use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
+use serde::{Deserialize, Serialize};
+
+/// Tells a solver when to stop for time (the caller owns the clock).
+pub trait Budget {
+    /// True once the time is up.
+    fn exhausted(&self) -> bool;
+}
+
+/// No time limit.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Unlimited;
+
+impl Budget for Unlimited {
+    fn exhausted(&self) -> bool {
+        false
+    }
+}
+
+/// Which stop rule ended a solve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Termination {
+    /// sum_k |dJ/du_k|_1 < epsilon (Alg. 3's rule).
+    Gradient,
+    /// Newton: decrement below tolerance * |J| (at a local optimum).
+    Converged,
+    /// Relative cost decrease of one iteration below the tolerance (steepest descent).
+    RelativeDecrease,
+    /// The iteration cap.
+    IterationCap,
+    /// The caller's time budget.
+    TimeBudget,
+    /// No step along the search direction decreases the cost (numerically at the optimum).
+    Stalled,
+}
+
+impl Termination {
+    /// Name used in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Termination::Gradient => "gradient",
+            Termination::Converged => "converged",
+            Termination::RelativeDecrease => "relative_decrease",
+            Termination::IterationCap => "iteration_cap",
+            Termination::TimeBudget => "time_budget",
+            Termination::Stalled => "stalled",
+        }
+    }
+}
+
+/// Which solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The Riccati-structured semi-smooth Newton method (default).
+    Newton,
+    /// The paper's fixed-step steepest descent (Alg. 3).
+    SteepestDescent,
+}
+
+impl Method {
+    /// Name used in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Newton => "newton",
+            Method::SteepestDescent => "steepest-descent",
+        }
+    }
+}
+
+/// Solver settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SolveOptions {
+    /// Which method.
+    pub method: Method,
+    /// Iteration cap.
+    pub max_iterations: usize,
+    /// Alg. 3's gradient rule: stop when sum_k |dJ/du_k|_1 < epsilon.
+    pub epsilon: f64,
+    /// Newton: stop when the decrement < tolerance * |J|; steepest
+    /// descent: stop when one step's relative decrease < tolerance.
+    pub tolerance: f64,
+    /// Steepest descent step c of eq. 40, (N m)^2 per unit cost; halved
+    /// whenever a step would increase the cost.
+    pub step: f64,
+}
+
+impl Default for SolveOptions {
+    fn default() -> Self {
+        Self {
+            method: Method::Newton,
+            max_iterations: 100,
+            epsilon: 1e-3,
+            tolerance: 1e-9,
+            step: 1e-3,
+        }
+    }
+}
+
+/// The result of one solve; the trajectory lives in the [`Workspace`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SolveStats {
+    /// J by part at the returned controls.
+    pub cost: CostParts,
+    /// J at the initial guess.
+    pub initial_cost: f64,
+    /// Iterations taken.
+    pub iterations: usize,
+    /// Cost evaluations (rollouts) taken.
+    pub evaluations: usize,
+    /// Why it stopped.
+    pub termination: Termination,
+    /// sum_k |dJ/du_k|_1 at the returned controls.
+    pub gradient_l1: f64,
+}
+
+/// Buffers sized for the longest horizon; reused across solves.
+#[derive(Debug, Clone)]
+pub struct Workspace {
+    /// Controls u_0..u_{N-1} (input: initial guess; output: solution).
+    pub u: Vec<Vector2<f64>>,
+    /// States x_0..x_N of the solution.
+    pub x: Vec<State>,
+    u_new: Vec<Vector2<f64>>,
+    x_new: Vec<State>,
+    a: Vec<Vector2<f64>>,
+    a_new: Vec<Vector2<f64>>,
+    g: Vec<Vector2<f64>>,
+    da: Vec<Vector2<f64>>,
+    dx: Vec<State>,
+    kff: Vec<Vector2<f64>>,
+    kfb: Vec<Matrix2x4<f64>>,
+    sx: Vec<Vector4<f64>>,
+    sxx: Vec<Matrix4<f64>>,
+    /// Hinge sides (-1, 0, 1) of the accelerations a_k and speeds at x_k.
+    side_a: Vec<[i8; 2]>,
+    side_v: Vec<[i8; 2]>,
+}
+
+impl Workspace {
+    /// Buffers for horizons up to `capacity` steps.
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            u: Vec::with_capacity(capacity),
+            x: Vec::with_capacity(capacity + 1),
+            u_new: Vec::with_capacity(capacity),
+            x_new: Vec::with_capacity(capacity + 1),
+            a: Vec::with_capacity(capacity),
+            a_new: Vec::with_capacity(capacity),
+            g: Vec::with_capacity(capacity),
+            da: Vec::with_capacity(capacity),
+            dx: Vec::with_capacity(capacity + 1),
+            kff: Vec::with_capacity(capacity),
+            kfb: Vec::with_capacity(capacity),
+            sx: Vec::with_capacity(capacity + 1),
+            sxx: Vec::with_capacity(capacity + 1),
+            side_a: Vec::with_capacity(capacity),
+            side_v: Vec::with_capacity(capacity + 1),
+        }
+    }
+
+    /// Sets the horizon to `n`, keeping `u[..n]` and padding with zeros.
+    pub fn resize(&mut self, n: usize) {
+        self.u.resize(n, Vector2::zeros());
+        self.x.resize(n + 1, State::zeros());
+        self.u_new.resize(n, Vector2::zeros());
+        self.x_new.resize(n + 1, State::zeros());
+        self.a.resize(n, Vector2::zeros());
+        self.a_new.resize(n, Vector2::zeros());
+        self.g.resize(n, Vector2::zeros());
+        self.da.resize(n, Vector2::zeros());
+        self.dx.resize(n + 1, State::zeros());
+        self.kff.resize(n, Vector2::zeros());
+        self.kfb.resize(n, Matrix2x4::zeros());
+        self.sx.resize(n + 1, Vector4::zeros());
+        self.sxx.resize(n + 1, Matrix4::zeros());
+        self.side_a.resize(n, [0; 2]);
+        self.side_v.resize(n + 1, [0; 2]);
+    }
+
+    /// Current horizon.
+    pub fn len(&self) -> usize {
+        self.u.len()
+    }
+
+    /// True for a zero horizon.
+    pub fn is_empty(&self) -> bool {
+        self.u.is_empty()
+    }
+}
+
+fn l1(g: &[Vector2<f64>]) -> f64 {
+    g.iter().map(|v| v.x.abs() + v.y.abs()).sum()
+}
+
+/// Solves `p` over the horizon `ws.len()` from the initial guess in `ws.u`.
+pub fn solve(p: &Problem, ws: &mut Workspace, o: &SolveOptions, budget: &dyn Budget) -> SolveStats {
+    match o.method {
+        Method::Newton => newton(p, ws, o, budget),
+        Method::SteepestDescent => steepest_descent(p, ws, o, budget),
+    }
+}
+
+/// Alg. 3 with a fixed step: u <- u - c dJ/du (the sign of eq. 40 corrected),
+/// the step halved only when it would increase J.
+pub fn steepest_descent(
+    p: &Problem,
+    ws: &mut Workspace,
+    o: &SolveOptions,
+    budget: &dyn Budget,
+) -> SolveStats {
+    let n = ws.len();
+    p.rollout(&ws.u, &mut ws.x);
+    let mut parts = p.gradient(&ws.u, &ws.x, &mut ws.g);
+    let initial = parts.total();
+    let mut j = initial;
+    let mut c = o.step;
+    let mut evaluations = 1;
+    let mut it = 0;
+    let termination = loop {
+        if l1(&ws.g) < o.epsilon {
+            break Termination::Gradient;
+        }
+        if it >= o.max_iterations {
+            break Termination::IterationCap;
+        }
+        if budget.exhausted() {
+            break Termination::TimeBudget;
+        }
+        it += 1;
+        let mut accepted = None;
+        for _ in 0..40 {
+            for k in 0..n {
+                ws.u_new[k] = ws.u[k] - c * ws.g[k];
+            }
+            let cand = p.cost(&ws.u_new, &mut ws.x_new);
+            evaluations += 1;
+            if cand.total() <= j {
+                accepted = Some(cand);
+                break;
+            }
+            c *= 0.5;
+        }
+        let Some(cand) = accepted else {
+            break Termination::Stalled;
+        };
+        std::mem::swap(&mut ws.u, &mut ws.u_new);
+        std::mem::swap(&mut ws.x, &mut ws.x_new);
+        let jn = cand.total();
+        parts = p.gradient(&ws.u, &ws.x, &mut ws.g);
+        let rel = (j - jn) / j.abs().max(1e-300);
+        j = jn;
+        if rel < o.tolerance {
+            break Termination::RelativeDecrease;
+        }
+    };
+    SolveStats {
+        cost: parts,
+        initial_cost: initial,
+        iterations: it,
+        evaluations,
+        termination,
+        gradient_l1: l1(&ws.g),
+    }
+}
+
+/// 2 x 2 SPD solve by Cholesky; None if not positive definite.
+fn chol2_inv(m: &Matrix2<f64>) -> Option<Matrix2<f64>> {
+    let a = m[(0, 0)];
+    let b = 0.5 * (m[(0, 1)] + m[(1, 0)]);
+    let c = m[(1, 1)];
+    if a.is_nan() || a <= 0.0 {
+        return None;
+    }
+    let det = a * c - b * b;
+    if det.is_nan() || det <= 1e-14 * a * c.abs().max(1e-300) || !det.is_finite() {
+        return None;
+    }
+    Some(Matrix2::new(c, -b, -b, a) / det)
+}
+
+/// The side of a hinge max(|v| - m, 0)^2 that v is on: -1, 0 or 1.
+fn side(v: f64, m: f64) -> i8 {
+    if v > m {
+        1
+    } else if v < -m {
+        -1
+    } else {
+        0
+    }
+}
+
+/// dB/dv of B(v) = max(|v| - m, 0)^2.
+fn hinge_slope(v: f64, m: f64) -> f64 {
+    let e = v.abs() - m;
+    if e > 0.0 {
+        2.0 * e * v.signum()
+    } else {
+        0.0
+    }
+}
+
+/// The Riccati-structured semi-smooth Newton method of the module docs.
+/// Torques in and out through `ws.u`.
+pub fn newton(
+    p: &Problem,
+    ws: &mut Workspace,
+    o: &SolveOptions,
+    budget: &dyn Budget,
+) -> SolveStats {
+    let n = ws.len();
+    let c = p.cost;
+    // Torques -> states and accelerations.
+    p.rollout(&ws.u, &mut ws.x);
+    for k in 0..n {
+        ws.a[k] = p.arm.acceleration(&ws.x[k], &ws.u[k]);
+    }
+    let mut parts = p.cost_of_acc(&ws.a, &ws.x);
+    let initial = parts.total();
+    let mut evaluations = 1;
+    let mu_max = 1e12;
+    // A floor on the regularisation: with mu = 0, a Q_aa that only the
+    // potential's (indefinite) curvature bends can be near singular and send
+    // the step astronomically far. 1e-4 is ~0.3 % of dt^2 R33 (the natural
+    // scale of Q_aa); measured against 0, 1e-5 and 1e-3 it needed the fewest
+    // evaluations cold and warm.
+    let mu_min: f64 = 1e-4;
+    let mut mu = mu_min;
+    let mut it = 0;
+    let mut fresh = true;
+    let termination = loop {
+        if it >= o.max_iterations {
+            break Termination::IterationCap;
+        }
+        if budget.exhausted() {
+            break Termination::TimeBudget;
+        }
+        it += 1;
+        let j = parts.total();
+        if fresh {
+            for k in 0..=n {
+                let d = p.smooth_derivs(k, n, &ws.x[k]);
+                ws.sx[k] = d.lx;
+                ws.sxx[k] = d.lxx;
+            }
+            fresh = false;
+        }
+        for k in 0..n {
+            ws.side_a[k] = [
+                side(ws.a[k].x, c.max_acceleration[0]),
+                side(ws.a[k].y, c.max_acceleration[1]),
+            ];
+        }
+        for k in 0..=n {
+            ws.side_v[k] = [
+                side(ws.x[k][2], c.max_velocity[0]),
+                side(ws.x[k][3], c.max_velocity[1]),
+            ];
+        }
+        // Inner loop: LQ solve at fixed hinge sides until the sides settle.
+        let mut solved = false;
+        for _ in 0..12 {
+            if !lq_step(p, ws, mu) {
+                break;
+            }
+            solved = true;
+            let mut changed = false;
+            for k in 0..n {
+                let s = [
+                    side(ws.a[k].x + ws.da[k].x, c.max_acceleration[0]),
+                    side(ws.a[k].y + ws.da[k].y, c.max_acceleration[1]),
+                ];
+                changed |= s != ws.side_a[k];
+                ws.side_a[k] = s;
+            }
+            for k in 1..=n {
+                let s = [
+                    side(ws.x[k][2] + ws.dx[k][2], c.max_velocity[0]),
+                    side(ws.x[k][3] + ws.dx[k][3], c.max_velocity[1]),
+                ];
+                changed |= s != ws.side_v[k];
+                ws.side_v[k] = s;
+            }
+            if !changed {
+                break;
+            }
+        }
+        if !solved {
+            mu = (mu * 10.0).max(1e-6);
+            if mu > mu_max {
+                break Termination::Stalled;
+            }
+            continue;
+        }
+        // Directional derivative of the true J along the step.
+        let mut dd = 0.0;
+        for k in 0..n {
+            for i in 0..2 {
+                dd += 0.5
+                    * c.r_joint[i]
+                    * hinge_slope(ws.a[k][i], c.max_acceleration[i])
+                    * ws.da[k][i];
+            }
+        }
+        for k in 1..=n {
+            let mut g = ws.sx[k];
+            for i in 0..2 {
+                g[2 + i] += 0.5 * c.r_joint[i] * hinge_slope(ws.x[k][2 + i], c.max_velocity[i]);
+            }
+            dd += g.dot(&ws.dx[k]);
+        }
+        if dd.is_nan() || dd >= 0.0 {
+            // Not a descent direction (sides cycled or the model is poor):
+            // regularise harder.
+            mu = (mu * 10.0).max(1e-6);
+            if mu > mu_max {
+                break Termination::Stalled;
+            }
+            continue;
+        }
+        if -dd <= o.tolerance * j.abs().max(1e-12) {
+            break Termination::Converged;
+        }
+        let mut alpha = 1.0;
+        let mut accepted = None;
+        for _ in 0..30 {
+            for k in 0..n {
+                ws.a_new[k] = ws.a[k] + alpha * ws.da[k];
+            }
+            p.rollout_acc(&ws.a_new, &mut ws.x_new);
+            let cand = p.cost_of_acc(&ws.a_new, &ws.x_new);
+            evaluations += 1;
+            if cand.total().is_finite() && cand.total() <= j + 1e-4 * alpha * dd {
+                accepted = Some(cand);
+                break;
+            }
+            alpha *= 0.5;
+        }
+        match accepted {
+            Some(cand) => {
+                std::mem::swap(&mut ws.a, &mut ws.a_new);
+                std::mem::swap(&mut ws.x, &mut ws.x_new);
+                parts = cand;
+                fresh = true;
+                if alpha == 1.0 {
+                    mu = (mu / 10.0).max(mu_min);
+                } else if alpha < 0.1 {
+                    mu = (mu * 10.0).max(1e-6);
+                }
+            }
+            None => {
+                mu = (mu * 10.0).max(1e-6);
+                if mu > mu_max {
+                    break Termination::Stalled;
+                }
+            }
+        }
+    };
+    // Accelerations -> torques (inverse dynamics along the final states).
+    for k in 0..n {
+        ws.u[k] = p.arm.inverse_dynamics(&ws.x[k], &ws.a[k]);
+    }
+    p.gradient(&ws.u, &ws.x, &mut ws.g);
+    SolveStats {
+        cost: parts,
+        initial_cost: initial,
+        iterations: it,
+        evaluations,
+        termination,
+        gradient_l1: l1(&ws.g),
+    }
+}
+
+/// One LQ solve of the Newton model at the current hinge sides: Riccati
+/// backward pass, then the forward pass filling `ws.da` and `ws.dx`. False
+/// when some Q_aa + mu I is not positive definite.
+fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
+    let n = ws.len();
+    let dt = p.dt;
+    let c = p.cost;
+    // State terms at k: smooth part plus the speed hinges on their sides.
+    let state_q = |ws: &Workspace, k: usize| -> (Vector4<f64>, Matrix4<f64>) {
+        let mut q = ws.sx[k];
+        let mut qq = ws.sxx[k];
+        if k >= 1 {
+            for i in 0..2 {
+                let s = ws.side_v[k][i];
+                if s != 0 {
+                    let m = c.max_velocity[i];
+                    q[2 + i] += c.r_joint[i] * (ws.x[k][2 + i] - f64::from(s) * m);
+                    qq[(2 + i, 2 + i)] += c.r_joint[i];
+                }
+            }
+        }
+        (q, qq)
+    };
+    let (mut vx, mut vxx) = state_q(ws, n);
+    for k in (0..n).rev() {
+        // A = [[I, dt I], [0, I]], B = [0; dt I], written out.
+        let mut va = vxx; // V A: columns 2, 3 gain dt * columns 0, 1.
+        for r in 0..4 {
+            va[(r, 2)] += dt * vxx[(r, 0)];
+            va[(r, 3)] += dt * vxx[(r, 1)];
+        }
+        let mut ava = va; // A^T V A: rows 2, 3 gain dt * rows 0, 1.
+        for col in 0..4 {
+            ava[(2, col)] += dt * va[(0, col)];
+            ava[(3, col)] += dt * va[(1, col)];
+        }
+        let mut qa = dt * Vector2::new(vx[2], vx[3]);
+        let mut qaa: Matrix2<f64> = dt * dt * vxx.fixed_view::<2, 2>(2, 2).into_owned();
+        for i in 0..2 {
+            qaa[(i, i)] += mu;
+            let s = ws.side_a[k][i];
+            if s != 0 {
+                qa[i] += c.r_joint[i] * (ws.a[k][i] - f64::from(s) * c.max_acceleration[i]);
+                qaa[(i, i)] += c.r_joint[i];
+            }
+        }
+        let qax: Matrix2x4<f64> = dt * va.fixed_view::<2, 4>(2, 0).into_owned();
+        let Some(inv) = chol2_inv(&qaa) else {
+            return false;
+        };
+        let kff = -inv * qa;
+        let kfb = -inv * qax;
+        ws.kff[k] = kff;
+        ws.kfb[k] = kfb;
+        let (lx, lxx) = state_q(ws, k);
+        let atv = Vector4::new(vx[0], vx[1], dt * vx[0] + vx[2], dt * vx[1] + vx[3]);
+        vx = lx + atv + qax.transpose() * kff;
+        let v = lxx + ava + qax.transpose() * kfb;
+        vxx = 0.5 * (v + v.transpose());
+    }
+    ws.dx[0] = State::zeros();
+    for k in 0..n {
+        let da = ws.kff[k] + ws.kfb[k] * ws.dx[k];
+        ws.da[k] = da;
+        let d = ws.dx[k];
+        ws.dx[k + 1] = d + dt * Vector4::new(d[2], d[3], da.x, da.y);
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::tests::{setup, walking_worker};
+    use super::*;
+
+    fn home(arm: &crate::arm::Arm) -> State {
+        State::new(arm.home().x, arm.home().y, 0.0, 0.0)
+    }
+
+    #[test]
+    fn newton_reaches_a_stationary_point_and_beats_steepest_descent() {
+        let n = 40;
+        let (arm, cost, pts) = setup();
+        let worker = walking_worker(n, 0.03);
+        let target = Vector2::new(0.6, 0.45);
+        let p = Problem {
+            arm: &arm,
+            cost: &cost,
+            dt: 0.03,
+            q0: home(&arm),
+            target,
+            worker: &worker,
+            points: &pts,
+        };
+        p.check(n).expect("valid");
+        let mut ws = Workspace::new(70);
+        ws.resize(n);
+        let o = SolveOptions::default();
+        let s = newton(&p, &mut ws, &o, &Unlimited);
+        assert_eq!(s.termination, Termination::Converged, "{s:?}");
+        assert!(s.iterations < 60, "{s:?}");
+        // Stationary: the torque gradient (by the adjoint) is tiny against its start.
+        let mut ws0 = Workspace::new(70);
+        ws0.resize(n);
+        p.rollout(&ws0.u, &mut ws0.x);
+        let mut g0 = vec![Vector2::zeros(); n];
+        p.gradient(&ws0.u, &ws0.x, &mut g0);
+        assert!(
+            s.gradient_l1 < 1e-5 * l1(&g0),
+            "grad {} vs {}",
+            s.gradient_l1,
+            l1(&g0)
+        );
+        // The returned torques reproduce the returned cost through the torque dynamics.
+        let mut x = vec![State::zeros(); n + 1];
+        let j = p.cost(&ws.u, &mut x).total();
+        assert!(
+            (j - s.cost.total()).abs() < 1e-9 * j,
+            "{j} vs {}",
+            s.cost.total()
+        );
+        // Steepest descent with 100x the iterations stays well above.
+        let sd = steepest_descent(
+            &p,
+            &mut ws0,
+            &SolveOptions {
+                method: Method::SteepestDescent,
+                max_iterations: 100 * s.iterations,
+                tolerance: 0.0,
+                ..o
+            },
+            &Unlimited,
+        );
+        assert!(
+            sd.cost.total() < sd.initial_cost,
+            "steepest descent descends"
+        );
+        assert!(
+            sd.cost.total() > s.cost.total() + 1e-3 * s.cost.total(),
+            "sd {} newton {}",
+            sd.cost.total(),
+            s.cost.total()
+        );
+    }
+
+    #[test]
+    fn warm_start_finds_the_same_optimum() {
+        let n = 40;
+        let (arm, cost, pts) = setup();
+        let worker = walking_worker(n + 1, 0.03);
+        let p = Problem {
+            arm: &arm,
+            cost: &cost,
+            dt: 0.03,
+            q0: home(&arm),
+            target: Vector2::new(0.6, 0.45),
+            worker: &worker,
+            points: &pts,
+        };
+        let mut ws = Workspace::new(70);
+        ws.resize(n);
+        let o = SolveOptions::default();
+        newton(&p, &mut ws, &o, &Unlimited);
+        // Next step: the arm moved along the plan, the prediction shifted.
+        let p1 = Problem {
+            q0: ws.x[1],
+            worker: &worker[1..],
+            ..p
+        };
+        let mut warm = ws.clone();
+        warm.u.rotate_left(1);
+        warm.u[n - 1] = warm.u[n - 2];
+        let s_warm = newton(&p1, &mut warm, &o, &Unlimited);
+        let mut fresh = Workspace::new(70);
+        fresh.resize(n);
+        let s_cold = newton(&p1, &mut fresh, &o, &Unlimited);
+        assert_eq!(s_warm.termination, Termination::Converged);
+        assert_eq!(s_cold.termination, Termination::Converged);
+        let rel = (s_warm.cost.total() - s_cold.cost.total()).abs() / s_cold.cost.total();
+        assert!(rel < 1e-7, "same basin: {rel}");
+    }
+
+    #[test]
+    fn limits_are_respected_at_the_optimum_without_avoidance() {
+        // A far target with w = 0: the hinges bind, the terminal error is what
+        // the limits leave; speeds and accelerations exceed them only slightly.
+        let n = 40;
+        let (arm, mut cost, pts) = setup();
+        cost.w = 0.0;
+        let worker = walking_worker(n, 0.03);
+        let p = Problem {
+            arm: &arm,
+            cost: &cost,
+            dt: 0.03,
+            q0: home(&arm),
+            target: Vector2::new(-0.6, 0.45),
+            worker: &worker,
+            points: &pts,
+        };
+        let mut ws = Workspace::new(70);
+        ws.resize(n);
+        let s = newton(&p, &mut ws, &SolveOptions::default(), &Unlimited);
+        assert_eq!(s.termination, Termination::Converged, "{s:?}");
+        let vmax =
+            ws.x.iter()
+                .map(|q| q[2].abs().max(q[3].abs()))
+                .fold(0.0, f64::max);
+        let amax =
+            ws.a.iter()
+                .map(|a| a.x.abs().max(a.y.abs()))
+                .fold(0.0, f64::max);
+        assert!(vmax < std::f64::consts::PI * 1.05, "speed {vmax}");
+        assert!(amax < std::f64::consts::PI * 1.2, "acceleration {amax}");
+        assert!(
+            s.cost.velocity + s.cost.acceleration > 0.0,
+            "the limits bind"
+        );
+    }
+}
