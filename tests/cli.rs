@@ -36,7 +36,7 @@ fn usage_errors_exit_2_and_help_exits_0() {
 
 #[test]
 fn commands_not_built_yet_say_so_and_exit_1() {
-    for c in ["plan", "simulate", "report"] {
+    for c in ["simulate", "report"] {
         let o = run(&[c, "datasets/paper-cell"]);
         assert_eq!(code(&o), 1, "{c}");
         assert!(stderr(&o).contains("not built yet"), "{c}: {}", stderr(&o));

@@ -81,6 +81,22 @@ impl Arm {
         }
     }
 
+    /// An arm from its base, link lengths and inertia constants (a, b, d),
+    /// with unlimited joints and torques (for problems given in that form).
+    pub fn from_constants(base: Vector2<f64>, l: [f64; 2], abd: [f64; 3]) -> Self {
+        Self {
+            base,
+            l,
+            a: abd[0],
+            b: abd[1],
+            d: abd[2],
+            joint_min: [f64::NEG_INFINITY; 2],
+            joint_max: [f64::INFINITY; 2],
+            home: [0.0; 2],
+            torque_limit: [f64::INFINITY; 2],
+        }
+    }
+
     /// The inertia constants (a, b, d) of the module docs, kg m^2.
     pub fn inertia_constants(&self) -> (f64, f64, f64) {
         (self.a, self.b, self.d)

@@ -43,6 +43,7 @@
 //! Solvers are in [`solver`]; the receding-horizon step in [`receding`].
 
 pub mod receding;
+pub mod replay;
 pub mod solver;
 
 use crate::arm::{AccelDerivs, Arm, LinkPoint, State};
@@ -527,6 +528,9 @@ pub struct ProblemSpec {
     pub worker_info: Vec<[f64; 4]>,
     /// Potential points as (link, distance along it).
     pub points: Vec<(usize, f64)>,
+    /// The initial guess the solver started from (torques per step), if recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guess: Option<Vec<[f64; 2]>>,
 }
 
 impl<'a> Problem<'a> {
@@ -558,7 +562,87 @@ impl<'a> Problem<'a> {
                 })
                 .collect(),
             points: self.points.iter().map(|p| (p.link, p.along_m)).collect(),
+            guess: None,
         }
+    }
+}
+
+/// A [`ProblemSpec`] unpacked into what a [`Problem`] borrows.
+#[derive(Debug, Clone)]
+pub struct OwnedProblem {
+    /// The arm.
+    pub arm: Arm,
+    /// Weights.
+    pub cost: CostParams,
+    /// Step, s.
+    pub dt: f64,
+    /// Horizon.
+    pub n: usize,
+    /// q_cur.
+    pub q0: State,
+    /// Target.
+    pub target: Vector2<f64>,
+    /// Worker Gaussians.
+    pub worker: Vec<WorkerGauss>,
+    /// Potential points.
+    pub points: Vec<LinkPoint>,
+    /// Initial guess, if the spec had one.
+    pub guess: Option<Vec<Vector2<f64>>>,
+}
+
+impl OwnedProblem {
+    /// The borrowed view.
+    pub fn problem(&self) -> Problem<'_> {
+        Problem {
+            arm: &self.arm,
+            cost: &self.cost,
+            dt: self.dt,
+            q0: self.q0,
+            target: self.target,
+            worker: &self.worker,
+            points: &self.points,
+        }
+    }
+}
+
+impl ProblemSpec {
+    /// Unpacks the spec; errors when its parts disagree in length.
+    pub fn unpack(&self) -> Result<OwnedProblem, PlanError> {
+        if self.worker_mean.len() < self.n || self.worker_info.len() < self.n {
+            return Err(PlanError::ShortPrediction {
+                steps: self.n,
+                predictions: self.worker_mean.len().min(self.worker_info.len()),
+            });
+        }
+        let worker = self
+            .worker_mean
+            .iter()
+            .zip(&self.worker_info)
+            .map(|(m, i)| WorkerGauss {
+                mean: Vector2::from(*m),
+                info: Matrix2::new(i[0], i[1], i[2], i[3]),
+            })
+            .collect();
+        let owned = OwnedProblem {
+            arm: Arm::from_constants(Vector2::from(self.base), self.lengths, self.inertia),
+            cost: self.cost,
+            dt: self.dt,
+            n: self.n,
+            q0: State::from(self.q0),
+            target: Vector2::from(self.target),
+            worker,
+            points: self
+                .points
+                .iter()
+                .map(|&(link, along_m)| LinkPoint { link, along_m })
+                .collect(),
+            guess: self
+                .guess
+                .as_ref()
+                .map(|g| g.iter().map(|u| Vector2::from(*u)).collect()),
+        };
+        owned.problem().check(self.n)?;
+        Ok(owned)
     }
 }
 

@@ -3,13 +3,17 @@
 //! PAPER-NOTES 10) and the arm's current state, solve for the optimal
 //! trajectory, warm-started from the previous solve shifted by one step.
 //!
-//! Warm start: the previous controls move one step earlier (u_k <- u_{k+1});
-//! the freed last step and any steps added because T_o grew repeat the last
-//! control. A cold start (the first solve, or after [`Planner::reset`]) is
+//! Warm start: the previous solution's joint accelerations move one step
+//! earlier (a_k <- a_{k+1}); the freed last step and any steps added because
+//! T_o grew get zero acceleration (coasting; repeating the last torque instead
+//! spun the arm up over long horizons), and the torques follow by inverse
+//! dynamics along the rollout from the current state. A cold start (the first solve, or after [`Planner::reset`]) is
 //! u = 0, Alg. 3's initialisation.
 
 use super::solver::{solve, Budget, SolveOptions, SolveStats, Workspace};
-use super::{potential_points, Avoidance, CostParams, PlanError, Problem, WorkerGauss};
+use super::{
+    potential_points, Avoidance, CostParams, PlanError, Problem, ProblemSpec, WorkerGauss,
+};
 use crate::arm::{Arm, LinkPoint, State};
 use crate::cell::Cell;
 use crate::predict::gmr::Step;
@@ -27,8 +31,14 @@ pub struct Planner {
     sigma_const: f64,
     worker: Vec<WorkerGauss>,
     ws: Workspace,
+    /// Second workspace for the cold start of the basin guard.
+    ws_cold: Workspace,
+    /// Also solve from a cold start when warm-starting and keep the lower cost.
+    basin_guard: bool,
     warm: bool,
     max_steps: usize,
+    last_q0: State,
+    last_target: Vector2<f64>,
 }
 
 /// What one receding-horizon step returns besides the trajectory.
@@ -40,6 +50,10 @@ pub struct StepReport {
     pub t_o: usize,
     /// Whether the solve was warm-started.
     pub warm: bool,
+    /// With the basin guard: the cold start won (a lower local optimum).
+    pub cold_won: bool,
+    /// With the basin guard: J of the start that lost.
+    pub other_cost: Option<f64>,
 }
 
 impl Planner {
@@ -61,8 +75,12 @@ impl Planner {
             sigma_const: cell.params().planner.sigma_const_m,
             worker: Vec::with_capacity(t_p),
             ws: Workspace::new(t_p),
+            ws_cold: Workspace::new(t_p),
+            basin_guard: true,
             warm: false,
             max_steps: t_p,
+            last_q0: State::zeros(),
+            last_target: Vector2::zeros(),
         }
     }
 
@@ -86,6 +104,15 @@ impl Planner {
         self.mode
     }
 
+    /// The basin guard (default on): when warm-starting, also solve from a
+    /// cold start and keep the lower local optimum. The problem is
+    /// non-convex; on 33 problems from the shipped dataset the warm start
+    /// alone reached IPOPT's best optimum within 1e-4 on 28, cold alone on
+    /// 29, the better of the two on 32. It about doubles the solve time.
+    pub fn set_basin_guard(&mut self, on: bool) {
+        self.basin_guard = on;
+    }
+
     /// Forgets the previous solution: the next solve starts cold.
     pub fn reset(&mut self) {
         self.warm = false;
@@ -100,6 +127,19 @@ impl Planner {
         t_o: usize,
         prediction: &[Step],
         budget: &dyn Budget,
+    ) -> Result<StepReport, PlanError> {
+        self.step_recording(q, target, t_o, prediction, budget, None)
+    }
+
+    /// [`Self::step`], also copying the initial guess into `guess`.
+    pub fn step_recording(
+        &mut self,
+        q: &State,
+        target: &Vector2<f64>,
+        t_o: usize,
+        prediction: &[Step],
+        budget: &dyn Budget,
+        guess: Option<&mut Vec<[f64; 2]>>,
     ) -> Result<StepReport, PlanError> {
         let t_o = t_o.min(self.max_steps.max(1));
         if prediction.len() < t_o {
@@ -120,16 +160,10 @@ impl Planner {
         }
         let warm = self.warm && !self.ws.is_empty();
         if warm {
-            self.ws.u.rotate_left(1);
-            let n = self.ws.u.len();
-            if n >= 2 {
-                self.ws.u[n - 1] = self.ws.u[n - 2];
-            }
-            let last = self.ws.u[n - 1];
-            self.ws.resize(t_o);
-            for u in self.ws.u.iter_mut().skip(n) {
-                *u = last;
-            }
+            // Shift in joint accelerations (what the Newton method works in),
+            // pad with zero acceleration, and map back to torques along the
+            // rollout from the current state.
+            self.ws.shift_accelerations(t_o);
         } else {
             self.ws.resize(t_o);
             self.ws.u.iter_mut().for_each(|u| *u = Vector2::zeros());
@@ -144,12 +178,64 @@ impl Planner {
             points: &self.points,
         };
         p.check(t_o)?;
-        let stats = solve(&p, &mut self.ws, &self.options, budget);
+        if warm {
+            self.ws.torques_from_accelerations(&p);
+        }
+        self.last_q0 = *q;
+        self.last_target = *target;
+        if let Some(g) = guess {
+            g.clear();
+            g.extend(self.ws.u.iter().map(|u| [u.x, u.y]));
+        }
+        let mut stats = solve(&p, &mut self.ws, &self.options, budget);
+        let (mut cold_won, mut other_cost) = (false, None);
+        if warm && self.basin_guard && !budget.exhausted() {
+            self.ws_cold.resize(t_o);
+            self.ws_cold
+                .u
+                .iter_mut()
+                .for_each(|u| *u = Vector2::zeros());
+            let cold = solve(&p, &mut self.ws_cold, &self.options, budget);
+            // Only a clearly lower optimum replaces the warm one (continuity).
+            if cold.cost.total() < stats.cost.total() * (1.0 - 1e-6) {
+                other_cost = Some(stats.cost.total());
+                std::mem::swap(&mut self.ws, &mut self.ws_cold);
+                stats = cold;
+                cold_won = true;
+            } else {
+                other_cost = Some(cold.cost.total());
+            }
+        }
         self.warm = stats.cost.total().is_finite();
         if !self.warm {
             self.ws.u.iter_mut().for_each(|u| *u = Vector2::zeros());
         }
-        Ok(StepReport { stats, t_o, warm })
+        Ok(StepReport {
+            stats,
+            t_o,
+            warm,
+            cold_won,
+            other_cost,
+        })
+    }
+
+    /// The last solve's problem as a [`ProblemSpec`] (for the IPOPT reference).
+    pub fn last_spec(&self) -> ProblemSpec {
+        let p = Problem {
+            arm: &self.arm,
+            cost: &self.cost,
+            dt: self.dt,
+            q0: self.last_q0,
+            target: self.last_target,
+            worker: &self.worker,
+            points: &self.points,
+        };
+        p.spec(self.worker.len())
+    }
+
+    /// The potential's points.
+    pub fn points(&self) -> &[LinkPoint] {
+        &self.points
     }
 
     /// States x_0..x_{T_o} of the last solve.

@@ -32,8 +32,10 @@
 //!
 //! It stops when the directional derivative along the step (the Newton
 //! decrement, about twice the gap to the local optimum) falls below
-//! `tolerance` |J| (Converged), at the iteration cap, on the budget, or when
-//! no step decreases J (Stalled). One outer iteration costs one evaluation of
+//! `tolerance` |J| (Converged), when near the optimum (decrement below
+//! 1e-5 |J|) Alg. 3's rule holds on the torque gradient, sum_k |dJ/du_k|_1 <
+//! epsilon (Gradient), at the iteration cap, on the budget, or when no step
+//! decreases J (Stalled). One outer iteration costs one evaluation of
 //! the potential's derivatives, one to a few Riccati passes and one to a few
 //! cost evaluations, all O(N) with fixed-size 2 x 2 and 4 x 4 matrices;
 //! nothing is allocated after the [`Workspace`] has been sized.
@@ -47,6 +49,26 @@ use serde::{Deserialize, Serialize};
 pub trait Budget {
     /// True once the time is up.
     fn exhausted(&self) -> bool;
+}
+
+/// A monotonic clock, seconds (the caller's: `std::time::Instant` in the binary).
+pub trait Clock {
+    /// Seconds since an arbitrary origin.
+    fn now_s(&self) -> f64;
+}
+
+/// A budget that runs out at a time on a [`Clock`].
+pub struct Deadline<'a> {
+    /// The clock.
+    pub clock: &'a dyn Clock,
+    /// When the budget is exhausted, on the clock's scale.
+    pub until_s: f64,
+}
+
+impl Budget for Deadline<'_> {
+    fn exhausted(&self) -> bool {
+        self.clock.now_s() >= self.until_s
+    }
 }
 
 /// No time limit.
@@ -78,6 +100,11 @@ pub enum Termination {
 }
 
 impl Termination {
+    /// Whether the solve ended at a (local) optimum by one of the convergence rules.
+    pub fn converged(self) -> bool {
+        matches!(self, Termination::Gradient | Termination::Converged)
+    }
+
     /// Name used in files.
     pub fn name(self) -> &'static str {
         match self {
@@ -221,6 +248,30 @@ impl Workspace {
         self.side_v.resize(n + 1, [0; 2]);
     }
 
+    /// Warm start for the next receding-horizon step: the accelerations of the
+    /// last solution shifted one step earlier, zero-padded to `n` steps.
+    /// Call [`Self::torques_from_accelerations`] once the new problem is known.
+    pub fn shift_accelerations(&mut self, n: usize) {
+        if !self.a.is_empty() {
+            self.a.rotate_left(1);
+            let last = self.a.len() - 1;
+            self.a[last] = Vector2::zeros();
+        }
+        let old = self.a.len();
+        self.resize(n);
+        for a in self.a.iter_mut().skip(old) {
+            *a = Vector2::zeros();
+        }
+    }
+
+    /// Sets `u` to the torques that realise `a` from the problem's q0.
+    pub fn torques_from_accelerations(&mut self, p: &Problem) {
+        p.rollout_acc(&self.a, &mut self.x);
+        for k in 0..self.a.len() {
+            self.u[k] = p.arm.inverse_dynamics(&self.x[k], &self.a[k]);
+        }
+    }
+
     /// Current horizon.
     pub fn len(&self) -> usize {
         self.u.len()
@@ -297,6 +348,9 @@ pub fn steepest_descent(
             break Termination::RelativeDecrease;
         }
     };
+    for k in 0..n {
+        ws.a[k] = p.arm.acceleration(&ws.x[k], &ws.u[k]);
+    }
     SolveStats {
         cost: parts,
         initial_cost: initial,
@@ -464,6 +518,16 @@ pub fn newton(
         if -dd <= o.tolerance * j.abs().max(1e-12) {
             break Termination::Converged;
         }
+        // Near the optimum, also Alg. 3's rule on the torque gradient.
+        if -dd <= 1e-5 * j.abs().max(1e-12) {
+            for k in 0..n {
+                ws.u[k] = p.arm.inverse_dynamics(&ws.x[k], &ws.a[k]);
+            }
+            p.gradient(&ws.u, &ws.x, &mut ws.g);
+            if l1(&ws.g) < o.epsilon {
+                break Termination::Gradient;
+            }
+        }
         let mut alpha = 1.0;
         let mut accepted = None;
         for _ in 0..30 {
@@ -613,7 +677,7 @@ mod tests {
         ws.resize(n);
         let o = SolveOptions::default();
         let s = newton(&p, &mut ws, &o, &Unlimited);
-        assert_eq!(s.termination, Termination::Converged, "{s:?}");
+        assert!(s.termination.converged(), "{:?}", s);
         assert!(s.iterations < 60, "{s:?}");
         // Stationary: the torque gradient (by the adjoint) is tiny against its start.
         let mut ws0 = Workspace::new(70);
@@ -690,8 +754,8 @@ mod tests {
         let mut fresh = Workspace::new(70);
         fresh.resize(n);
         let s_cold = newton(&p1, &mut fresh, &o, &Unlimited);
-        assert_eq!(s_warm.termination, Termination::Converged);
-        assert_eq!(s_cold.termination, Termination::Converged);
+        assert!(s_warm.termination.converged(), "{:?}", s_warm);
+        assert!(s_cold.termination.converged(), "{:?}", s_cold);
         let rel = (s_warm.cost.total() - s_cold.cost.total()).abs() / s_cold.cost.total();
         assert!(rel < 1e-7, "same basin: {rel}");
     }
@@ -716,7 +780,7 @@ mod tests {
         let mut ws = Workspace::new(70);
         ws.resize(n);
         let s = newton(&p, &mut ws, &SolveOptions::default(), &Unlimited);
-        assert_eq!(s.termination, Termination::Converged, "{s:?}");
+        assert!(s.termination.converged(), "{:?}", s);
         let vmax =
             ws.x.iter()
                 .map(|q| q[2].abs().max(q[3].abs()))

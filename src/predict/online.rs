@@ -78,6 +78,101 @@ pub struct OnlineRun {
     pub detection: Option<Detection>,
 }
 
+/// The predictor as it runs online, one grid step at a time: task estimation
+/// (eq. 3) with the cycle bookkeeping (which working position comes next),
+/// the T_p-step rollout from the observed history and the predicted arrival
+/// at the next working position (eq. 42). Used by [`run`], the planner's
+/// replay and the closed loop.
+#[derive(Debug, Clone)]
+pub struct OnlinePredictor {
+    cycle: Vec<usize>,
+    cycle_pos: usize,
+    recent: Vec<Vector2<f64>>,
+    out: Vec<Step>,
+    need: usize,
+    arrival: Option<usize>,
+}
+
+impl OnlinePredictor {
+    /// A predictor at the start of a cycle, for a forecaster needing
+    /// `history_len` positions.
+    pub fn new(cell: &Cell, history_len: usize) -> Self {
+        let need = history_len.max(2);
+        Self {
+            cycle: cell.cycle(),
+            cycle_pos: 0,
+            recent: vec![Vector2::zeros(); need],
+            out: vec![Step::default(); cell.params().predictor.t_p_steps],
+            need,
+            arrival: None,
+        }
+    }
+
+    /// Eq. 3 at step t of a segment's points (speed over the working model's
+    /// window); advances the cycle when the worker reaches a later position.
+    pub fn observe(&mut self, predictor: &Predictor, p: &[[f64; 2]], t: usize) -> Option<usize> {
+        if t == 0 {
+            return None;
+        }
+        let x = Vector2::from(p[t]);
+        let k = predictor.working.speed_window().min(t);
+        let task = predictor
+            .working
+            .estimate_over(&x, &Vector2::from(p[t - k]), k);
+        if let Some(i) = task {
+            if let Some(k) = self.cycle.iter().skip(self.cycle_pos).position(|&c| c == i) {
+                self.cycle_pos += k;
+            }
+        }
+        task
+    }
+
+    /// Rolls out from the history ending at step t and predicts the arrival
+    /// at the next working position; false (nothing forecast) until the
+    /// segment has enough history. The result is in [`Self::rollout`].
+    pub fn forecast(
+        &mut self,
+        predictor: &Predictor,
+        f: &mut dyn Forecaster,
+        p: &[[f64; 2]],
+        t: usize,
+    ) -> bool {
+        if t + 1 < self.need {
+            self.arrival = None;
+            return false;
+        }
+        for (k, r) in self.recent.iter_mut().enumerate() {
+            *r = Vector2::from(p[t - k]);
+        }
+        f.forecast(&self.recent, &mut self.out);
+        let x = Vector2::from(p[t]);
+        self.arrival = self
+            .next_position()
+            .and_then(|n| predicted_arrival(&predictor.working, n, &x, &self.out));
+        true
+    }
+
+    /// The last rollout (T_p steps; element k-1 is k steps ahead).
+    pub fn rollout(&self) -> &[Step] {
+        &self.out
+    }
+
+    /// The working position after the last one reached, if the cycle goes on.
+    pub fn next_position(&self) -> Option<usize> {
+        self.cycle.get(self.cycle_pos + 1).copied()
+    }
+
+    /// The last working position reached (Start before the first).
+    pub fn last_position(&self) -> usize {
+        self.cycle[self.cycle_pos]
+    }
+
+    /// T_a of the last forecast, steps.
+    pub fn arrival(&self) -> Option<usize> {
+        self.arrival
+    }
+}
+
 /// Runs `f` causally over `track`. `truth_task(t_s)` gives the true working
 /// position at a time (None: walking); pass None when there is no ground truth.
 pub fn run(
@@ -89,37 +184,18 @@ pub fn run(
     table_stride: usize,
 ) -> OnlineRun {
     let t_p = cell.params().predictor.t_p_steps;
-    let cycle = cell.cycle();
     let mut acc = Accuracy::new(t_p, track.dt_s);
     let mut table = TrajectoryColumns::default();
-    let mut out = vec![Step::default(); t_p];
-    let need = f.history_len().max(2);
-    let mut recent = vec![Vector2::zeros(); need];
+    let mut op = OnlinePredictor::new(cell, f.history_len());
     let mut abnormality = Vec::new();
     let mut det = Detection::default();
-    // Position in the cycle of the last working position the worker was at.
-    let mut cycle_pos = 0usize;
     for seg in &track.segments {
         let p = &seg.points;
         let mut prev_pred: Option<Step> = None;
         for t in 0..p.len() {
             let t_s = seg.t0_s + t as f64 * track.dt_s;
             let x = Vector2::from(p[t]);
-            let task = if t > 0 {
-                {
-                    let k = predictor.working.speed_window().min(t);
-                    predictor
-                        .working
-                        .estimate_over(&x, &Vector2::from(p[t - k]), k)
-                }
-            } else {
-                None
-            };
-            if let Some(i) = task {
-                if let Some(k) = cycle.iter().skip(cycle_pos).position(|&c| c == i) {
-                    cycle_pos += k;
-                }
-            }
+            let task = op.observe(predictor, p, t);
             if let Some(tt) = truth_task {
                 match (task, tt(t_s)) {
                     (Some(a), Some(b)) if a == b => det.true_positive += 1,
@@ -139,21 +215,17 @@ pub fn run(
             if let Some(a) = abn {
                 abnormality.push(a);
             }
-            if t + 1 < need {
+            if !op.forecast(predictor, f, p, t) {
                 prev_pred = None;
                 continue;
             }
-            for (k, r) in recent.iter_mut().enumerate() {
-                *r = Vector2::from(p[t - k]);
-            }
-            f.forecast(&recent, &mut out);
+            let out = op.rollout();
             prev_pred = Some(out[0]);
             let horizon = t_p.min(p.len() - 1 - t);
             for h in 1..=horizon {
                 acc.add(h, &out[h - 1], &Vector2::from(p[t + h]));
             }
-            let next = cycle.get(cycle_pos + 1).copied();
-            let t_a = next.and_then(|n| predicted_arrival(&predictor.working, n, &x, &out));
+            let t_a = op.arrival();
             if t % table_stride.max(1) == 0 {
                 for (h, s) in out.iter().enumerate() {
                     table.t_s.push(t_s);
@@ -181,38 +253,39 @@ pub fn run(
     }
 }
 
+/// Test track: stand at Start for `stand` steps, walk to Task 1 at 1 m/s,
+/// stand there for 60 steps.
+#[cfg(test)]
+pub(crate) fn walk_to_task_1(cell: &Cell, stand: usize) -> Resampled {
+    let (a, b) = (cell.positions()[0].position, cell.positions()[1].position);
+    let dt = cell.dt_s();
+    let n_walk = ((b - a).norm() / dt).round() as usize;
+    let mut pts = vec![[a.x, a.y]; stand];
+    for k in 1..=n_walk {
+        let q = a + (b - a) * (k as f64 / n_walk as f64);
+        pts.push([q.x, q.y]);
+    }
+    pts.extend(std::iter::repeat_n([b.x, b.y], 60));
+    Resampled {
+        dt_s: dt,
+        segments: vec![crate::track::Segment {
+            t0_s: 0.0,
+            points: pts,
+        }],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::cell::CellParams;
     use crate::predict::gmr::RolloutMode;
     use crate::predict::model::{ConstantVelocity, GmrForecaster, LearnSettings};
-    use crate::track::Segment;
-
-    /// Stand at Start, walk to Task 1 at 1 m/s, stand there.
-    fn walk(cell: &Cell) -> Resampled {
-        let (a, b) = (cell.positions()[0].position, cell.positions()[1].position);
-        let dt = cell.dt_s();
-        let n_walk = ((b - a).norm() / (1.0 * dt)).round() as usize;
-        let mut pts = vec![[a.x, a.y]; 60];
-        for k in 1..=n_walk {
-            let q = a + (b - a) * (k as f64 / n_walk as f64);
-            pts.push([q.x, q.y]);
-        }
-        pts.extend(std::iter::repeat_n([b.x, b.y], 60));
-        Resampled {
-            dt_s: dt,
-            segments: vec![Segment {
-                t0_s: 0.0,
-                points: pts,
-            }],
-        }
-    }
 
     #[test]
     fn causal_run_detects_tasks_and_fills_the_table() {
         let cell = CellParams::default().check().expect("cell");
-        let tr = walk(&cell);
+        let tr = walk_to_task_1(&cell, 60);
         let (pred, _) = Predictor::learn(
             None,
             &tr,

@@ -27,7 +27,7 @@ pub enum Command {
     /// Predictor rollouts against held-out trials, with accuracy and calibration metrics.
     Predict(PredictArgs),
     /// The open-loop receding-horizon planner at each timestep of a trial.
-    Plan(PendingArgs),
+    Plan(PlanArgs),
     /// The closed loop with the arm's dynamics, worker replayed from a log.
     Simulate(PendingArgs),
     /// Waiting-time, minimum-distance and abnormality tables and plots.
@@ -162,18 +162,94 @@ pub enum ModeArg {
     MomentMatching,
 }
 
-/// `coworker predict`.
+/// Avoidance mode flag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum AvoidanceArg {
+    /// The predicted covariance (the paper's method).
+    Predicted,
+    /// The predicted mean with Sigma_const (the paper's baseline).
+    ConstantVariance,
+    /// w = 0.
+    None,
+}
+
+/// Solver flag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SolverArg {
+    /// Riccati-structured semi-smooth Newton (default).
+    Newton,
+    /// The paper's fixed-step steepest descent (Alg. 3).
+    SteepestDescent,
+}
+
+/// What `predict` and `plan` run on.
 #[derive(Debug, Args)]
-pub struct PredictArgs {
+pub struct ModelRunArgs {
     /// Model snapshot written by `coworker learn`.
     #[arg(long)]
     pub model: PathBuf,
-    /// Dataset the trials come from (manifest, cell, ground truth, training trials for the baseline).
+    /// Dataset the trials come from (manifest, cell, ground truth).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Trial indices of the model's participant (default: its test trials).
     #[arg(long)]
     pub trials: Option<String>,
+    /// Cell file (default: the dataset's cell.toml).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
+}
+
+/// `coworker plan`.
+#[derive(Debug, Args)]
+pub struct PlanArgs {
+    #[command(flatten)]
+    pub run: ModelRunArgs,
+    /// Output directory: <participant>/trial_NN.plan.parquet and .solves.parquet per trial, plan-summary.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// How the worker's uncertainty enters the potential.
+    #[arg(long, value_enum, default_value = "predicted")]
+    pub avoidance: AvoidanceArg,
+    /// Override the cell's w (weight of the potential).
+    #[arg(long)]
+    pub w: Option<f64>,
+    /// Solver.
+    #[arg(long, value_enum, default_value = "newton")]
+    pub solver: SolverArg,
+    /// Iteration cap per solve.
+    #[arg(long, default_value_t = 100)]
+    pub max_iterations: usize,
+    /// Per-solve time budget, ms (makes results depend on the machine).
+    #[arg(long)]
+    pub budget_ms: Option<f64>,
+    /// Rollout mode of the worker prediction.
+    #[arg(long, value_enum, default_value = "moment-matching")]
+    pub mode: ModeArg,
+    /// Interior potential points per link besides the elbow and end point.
+    #[arg(long, default_value_t = 0)]
+    pub link_points: usize,
+    /// Warm start only (default: also solve cold and keep the lower optimum).
+    #[arg(long)]
+    pub no_basin_guard: bool,
+    /// Write every N-th solve's trajectory to the plan file (diagnostics: every solve).
+    #[arg(long, default_value_t = 1)]
+    pub table_stride: usize,
+    /// Record wall time per solve in the solves file (output then differs run to run).
+    #[arg(long)]
+    pub timings: bool,
+    /// Write every N-th solve's problem as JSON (for scripts/ipopt_reference.py).
+    #[arg(long)]
+    pub dump_problems: Option<usize>,
+    /// Replace existing plan files.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `coworker predict`.
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    #[command(flatten)]
+    pub run: ModelRunArgs,
     /// Output directory: trajectory Parquet per trial, metrics.csv and metrics.json.
     #[arg(long)]
     pub out: PathBuf,
@@ -183,7 +259,4 @@ pub struct PredictArgs {
     /// Write every N-th anchor's rollout to the trajectory file (metrics use every anchor).
     #[arg(long, default_value_t = 1)]
     pub table_stride: usize,
-    /// Cell file (default: the dataset's cell.toml).
-    #[arg(long)]
-    pub cell: Option<PathBuf>,
 }

@@ -3,14 +3,20 @@
 
 mod inspect;
 mod learn;
+mod plan;
 mod predict;
 mod synth;
 
-use crate::cli::{Cli, Command, CsvArgs};
+use crate::cli::{Cli, Command, CsvArgs, ModelRunArgs};
 use crate::Outcome;
 use anyhow::{Context, Result};
 use clap::CommandFactory;
 use coworker::cell::Cell;
+use coworker::io::manifest::{parse_indices, Manifest, Role, Selection, Trial};
+use coworker::io::model_file::ModelFile;
+use coworker::io::recording::{read_worker, ReadOptions};
+use coworker::predict::model::Predictor;
+use coworker::track::{prepare, Resampled};
 use std::path::{Path, PathBuf};
 
 /// Dispatches a parsed command line.
@@ -20,7 +26,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Synth(a) => synth::run(a),
         Command::Learn(a) => learn::run(a),
         Command::Predict(a) => predict::run(a),
-        Command::Plan(_) => pending("plan"),
+        Command::Plan(a) => plan::run(a),
         Command::Simulate(_) => pending("simulate"),
         Command::Report(_) => pending("report"),
         Command::Completions { shell } => {
@@ -39,6 +45,65 @@ fn pending(name: &str) -> Result<Outcome> {
     anyhow::bail!(
         "`coworker {name}` is not built yet (see the project's open issues); nothing was written"
     )
+}
+
+/// What `predict`, `plan` and `simulate` start from: a model snapshot, its
+/// dataset, the cell and the selected trials of the model's participant.
+pub struct ModelInputs {
+    /// The snapshot.
+    pub model: ModelFile,
+    /// The predictor it holds, checked against the cell.
+    pub predictor: Predictor,
+    /// The dataset directory.
+    pub root: PathBuf,
+    /// The cell.
+    pub cell: Cell,
+    /// Selected trials: `--trials` indices, else the participant's test trials.
+    pub trials: Vec<Trial>,
+}
+
+impl ModelInputs {
+    /// Loads everything, with errors naming the file.
+    pub fn load(a: &ModelRunArgs) -> Result<Self> {
+        let (model, dataset, cell, trials) =
+            (&a.model, &a.dataset, a.cell.as_deref(), a.trials.as_deref());
+        let mf = ModelFile::read(model)?;
+        let (m, mpath) = Manifest::load(dataset).context("reading the dataset manifest")?;
+        let root = mpath.parent().map(PathBuf::from).unwrap_or_default();
+        let cell = load_cell(dataset_cell(cell, Some(&root)).as_deref())?;
+        let predictor = mf.predictor(&cell, model)?;
+        let indices = trials
+            .map(parse_indices)
+            .transpose()
+            .map_err(anyhow::Error::msg)?;
+        let sel = Selection {
+            participant: Some(mf.participant.clone()),
+            indices: indices.clone(),
+        };
+        let trials = m
+            .select(&sel, &mpath)?
+            .into_iter()
+            .filter(|t| indices.is_some() || t.role == Role::Test)
+            .cloned()
+            .collect();
+        Ok(Self {
+            model: mf,
+            predictor,
+            root,
+            cell,
+            trials,
+        })
+    }
+
+    /// Reads and prepares a trial's worker track (resampled, gaps split);
+    /// true when reading or cleaning warned.
+    pub fn track(&self, rel: &str) -> Result<(Resampled, bool)> {
+        let s = &self.cell.params().sensor;
+        let w = read_worker(&self.root.join(rel), &ReadOptions::from_cell(&self.cell))
+            .with_context(|| format!("reading {rel}"))?;
+        let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
+        Ok((r, issues.iter().chain(&w.issues).any(|i| i.is_warning())))
+    }
 }
 
 /// Loads a cell file, or the built-in defaults when `path` is None.

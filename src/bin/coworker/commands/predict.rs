@@ -2,57 +2,32 @@
 //! trajectory file per trial and accuracy/calibration metrics against the
 //! constant-velocity baseline.
 
-use super::{dataset_cell, load_cell};
+use super::ModelInputs;
 use crate::cli::{ModeArg, PredictArgs};
 use crate::Outcome;
-use anyhow::{Context, Result};
-use coworker::io::manifest::{parse_indices, InputRef, Manifest, Role, Selection};
-use coworker::io::model_file::ModelFile;
-use coworker::io::recording::{read_worker, ReadOptions};
+use anyhow::Result;
+use coworker::io::manifest::InputRef;
 use coworker::io::table::{write_csv, write_parquet};
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{evaluate, Accuracy, ConstantVelocity, GmrForecaster, Metrics};
 use coworker::predict::online;
-use coworker::track::{prepare, Resampled};
+use coworker::track::Resampled;
 use polars::prelude::Column;
 
 /// Schema version of `coworker.trajectory` Parquet files.
 const TRAJECTORY_SCHEMA: u32 = 1;
 
 pub fn run(a: PredictArgs) -> Result<Outcome> {
-    let model = ModelFile::read(&a.model)?;
-    let (m, mpath) = Manifest::load(&a.dataset).context("reading the dataset manifest")?;
-    let root = mpath
-        .parent()
-        .map(std::path::PathBuf::from)
-        .unwrap_or_default();
-    let cell = load_cell(dataset_cell(a.cell.as_deref(), Some(&root)).as_deref())?;
-    let predictor = model.predictor(&cell, &a.model)?;
-    let indices = a
-        .trials
-        .as_deref()
-        .map(parse_indices)
-        .transpose()
-        .map_err(anyhow::Error::msg)?;
-    let sel = Selection {
-        participant: Some(model.participant.clone()),
-        indices: indices.clone(),
-    };
-    let trials: Vec<_> = m
-        .select(&sel, &mpath)?
-        .into_iter()
-        .filter(|t| indices.is_some() || t.role == Role::Test)
-        .collect();
-    let (s, opts, t_p) = (
-        &cell.params().sensor,
-        ReadOptions::from_cell(&cell),
-        cell.params().predictor.t_p_steps,
+    let inp = ModelInputs::load(&a.run)?;
+    let (model, predictor, cell, trials, root) = (
+        &inp.model,
+        &inp.predictor,
+        &inp.cell,
+        &inp.trials,
+        &inp.root,
     );
-    let load = |rel: &str| -> Result<(Resampled, bool)> {
-        let w = read_worker(&root.join(rel), &opts).with_context(|| format!("reading {rel}"))?;
-        let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
-        Ok((r, issues.iter().chain(&w.issues).any(|i| i.is_warning())))
-    };
+    let t_p = cell.params().predictor.t_p_steps;
+    let load = |rel: &str| inp.track(rel);
     // The baseline's per-horizon variance comes from the model's own training trials.
     let training: Vec<Resampled> = model
         .trials_seen
@@ -81,7 +56,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
     let (mut rows, mut json) = (Vec::new(), Vec::new());
     let mut totals: Vec<(String, Accuracy)> = Vec::new();
     let mut warned = false;
-    for t in &trials {
+    for t in trials {
         let (track, w) = load(&t.path)?;
         warned |= w;
         let truth = |ts: f64| {
@@ -92,10 +67,10 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         };
         let has_truth = !t.segments.is_empty();
         let r = online::run(
-            &predictor,
+            predictor,
             &mut f,
             &track,
-            &cell,
+            cell,
             has_truth.then_some(&truth as &dyn Fn(f64) -> Option<usize>),
             a.table_stride,
         );
@@ -114,7 +89,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
             Column::new("t_a_steps".into(), &tb.t_a_steps),
             Column::new("abnormality_d2".into(), &tb.abnormality_d2),
         ];
-        let prov = serde_json::json!({"command": "coworker predict", "model": InputRef::of(&a.model)?, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "participant": t.participant, "trial": t.index, "label": t.label});
+        let prov = serde_json::json!({"command": "coworker predict", "model": InputRef::of(&a.run.model)?, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "participant": t.participant, "trial": t.index, "label": t.label});
         let out = a.out.join(format!(
             "{}/trial_{:02}.trajectory.parquet",
             t.participant, t.index
@@ -194,7 +169,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         "abnormality_fraction",
     ];
     write_csv(&a.out.join("metrics.csv"), &header, &rows)?;
-    let doc = serde_json::json!({"format": "coworker.predict-metrics", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": InputRef::of(&a.model)?, "rows": json});
+    let doc = serde_json::json!({"format": "coworker.predict-metrics", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "rows": json});
     coworker::io::atomic::write_file(
         &a.out.join("metrics.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
