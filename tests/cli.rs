@@ -36,12 +36,10 @@ fn usage_errors_exit_2_and_help_exits_0() {
 
 #[test]
 fn commands_not_built_yet_say_so_and_exit_1() {
-    for c in ["simulate", "report"] {
-        let o = run(&[c, "datasets/paper-cell"]);
-        assert_eq!(code(&o), 1, "{c}");
-        assert!(stderr(&o).contains("not built yet"), "{c}: {}", stderr(&o));
-        assert!(o.stdout.is_empty(), "{c} printed output");
-    }
+    let o = run(&["report", "datasets/paper-cell"]);
+    assert_eq!(code(&o), 1);
+    assert!(stderr(&o).contains("not built yet"), "{}", stderr(&o));
+    assert!(o.stdout.is_empty(), "report printed output");
 }
 
 #[test]

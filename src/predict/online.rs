@@ -162,6 +162,11 @@ impl OnlinePredictor {
         self.cycle.get(self.cycle_pos + 1).copied()
     }
 
+    /// Steps of the cycle completed so far (0 at Start).
+    pub fn cycle_index(&self) -> usize {
+        self.cycle_pos
+    }
+
     /// The last working position reached (Start before the first).
     pub fn last_position(&self) -> usize {
         self.cycle[self.cycle_pos]

@@ -29,7 +29,7 @@ pub enum Command {
     /// The open-loop receding-horizon planner at each timestep of a trial.
     Plan(PlanArgs),
     /// The closed loop with the arm's dynamics, worker replayed from a log.
-    Simulate(PendingArgs),
+    Simulate(SimulateArgs),
     /// Waiting-time, minimum-distance and abnormality tables and plots.
     Report(PendingArgs),
     /// Print shell completions.
@@ -241,6 +241,37 @@ pub struct PlanArgs {
     #[arg(long)]
     pub dump_problems: Option<usize>,
     /// Replace existing plan files.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `coworker simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    #[command(flatten)]
+    pub run: ModelRunArgs,
+    /// Output directory: <avoidance>_w<w>/<participant>/trial_NN.sim.parquet, segments.csv, simulate-summary.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Avoidance modes to run (comma-separated).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "predicted")]
+    pub avoidance: Vec<AvoidanceArg>,
+    /// Weights w of the potential to run, comma-separated (a sweep; default: the cell's).
+    #[arg(long)]
+    pub w: Option<String>,
+    /// Rollout mode of the worker prediction.
+    #[arg(long, value_enum, default_value = "moment-matching")]
+    pub mode: ModeArg,
+    /// Interior potential points per link besides the elbow and end point.
+    #[arg(long, default_value_t = 0)]
+    pub link_points: usize,
+    /// Warm start only (default: also solve cold and keep the lower optimum).
+    #[arg(long)]
+    pub no_basin_guard: bool,
+    /// Control steps (1 ms) per row of the state file.
+    #[arg(long, default_value_t = 10)]
+    pub decimate: usize,
+    /// Replace existing state files.
     #[arg(long)]
     pub force: bool,
 }

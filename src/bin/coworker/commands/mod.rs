@@ -5,6 +5,7 @@ mod inspect;
 mod learn;
 mod plan;
 mod predict;
+mod simulate;
 mod synth;
 
 use crate::cli::{Cli, Command, CsvArgs, ModelRunArgs};
@@ -27,7 +28,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Learn(a) => learn::run(a),
         Command::Predict(a) => predict::run(a),
         Command::Plan(a) => plan::run(a),
-        Command::Simulate(_) => pending("simulate"),
+        Command::Simulate(a) => simulate::run(a),
         Command::Report(_) => pending("report"),
         Command::Completions { shell } => {
             clap_complete::generate(

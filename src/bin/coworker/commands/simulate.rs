@@ -1,0 +1,222 @@
+//! `coworker simulate`: the closed loop over trials (worker replayed, arm
+//! simulated at 1 kHz), per mode and w: a state file per trial and the
+//! per-delivery metrics table.
+
+use super::ModelInputs;
+use crate::cli::{AvoidanceArg, ModeArg, SimulateArgs};
+use crate::progress::Bar;
+use crate::Outcome;
+use anyhow::{bail, Context, Result};
+use coworker::io::manifest::InputRef;
+use coworker::io::table::{write_csv, write_parquet};
+use coworker::plan::receding::Planner;
+use coworker::plan::solver::SolveOptions;
+use coworker::plan::Avoidance;
+use coworker::predict::gmr::RolloutMode;
+use coworker::predict::model::GmrForecaster;
+use coworker::sim::{simulate, SimRun, SimSettings};
+use coworker::Observe;
+use polars::prelude::Column;
+
+/// Schema version of `coworker.sim` Parquet files.
+const SIM_SCHEMA: u32 = 1;
+
+pub fn run(a: SimulateArgs) -> Result<Outcome> {
+    let inp = ModelInputs::load(&a.run)?;
+    let cell_w = inp.cell.params().planner.w;
+    let ws: Vec<f64> = match &a.w {
+        None => vec![cell_w],
+        Some(list) => list
+            .split(',')
+            .map(|s| {
+                s.trim()
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|w| w.is_finite() && *w >= 0.0)
+                    .with_context(|| format!("--w: {s:?} is not a weight >= 0"))
+            })
+            .collect::<Result<_>>()?,
+    };
+    let modes: Vec<Avoidance> = a
+        .avoidance
+        .iter()
+        .map(|m| match m {
+            AvoidanceArg::Predicted => Avoidance::Predicted,
+            AvoidanceArg::ConstantVariance => Avoidance::ConstantVariance,
+            AvoidanceArg::None => Avoidance::None,
+        })
+        .collect();
+    let mode = match a.mode {
+        ModeArg::Paper => RolloutMode::Paper,
+        ModeArg::MomentMatching => RolloutMode::MomentMatching,
+    };
+    let settings = SimSettings {
+        decimate: a.decimate,
+    };
+    // w does not matter without avoidance: that mode runs once, at w = 0.
+    let ws_of = |av: Avoidance| {
+        if av == Avoidance::None {
+            vec![0.0]
+        } else {
+            ws.clone()
+        }
+    };
+    let total = (modes.iter().map(|&m| ws_of(m).len()).sum::<usize>() * inp.trials.len()) as u64;
+    let bar = Bar::new(total, "simulate");
+    let header = [
+        "avoidance",
+        "w",
+        "participant",
+        "trial",
+        "label",
+        "from",
+        "to",
+        "started_s",
+        "worker_arrived_s",
+        "robot_reached_s",
+        "waiting_s",
+        "min_distance_end_m",
+        "min_distance_elbow_m",
+        "time_below_separation_s",
+        "contacts",
+    ];
+    let mut rows = Vec::new();
+    let mut summary = Vec::new();
+    let mut warned = false;
+    let mut done = 0u64;
+    let names: Vec<String> = inp
+        .cell
+        .positions()
+        .iter()
+        .map(|p| p.name.clone())
+        .collect();
+    for &av in &modes {
+        for w in ws_of(av) {
+            let dir = a.out.join(format!("{}_w{w}", av.name()));
+            for t in &inp.trials {
+                let path = dir.join(format!(
+                    "{}/trial_{:02}.sim.parquet",
+                    t.participant, t.index
+                ));
+                if path.exists() && !a.force {
+                    bail!(
+                        "{} already exists; pass --force to replace it",
+                        path.display()
+                    );
+                }
+                let (track, wn) = inp.track(&t.path)?;
+                warned |= wn;
+                let mut planner =
+                    Planner::new(&inp.cell, av, SolveOptions::default(), a.link_points);
+                planner.set_w(w);
+                planner.set_basin_guard(!a.no_basin_guard);
+                let mut f = GmrForecaster {
+                    compiled: inp.predictor.gmr.compile(1e-9)?,
+                    mode,
+                };
+                let r = simulate(
+                    &inp.predictor,
+                    &mut f,
+                    &track,
+                    &inp.cell,
+                    &mut planner,
+                    &settings,
+                )
+                .with_context(|| format!("simulating {}", t.path))?;
+                let prov = serde_json::json!({
+                    "command": "coworker simulate",
+                    "model": InputRef::of(&a.run.model)?,
+                    "recording": InputRef { path: t.path.clone(), ..InputRef::of(&inp.root.join(&t.path))? },
+                    "participant": t.participant, "trial": t.index, "label": t.label,
+                    "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
+                    "link_points": a.link_points, "basin_guard": !a.no_basin_guard,
+                    "decimate": a.decimate, "planner": inp.cell.params().planner,
+                    "arm": inp.cell.params().arm, "task": inp.cell.params().task,
+                })
+                .to_string();
+                write_parquet(&path, sim_columns(&r), "coworker.sim", SIM_SCHEMA, &prov)?;
+                let unfinished = r.segments.iter().filter(|s| s.waiting_s.is_none()).count();
+                warned |= unfinished > 0 || r.solver.converged < r.solver.solves;
+                let f6 = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
+                for s in &r.segments {
+                    rows.push(vec![
+                        av.name().to_string(),
+                        format!("{w}"),
+                        t.participant.clone(),
+                        t.index.to_string(),
+                        format!("{:?}", t.label).to_lowercase(),
+                        names[s.from].clone(),
+                        names[s.to].clone(),
+                        format!("{:.3}", s.started_s),
+                        f6(s.worker_arrived_s),
+                        f6(s.robot_reached_s),
+                        f6(s.waiting_s),
+                        format!("{:.6}", s.min_distance_end_m),
+                        format!("{:.6}", s.min_distance_elbow_m),
+                        format!("{:.3}", s.time_below_separation_s),
+                        s.contacts.to_string(),
+                    ]);
+                }
+                let min_d = r
+                    .segments
+                    .iter()
+                    .map(|s| s.min_distance_end_m)
+                    .fold(f64::INFINITY, f64::min);
+                let wait: f64 = r.segments.iter().filter_map(|s| s.waiting_s).sum();
+                println!(
+                    "{} w={w} {}/{:02} {:?}: {} deliveries ({} unfinished), waiting {:.2} s in all, end point >= {:.3} m from the worker while delivering, {} solves ({} converged)",
+                    av.name(), t.participant, t.index, t.label, r.segments.len(), unfinished, wait, min_d,
+                    r.solver.solves, r.solver.converged
+                );
+                summary.push(serde_json::json!({
+                    "avoidance": av.name(), "w": w, "participant": t.participant, "trial": t.index,
+                    "label": t.label, "deliveries": r.segments.len(), "unfinished": unfinished,
+                    "solves": r.solver.solves, "converged": r.solver.converged,
+                    "iterations_mean": r.solver.iterations as f64 / r.solver.solves.max(1) as f64,
+                    "iterations_max": r.solver.max_iterations, "cold_won": r.solver.cold_won,
+                    "joint_limit_steps": r.joint_limit_steps, "torque_limit_steps": r.torque_limit_steps,
+                }));
+                done += 1;
+                bar.progress(done, total, &t.path);
+            }
+        }
+    }
+    bar.finish();
+    write_csv(&a.out.join("segments.csv"), &header, &rows)?;
+    let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "runs": summary});
+    coworker::io::atomic::write_file(
+        &a.out.join("simulate-summary.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
+    Ok(if warned {
+        Outcome::Warnings
+    } else {
+        Outcome::Ok
+    })
+}
+
+fn sim_columns(r: &SimRun) -> Vec<Column> {
+    let c = &r.table;
+    vec![
+        Column::new("t_s".into(), &c.t_s),
+        Column::new("theta1_rad".into(), &c.theta1),
+        Column::new("theta2_rad".into(), &c.theta2),
+        Column::new("dtheta1_rad_s".into(), &c.dtheta1),
+        Column::new("dtheta2_rad_s".into(), &c.dtheta2),
+        Column::new("tau1_nm".into(), &c.tau1),
+        Column::new("tau2_nm".into(), &c.tau2),
+        Column::new("end_x_m".into(), &c.end_x),
+        Column::new("end_y_m".into(), &c.end_y),
+        Column::new("elbow_x_m".into(), &c.elbow_x),
+        Column::new("elbow_y_m".into(), &c.elbow_y),
+        Column::new("worker_x_m".into(), &c.worker_x),
+        Column::new("worker_y_m".into(), &c.worker_y),
+        Column::new("pred_x_m".into(), &c.pred_x),
+        Column::new("pred_y_m".into(), &c.pred_y),
+        Column::new("pred_sigma_max_m".into(), &c.pred_sigma_max),
+        Column::new("state".into(), &c.state),
+        Column::new("delivering_to".into(), &c.delivering_to),
+        Column::new("dist_end_m".into(), &c.dist_end_m),
+        Column::new("dist_elbow_m".into(), &c.dist_elbow_m),
+    ]
+}

@@ -1,0 +1,503 @@
+//! The closed loop of Sec. V-B and VI (eq. 46-47, Fig. 6), pure: the worker
+//! replayed from a recording, the predictor online on what the sensor has
+//! seen, the planner re-solving every sensor period from the arm's *actual*
+//! state, and the robot control system at 1 kHz driving the arm's dynamics.
+//!
+//! # Control (documented choices)
+//!
+//! - Reference (eq. 46-47): the latest plan's first two states q^(t),
+//!   q^(t+1) are interpolated linearly over the sensor period, q_des = q^(t) +
+//!   (q^(t+1) - q^(t)) t_FB / dt_s, and dtheta_ref = dtheta_des + Kp
+//!   (theta_des - theta).
+//! - Low-level servo (the paper's robot has one; it gives none): a computed-
+//!   torque velocity servo, tau = M(theta) (a_ff + Kv (dtheta_ref - dtheta)) +
+//!   C(theta, dtheta), with a_ff the plan's acceleration (dtheta^(t+1) -
+//!   dtheta^(t)) / dt_s and Kv = `arm.servo_gain_1_s`, each torque clipped to
+//!   its limit.
+//! - Dynamics (eq. 44) integrated by classical RK4 at dt_FB. The joint limits
+//!   act as hard stops: a joint reaching one is held there with its outward
+//!   speed zeroed, and the event is counted, so they are never exceeded.
+//! - The worker's position between sensor samples is interpolated linearly
+//!   for the distances (the sensor, and so the predictor, sees only samples).
+//!
+//! # The robot's task (Sec. VI-A, PAPER-NOTES 12-13)
+//!
+//! Idle at home. When the worker, having been seen at a working position, is
+//! walking and the next working position in the cycle has a delivery not yet
+//! made, the robot delivers to that
+//! position's eq. 43 target, T_o = T_a (eq. 42, floor/cap of PAPER-NOTES 10),
+//! avoiding the worker. The delivery *movement* ends when the end point is
+//! within `task.target_tolerance_m` of the target at an end-point speed below
+//! `task.rest_speed_m_s`; the delivery is complete when, in addition, the
+//! worker has been at the position for `task.dwell_s`. Then the robot returns
+//! home (still avoiding, T_o = T_p) and idles until the next delivery is due;
+//! a new delivery pre-empts a return.
+//!
+//! # Metrics, per delivery segment (Start -> Task 1, Task 1 -> Task 2, ...)
+//!
+//! - Waiting time (PAPER-NOTES 12): from the worker's arrival at the position
+//!   (eq. 3 holds on the observed position) to the end of the robot's
+//!   delivery movement; zero when the robot is there first.
+//! - Minimum distance between the end point (also the elbow) and the worker's
+//!   position during the delivery movement; time spent below
+//!   `task.min_separation_m`; contacts (entries below `task.body_radius_m`).
+
+use crate::arm::{Arm, State};
+use crate::cell::Cell;
+use crate::plan::receding::Planner;
+use crate::plan::solver::Unlimited;
+use crate::plan::PlanError;
+use crate::predict::arrival::{delivery_target, optimisation_length};
+use crate::predict::model::{Forecaster, Predictor};
+use crate::predict::online::OnlinePredictor;
+use crate::track::Resampled;
+use nalgebra::{Vector2, Vector4};
+
+/// What the robot is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RobotState {
+    /// At (or holding near) home.
+    Idle,
+    /// Delivering to a working position (index) for a cycle step.
+    Delivering {
+        /// Working position.
+        position: usize,
+        /// Step of the cycle the delivery is for.
+        cycle_index: usize,
+    },
+    /// Going back home.
+    Returning,
+}
+
+impl RobotState {
+    /// Name used in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            RobotState::Idle => "idle",
+            RobotState::Delivering { .. } => "delivering",
+            RobotState::Returning => "returning",
+        }
+    }
+}
+
+/// Simulation settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimSettings {
+    /// Control steps per output row (10: a row every 10 ms at dt_FB = 1 ms).
+    pub decimate: usize,
+}
+
+impl Default for SimSettings {
+    fn default() -> Self {
+        Self { decimate: 10 }
+    }
+}
+
+/// The state table, one row every `decimate` control steps.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SimColumns {
+    /// Time, s.
+    pub t_s: Vec<f64>,
+    /// Joint angles, rad.
+    pub theta1: Vec<f64>,
+    /// Joint angles, rad.
+    pub theta2: Vec<f64>,
+    /// Joint speeds, rad/s.
+    pub dtheta1: Vec<f64>,
+    /// Joint speeds, rad/s.
+    pub dtheta2: Vec<f64>,
+    /// Applied torques, N m.
+    pub tau1: Vec<f64>,
+    /// Applied torques, N m.
+    pub tau2: Vec<f64>,
+    /// End point, m.
+    pub end_x: Vec<f64>,
+    /// End point, m.
+    pub end_y: Vec<f64>,
+    /// Elbow, m.
+    pub elbow_x: Vec<f64>,
+    /// Elbow, m.
+    pub elbow_y: Vec<f64>,
+    /// Worker position (interpolated between samples), m.
+    pub worker_x: Vec<f64>,
+    /// Worker position, m.
+    pub worker_y: Vec<f64>,
+    /// One-step-ahead predicted worker mean, m (none before the history fills).
+    pub pred_x: Vec<Option<f64>>,
+    /// One-step-ahead predicted worker mean, m.
+    pub pred_y: Vec<Option<f64>>,
+    /// Largest predicted standard deviation over the horizon used, m.
+    pub pred_sigma_max: Vec<Option<f64>>,
+    /// Robot state.
+    pub state: Vec<String>,
+    /// Working position being delivered to.
+    pub delivering_to: Vec<Option<u32>>,
+    /// End point to worker distance, m.
+    pub dist_end_m: Vec<f64>,
+    /// Elbow to worker distance, m.
+    pub dist_elbow_m: Vec<f64>,
+}
+
+/// Metrics of one delivery (a segment of the cycle).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SegmentMetrics {
+    /// Working position the worker came from.
+    pub from: usize,
+    /// Working position delivered to.
+    pub to: usize,
+    /// Delivery started, s.
+    pub started_s: f64,
+    /// Worker's arrival at `to` (eq. 3), s.
+    pub worker_arrived_s: Option<f64>,
+    /// End of the robot's delivery movement, s.
+    pub robot_reached_s: Option<f64>,
+    /// Waiting time, s (PAPER-NOTES 12); None if the delivery never finished.
+    pub waiting_s: Option<f64>,
+    /// Minimum end-point distance to the worker during the delivery movement, m.
+    pub min_distance_end_m: f64,
+    /// Minimum elbow distance to the worker during the delivery movement, m.
+    pub min_distance_elbow_m: f64,
+    /// Time the end point or elbow spent below the required separation, s.
+    pub time_below_separation_s: f64,
+    /// Entries of the end point or elbow into the worker's body radius.
+    pub contacts: u32,
+}
+
+/// Solver statistics over a run.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SolverSummary {
+    /// Solves.
+    pub solves: u64,
+    /// Solves that ended by a convergence rule.
+    pub converged: u64,
+    /// Total iterations.
+    pub iterations: u64,
+    /// Most iterations of one solve.
+    pub max_iterations: u32,
+    /// Solves the basin guard's cold start won.
+    pub cold_won: u64,
+}
+
+/// What a simulation produced.
+#[derive(Debug, Clone, Default)]
+pub struct SimRun {
+    /// State rows.
+    pub table: SimColumns,
+    /// One entry per delivery.
+    pub segments: Vec<SegmentMetrics>,
+    /// Solver statistics.
+    pub solver: SolverSummary,
+    /// Control steps a joint spent held at a limit.
+    pub joint_limit_steps: u64,
+    /// Control steps with a torque at its limit.
+    pub torque_limit_steps: u64,
+}
+
+/// Per-delivery bookkeeping during the run.
+#[derive(Debug, Clone, Copy)]
+struct Live {
+    m: SegmentMetrics,
+    target: Vector2<f64>,
+    worker_since: Option<f64>,
+    in_contact: bool,
+    moving: bool,
+}
+
+/// Runs the closed loop over `track`.
+pub fn simulate(
+    predictor: &Predictor,
+    f: &mut dyn Forecaster,
+    track: &Resampled,
+    cell: &Cell,
+    planner: &mut Planner,
+    settings: &SimSettings,
+) -> Result<SimRun, PlanError> {
+    let params = cell.params();
+    let (t_p, floor) = (params.predictor.t_p_steps, params.planner.t_o_floor_steps);
+    let task_p = &params.task;
+    let dt = track.dt_s;
+    let dt_fb = params.planner.dt_fb_s;
+    let sub = ((dt / dt_fb).round() as usize).max(1);
+    let h = dt / sub as f64;
+    let kp = params.planner.kp;
+    let kv = params.arm.servo_gain_1_s;
+    let arm: Arm = *planner.arm();
+    let (jmin, jmax) = arm.joint_limits();
+    let tau_max = arm.torque_limit();
+    let home = arm.home();
+    let home_end = arm.end_point(&home);
+    let mut q = State::new(home.x, home.y, 0.0, 0.0);
+    let mut op = OnlinePredictor::new(cell, f.history_len());
+    let mut run = SimRun::default();
+    let mut state = RobotState::Idle;
+    let mut delivered_upto: Option<usize> = None;
+    let mut live: Option<Live> = None;
+    let mut last_position = 0usize;
+    // No delivery starts before the worker has been seen at a working position.
+    let mut seen_position = false;
+    let mut step_count = 0usize;
+    let end_of = |q: &State| arm.end_point(&Vector2::new(q[0], q[1]));
+    let end_speed =
+        |q: &State| (arm.jacobian(&Vector2::new(q[0], q[1])) * Vector2::new(q[2], q[3])).norm();
+    for seg in &track.segments {
+        planner.reset();
+        let p = &seg.points;
+        for t in 0..p.len() {
+            let t_s = seg.t0_s + t as f64 * dt;
+            let task = op.observe(predictor, p, t);
+            if let Some(i) = task {
+                last_position = i;
+                seen_position = true;
+            }
+            let have = op.forecast(predictor, f, p, t);
+            let with_delivery = |i: usize| cell.positions()[i].delivery_offset.is_some();
+            // Robot task logic at the sensor rate.
+            let next = op.next_position();
+            let cidx = op.cycle_index() + 1;
+            let due = next.filter(|&n| with_delivery(n) && delivered_upto.is_none_or(|d| d < cidx));
+            if let (Some(n), None, true) = (due, task, seen_position) {
+                if !matches!(state, RobotState::Delivering { .. }) {
+                    state = RobotState::Delivering {
+                        position: n,
+                        cycle_index: cidx,
+                    };
+                    let target = delivery_target(&predictor.working, cell, n).unwrap_or(home_end);
+                    live = Some(Live {
+                        m: SegmentMetrics {
+                            from: last_position,
+                            to: n,
+                            started_s: t_s,
+                            min_distance_end_m: f64::INFINITY,
+                            min_distance_elbow_m: f64::INFINITY,
+                            ..SegmentMetrics::default()
+                        },
+                        target,
+                        worker_since: None,
+                        in_contact: false,
+                        moving: true,
+                    });
+                }
+            }
+            if let (RobotState::Delivering { position, .. }, Some(l)) = (state, live.as_mut()) {
+                if task == Some(position) {
+                    let since = *l.worker_since.get_or_insert(t_s);
+                    l.m.worker_arrived_s.get_or_insert(since);
+                } else {
+                    l.worker_since = None;
+                }
+            }
+            // Plan (or hold) for this sensor period.
+            let (x0, x1) = match (state, have) {
+                (RobotState::Idle, _) | (_, false) => (q, State::new(q[0], q[1], 0.0, 0.0)),
+                (RobotState::Delivering { position, .. }, true) => {
+                    let target = live.map_or(home_end, |l| l.target);
+                    let at = task == Some(position);
+                    let arrival = if at { None } else { op.arrival() };
+                    let t_o = optimisation_length(arrival, at, floor, t_p);
+                    solve(planner, &q, &target, t_o, op.rollout(), &mut run.solver)?
+                }
+                (RobotState::Returning, true) => {
+                    solve(planner, &q, &home_end, t_p, op.rollout(), &mut run.solver)?
+                }
+            };
+            let pred = have.then(|| op.rollout()[0].mean);
+            let sigma = have.then(|| {
+                op.rollout()
+                    .iter()
+                    .map(|s| s.cov.symmetric_eigenvalues().max().max(0.0).sqrt())
+                    .fold(0.0, f64::max)
+            });
+            let w0 = Vector2::from(p[t]);
+            let w1 = p.get(t + 1).map_or(w0, |v| Vector2::from(*v));
+            let a_ff = (Vector2::new(x1[2], x1[3]) - Vector2::new(x0[2], x0[3])) / dt;
+            for i in 0..sub {
+                let frac = i as f64 / sub as f64;
+                let des: Vector4<f64> = x0 + (x1 - x0) * frac;
+                let th = Vector2::new(q[0], q[1]);
+                let dth = Vector2::new(q[2], q[3]);
+                let dth_ref =
+                    Vector2::new(des[2], des[3]) + kp * (Vector2::new(des[0], des[1]) - th);
+                let acc = a_ff + kv * (dth_ref - dth);
+                let mut tau = arm.inverse_dynamics(&q, &acc);
+                let mut clipped = false;
+                for j in 0..2 {
+                    if tau[j].abs() > tau_max[j] {
+                        tau[j] = tau[j].clamp(-tau_max[j], tau_max[j]);
+                        clipped = true;
+                    }
+                }
+                run.torque_limit_steps += u64::from(clipped);
+                q = arm.rk4_step(&q, &tau, h);
+                let mut held = false;
+                for j in 0..2 {
+                    if q[j] < jmin[j] {
+                        q[j] = jmin[j];
+                        q[2 + j] = q[2 + j].max(0.0);
+                        held = true;
+                    } else if q[j] > jmax[j] {
+                        q[j] = jmax[j];
+                        q[2 + j] = q[2 + j].min(0.0);
+                        held = true;
+                    }
+                }
+                run.joint_limit_steps += u64::from(held);
+                let ts = t_s + (i + 1) as f64 * h;
+                let worker = w0 + (w1 - w0) * ((i + 1) as f64 / sub as f64);
+                let end = end_of(&q);
+                let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
+                let (de, dl) = ((end - worker).norm(), (elbow - worker).norm());
+                if let (RobotState::Delivering { .. }, Some(l)) = (state, live.as_mut()) {
+                    if l.moving {
+                        l.m.min_distance_end_m = l.m.min_distance_end_m.min(de);
+                        l.m.min_distance_elbow_m = l.m.min_distance_elbow_m.min(dl);
+                        if de.min(dl) < task_p.min_separation_m {
+                            l.m.time_below_separation_s += h;
+                        }
+                        let inside = de.min(dl) < task_p.body_radius_m;
+                        if inside && !l.in_contact {
+                            l.m.contacts += 1;
+                        }
+                        l.in_contact = inside;
+                        if (end - l.target).norm() < task_p.target_tolerance_m
+                            && end_speed(&q) < task_p.rest_speed_m_s
+                        {
+                            l.moving = false;
+                            l.m.robot_reached_s = Some(ts);
+                        }
+                    }
+                }
+                step_count += 1;
+                if step_count % settings.decimate.max(1) == 0 {
+                    let c = &mut run.table;
+                    c.t_s.push(ts);
+                    c.theta1.push(q[0]);
+                    c.theta2.push(q[1]);
+                    c.dtheta1.push(q[2]);
+                    c.dtheta2.push(q[3]);
+                    c.tau1.push(tau.x);
+                    c.tau2.push(tau.y);
+                    c.end_x.push(end.x);
+                    c.end_y.push(end.y);
+                    c.elbow_x.push(elbow.x);
+                    c.elbow_y.push(elbow.y);
+                    c.worker_x.push(worker.x);
+                    c.worker_y.push(worker.y);
+                    c.pred_x.push(pred.map(|v| v.x));
+                    c.pred_y.push(pred.map(|v| v.y));
+                    c.pred_sigma_max.push(sigma);
+                    c.state.push(state.name().to_string());
+                    c.delivering_to.push(match state {
+                        RobotState::Delivering { position, .. } => Some(position as u32),
+                        _ => None,
+                    });
+                    c.dist_end_m.push(de);
+                    c.dist_elbow_m.push(dl);
+                }
+            }
+            // Delivery complete: the movement ended and the worker has dwelt.
+            if let (RobotState::Delivering { cycle_index, .. }, Some(l)) = (state, live) {
+                let dwelt = l
+                    .worker_since
+                    .is_some_and(|s| t_s + dt - s >= task_p.dwell_s);
+                if !l.moving && dwelt {
+                    let mut m = l.m;
+                    m.waiting_s = match (m.worker_arrived_s, m.robot_reached_s) {
+                        (Some(a), Some(r)) => Some((r - a).max(0.0)),
+                        _ => None,
+                    };
+                    run.segments.push(m);
+                    delivered_upto = Some(cycle_index);
+                    live = None;
+                    state = RobotState::Returning;
+                }
+            }
+            if state == RobotState::Returning
+                && (end_of(&q) - home_end).norm() < task_p.target_tolerance_m
+                && end_speed(&q) < task_p.rest_speed_m_s
+            {
+                state = RobotState::Idle;
+            }
+        }
+    }
+    // A delivery still open at the end of the recording is reported unfinished.
+    if let Some(l) = live {
+        run.segments.push(l.m);
+    }
+    Ok(run)
+}
+
+/// One planner step; returns the plan's first two states.
+fn solve(
+    planner: &mut Planner,
+    q: &State,
+    target: &Vector2<f64>,
+    t_o: usize,
+    rollout: &[crate::predict::gmr::Step],
+    s: &mut SolverSummary,
+) -> Result<(State, State), PlanError> {
+    let rep = planner.step(q, target, t_o, rollout, &Unlimited)?;
+    s.solves += 1;
+    s.converged += u64::from(rep.stats.termination.converged());
+    s.iterations += rep.stats.iterations as u64;
+    s.max_iterations = s.max_iterations.max(rep.stats.iterations as u32);
+    s.cold_won += u64::from(rep.cold_won);
+    let xs = planner.states();
+    Ok((xs[0], xs[1]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::CellParams;
+    use crate::plan::solver::SolveOptions;
+    use crate::plan::Avoidance;
+    use crate::predict::gmr::RolloutMode;
+    use crate::predict::model::{GmrForecaster, LearnSettings};
+
+    #[test]
+    fn delivers_to_task_1_and_measures_waiting_and_distance() {
+        let cell = CellParams::default().check().expect("cell");
+        let tr = crate::predict::online::walk_to_task_1(&cell, 40);
+        let settings = LearnSettings {
+            init_components: 4,
+            ..LearnSettings::default()
+        };
+        let (pred, _) = Predictor::learn(None, &tr, &cell, &settings).expect("learn");
+        let mut f = GmrForecaster {
+            compiled: pred.gmr.compile(1e-9).expect("compile"),
+            mode: RolloutMode::MomentMatching,
+        };
+        let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+        let run = simulate(
+            &pred,
+            &mut f,
+            &tr,
+            &cell,
+            &mut planner,
+            &SimSettings::default(),
+        )
+        .expect("simulate");
+        assert_eq!(run.segments.len(), 1, "{:?}", run.segments);
+        let s = run.segments[0];
+        assert_eq!((s.from, s.to), (0, 1));
+        assert!(
+            s.worker_arrived_s.is_some() && s.robot_reached_s.is_some(),
+            "{s:?}"
+        );
+        let w = s.waiting_s.expect("finished");
+        assert!((0.0..2.0).contains(&w), "waiting {w}");
+        assert!(
+            s.min_distance_end_m.is_finite() && s.min_distance_end_m > 0.2,
+            "{s:?}"
+        );
+        assert!(run.solver.solves > 50 && run.solver.converged * 100 >= run.solver.solves * 95);
+        // Rows every 10 ms; joint limits never exceeded.
+        assert!(run.table.t_s.len() > 300);
+        let (lo, hi) = planner.arm().joint_limits();
+        for (a, b) in run.table.theta1.iter().zip(&run.table.theta2) {
+            assert!(*a >= lo[0] && *a <= hi[0] && *b >= lo[1] && *b <= hi[1]);
+        }
+        // The arm ends near the target or on its way home.
+        assert!(run.table.state.iter().any(|s| s == "delivering"));
+    }
+}

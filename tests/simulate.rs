@@ -1,0 +1,117 @@
+//! `coworker simulate` at the process boundary on the shipped dataset.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_coworker");
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn run(args: &[&str]) -> std::process::Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("spawn")
+}
+
+#[test]
+fn simulate_writes_state_files_and_delivery_metrics() {
+    let d = tempfile::tempdir().expect("tmp");
+    let (models, out) = (d.path().join("m"), d.path().join("sim"));
+    let m = models.to_str().expect("utf8");
+    let o = run(&[
+        "learn",
+        "datasets/paper-cell",
+        "--participant",
+        "E",
+        "--trials",
+        "1-4",
+        "--out",
+        m,
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let model = models.join("E/model_trial_04.json");
+    let o = run(&[
+        "simulate",
+        "--model",
+        model.to_str().expect("utf8"),
+        "--dataset",
+        "datasets/paper-cell",
+        "--trials",
+        "10",
+        "--avoidance",
+        "predicted,none",
+        "--out",
+        out.to_str().expect("utf8"),
+    ]);
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "{:?}: {}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for dir in ["predicted_w100", "none_w0"] {
+        let df = coworker::io::table::read_parquet(
+            &out.join(format!("{dir}/E/trial_10.sim.parquet")),
+            "coworker.sim",
+            1,
+        )
+        .expect("state file");
+        assert!(df.height() > 1000, "{dir}: {} rows", df.height());
+        let st = df
+            .column("state")
+            .expect("state")
+            .str()
+            .expect("str")
+            .clone();
+        assert!(
+            (0..st.len()).any(|i| st.get(i) == Some("delivering")),
+            "{dir} never delivers"
+        );
+        let t1 = df
+            .column("theta1_rad")
+            .expect("theta1")
+            .f64()
+            .expect("f64")
+            .clone();
+        let (lo, hi) = (-std::f64::consts::PI, std::f64::consts::PI);
+        assert!((0..t1.len()).all(|i| t1.get(i).is_some_and(|v| (lo..=hi).contains(&v))));
+    }
+    let csv = std::fs::read_to_string(out.join("segments.csv")).expect("segments");
+    let rows: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows[0][0], "avoidance");
+    let col = |n: &str| rows[0].iter().position(|h| *h == n).expect(n);
+    // The first delivery of each mode is Start -> Task 1 and ends with a waiting time.
+    for mode in ["predicted", "none"] {
+        let first = rows.iter().find(|r| r[0] == mode).expect("a delivery");
+        assert_eq!((first[col("from")], first[col("to")]), ("Start", "Task 1"));
+        let w: f64 = first[col("waiting_s")].parse().expect("finished delivery");
+        assert!((0.0..5.0).contains(&w), "{mode}: waiting {w}");
+    }
+    // Without avoidance the end point comes closer to the worker than with it.
+    let min_d = |mode: &str| {
+        rows.iter()
+            .filter(|r| r[0] == mode)
+            .map(|r| r[col("min_distance_end_m")].parse::<f64>().expect("number"))
+            .fold(f64::INFINITY, f64::min)
+    };
+    assert!(
+        min_d("none") < min_d("predicted"),
+        "none {} predicted {}",
+        min_d("none"),
+        min_d("predicted")
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("simulate-summary.json")).expect("summary"),
+    )
+    .expect("json");
+    assert_eq!(summary["format"], "coworker.simulate-summary");
+}
