@@ -1058,4 +1058,52 @@ mod tests {
         // Walking continues forward at roughly the walk's speed.
         assert!(mm[39].mean.x > 0.5, "{}", mm[39].mean);
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+        /// Every covariance stays symmetric positive definite and the weights
+        /// a distribution after every online update, whatever the batches:
+        /// walks of varying size, offset batches that add units, tiny batches,
+        /// near-duplicate samples, with and without deletion.
+        #[test]
+        fn online_updates_keep_every_covariance_spd(
+            seed in 0u64..10_000,
+            updates in proptest::collection::vec((1usize..6, -3.0..3.0f64, 0.0..1.0f64), 1..6),
+            deletion in proptest::bool::ANY,
+            ridge_exp in -9.0..-3.0f64,
+        ) {
+            let d = 3;
+            let data = walking_data(seed, 3, d);
+            let mut g = Gmr::init_kmeans(d, &data, 3, seed, 1e-6).expect("init");
+            let p = OnlineParams {
+                beta: 0.8,
+                alpha: 0.05,
+                pi_ini: 0.05,
+                sigma_ini: 0.05,
+                ridge: 10f64.powf(ridge_exp),
+                deletion,
+            };
+            for (k, (runs, offset, squash)) in updates.into_iter().enumerate() {
+                let mut batch = walking_data(seed + 1 + k as u64, runs, d);
+                batch.add_scalar_mut(offset);
+                // Squash towards the batch mean: near-duplicate samples.
+                let mean = batch.column_mean();
+                for mut c in batch.column_iter_mut() {
+                    let v = &mean + (&c - &mean) * (1.0 - squash);
+                    c.copy_from(&v);
+                }
+                g.online_update(&batch, k as u64 + 1, &p).expect("update");
+                proptest::prop_assert!(!g.components.is_empty());
+                let total: f64 = g.components.iter().map(|c| c.pi).sum();
+                proptest::prop_assert!((total - 1.0).abs() < 1e-9, "weights sum to {}", total);
+                for c in &g.components {
+                    let m = c.cov_m(2 * d);
+                    proptest::prop_assert!((&m - m.transpose()).amax() == 0.0, "symmetric");
+                    proptest::prop_assert!(chol(&m).is_ok(), "SPD");
+                    proptest::prop_assert!(c.pi > 0.0 && c.pi.is_finite());
+                    proptest::prop_assert!(c.mean.iter().all(|v| v.is_finite()));
+                }
+            }
+        }
+    }
 }
