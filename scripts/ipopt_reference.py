@@ -82,12 +82,13 @@ def build(spec):
     c = spec["cost"]
     r_j = c["r_joint"]
     vmax, amax = c["max_velocity"], c["max_acceleration"]
+    lim = c.get("joint_limits")
     u = ca.SX.sym("u", 2 * n)
 
     def hinge(v, m):
         return ca.fmax(ca.fabs(v) - m, 0) ** 2
 
-    parts = {"terminal": 0, "velocity": 0, "acceleration": 0, "potential": 0}
+    parts = {"terminal": 0, "velocity": 0, "acceleration": 0, "potential": 0, "joint_limit": 0}
     q = ca.DM(spec["q0"])
     for k in range(n):
         acc = accel(spec, q, u[2 * k : 2 * k + 2])
@@ -97,9 +98,12 @@ def build(spec):
         # State terms of step k + 1.
         for j in range(2):
             parts["velocity"] += 0.5 * r_j[j] * hinge(q[2 + j], vmax[j])
+            if lim:
+                e = ca.fmax(q[j] - lim[1][j], 0) + ca.fmax(lim[0][j] - q[j], 0)
+                parts["joint_limit"] += 0.5 * r_j[j] * e * e
         parts["potential"] += potential(spec, k, q)
     parts["terminal"] = terminal(spec, q)
-    total = parts["terminal"] + parts["velocity"] + parts["acceleration"] + parts["potential"]
+    total = sum(parts.values())
     return u, total, parts
 
 
@@ -119,8 +123,10 @@ def build_ms(spec):
     X = ca.SX.sym("x", 4, n)  # x_1..x_N
     SA = ca.SX.sym("sa", 2, n)
     SV = ca.SX.sym("sv", 2, n)
+    SP = ca.SX.sym("sp", 2, n)
+    lim = c.get("joint_limits")
     g, lbg, ubg = [], [], []
-    parts = {"terminal": 0, "velocity": 0, "acceleration": 0, "potential": 0}
+    parts = {"terminal": 0, "velocity": 0, "acceleration": 0, "potential": 0, "joint_limit": 0}
     q = ca.DM(spec["q0"])
     for k in range(n):
         acc = accel(spec, q, U[:, k])
@@ -139,13 +145,18 @@ def build_ms(spec):
             lbg += [-vmax[j]] * 2
             ubg += [ca.inf] * 2
             parts["velocity"] += 0.5 * r_j[j] * SV[j, k] ** 2
+            if lim:
+                g += [SP[j, k] - q[j], SP[j, k] + q[j]]
+                lbg += [-lim[1][j], lim[0][j]]
+                ubg += [ca.inf] * 2
+                parts["joint_limit"] += 0.5 * r_j[j] * SP[j, k] ** 2
         parts["potential"] += potential(spec, k, q)
     parts["terminal"] = terminal(spec, q)
-    f = parts["terminal"] + parts["velocity"] + parts["acceleration"] + parts["potential"]
-    x = ca.vertcat(ca.vec(U), ca.vec(X), ca.vec(SA), ca.vec(SV))
+    f = sum(parts.values())
+    x = ca.vertcat(ca.vec(U), ca.vec(X), ca.vec(SA), ca.vec(SV), ca.vec(SP))
     nu, nx = 2 * n, 4 * n
-    lbx = [-ca.inf] * (nu + nx) + [0.0] * (4 * n)
-    ubx = [ca.inf] * (nu + nx + 4 * n)
+    lbx = [-ca.inf] * (nu + nx) + [0.0] * (6 * n)
+    ubx = [ca.inf] * (nu + nx + 6 * n)
     return x, lbx, ubx, ca.vertcat(*g), lbg, ubg, f, parts
 
 
@@ -157,7 +168,8 @@ def initial_ms(spec, u_guess):
     a_, b_, d_ = spec["inertia"]
     c = spec["cost"]
     q = list(spec["q0"])
-    xs, sa, sv = [], [], []
+    xs, sa, sv, sp = [], [], [], []
+    lim = c.get("joint_limits")
     for k in range(n):
         tau = u_guess[k]
         c2, s2 = math.cos(q[1]), math.sin(q[1])
@@ -171,8 +183,9 @@ def initial_ms(spec, u_guess):
         xs.append(q)
         sa.append([max(abs(acc[j]) - c["max_acceleration"][j], 0.0) for j in range(2)])
         sv.append([max(abs(q[2 + j]) - c["max_velocity"][j], 0.0) for j in range(2)])
+        sp.append([max(q[j] - lim[1][j], lim[0][j] - q[j], 0.0) if lim else 0.0 for j in range(2)])
     flat = lambda rows: [v for r in rows for v in r]
-    return flat(u_guess) + flat(xs) + flat(sa) + flat(sv)
+    return flat(u_guess) + flat(xs) + flat(sa) + flat(sv) + flat(sp)
 
 
 def main():
@@ -187,7 +200,7 @@ def main():
     spec = doc.get("problem", doc)
     u_guess = spec["guess"] if (args.guess and spec.get("guess")) else [[0.0, 0.0]] * spec["n"]
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-10, "ipopt.max_iter": 3000}
-    names = ("terminal", "velocity", "acceleration", "potential")
+    names = ("terminal", "velocity", "acceleration", "potential", "joint_limit")
     if args.single:
         x, total, parts = build(spec)
         solver = ca.nlpsol("s", "ipopt", {"x": x, "f": total}, opts)

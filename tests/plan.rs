@@ -100,6 +100,7 @@ fn plan_writes_versioned_plan_and_solve_files() {
     assert!(ok * 100 >= n * 99, "{ok} of {n} converged");
     // Cost parts add up to the total.
     let col = |c: &str| solves.column(c).expect(c).f64().expect("f64").clone();
+    let p5 = col("cost_joint_limit");
     let (tot, p1, p2, p3, p4) = (
         col("cost_total"),
         col("cost_terminal"),
@@ -111,7 +112,8 @@ fn plan_writes_versioned_plan_and_solve_files() {
         let s = p1.get(i).expect("value")
             + p2.get(i).expect("value")
             + p3.get(i).expect("value")
-            + p4.get(i).expect("value");
+            + p4.get(i).expect("value")
+            + p5.get(i).expect("value");
         assert!((s - tot.get(i).expect("value")).abs() <= 1e-9 * s.abs().max(1.0));
     }
     // Without --timings there is no wall-time column: the files are reproducible.

@@ -12,6 +12,8 @@
 //! L1       = 1/2 sum_j r_j [ B(dth_j^(k); dth_max,j) + B(ddth_j^(k); ddth_max,j) ]   (eq. 28, 30, 31)
 //! ddth^(k) = (dth^(k) - dth^(k-1)) / dt  = M^-1 (u_{k-1} - C(x_{k-1}))  under Euler
 //! B(v; m)  = max(|v| - m, 0)^2
+//! (beyond the paper) + 1/2 sum_j r_j [max(th_j - th_max,j, 0)^2 + max(th_min,j - th_j, 0)^2]
+//!            at states 1..N: the joint-position limits, which eq. 26 ignores
 //! L2_k     = w sum_{points p} 1 / max(D_M(p(th^(k)); mu_k, Sigma_k), d_min)      (eq. 29, PAPER-NOTES 8)
 //! ```
 //!
@@ -104,6 +106,12 @@ pub struct CostParams {
     pub max_acceleration: [f64; 2],
     /// Lower bound on D_M in the potential.
     pub d_min: f64,
+    /// Joint-position limits (min, max), rad: a squared hinge weighted r_j
+    /// beyond them. Not in the paper, whose cost ignores joint limits; without
+    /// it, plans swing through a limit the arm cannot pass (the closed loop's
+    /// hard stop then holds the arm there). None: no limit term.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_limits: Option<[[f64; 2]; 2]>,
 }
 
 impl CostParams {
@@ -117,6 +125,10 @@ impl CostParams {
             max_velocity: p.max_velocity_rad_s,
             max_acceleration: p.max_acceleration_rad_s2,
             d_min: p.d_min,
+            joint_limits: Some([
+                cell.params().arm.joint_min_rad,
+                cell.params().arm.joint_max_rad,
+            ]),
         }
     }
 }
@@ -197,18 +209,22 @@ pub struct CostParts {
     pub acceleration: f64,
     /// Mahalanobis potential of eq. 29.
     pub potential: f64,
+    /// Joint-position limit hinges (beyond the paper; 0 without limits).
+    #[serde(default)]
+    pub joint_limit: f64,
 }
 
 impl CostParts {
     /// J.
     pub fn total(&self) -> f64 {
-        self.terminal + self.velocity + self.acceleration + self.potential
+        self.terminal + self.velocity + self.acceleration + self.potential + self.joint_limit
     }
     fn add(&mut self, o: &CostParts) {
         self.terminal += o.terminal;
         self.velocity += o.velocity;
         self.acceleration += o.acceleration;
         self.potential += o.potential;
+        self.joint_limit += o.joint_limit;
     }
 }
 
@@ -239,6 +255,17 @@ pub(crate) struct StageDerivs {
     pub lxx: Matrix4<f64>,
     pub luu: Matrix2<f64>,
     pub lux: Matrix2x4<f64>,
+}
+
+/// How far v lies outside [lo, hi] and the sign of d excess / dv (0 inside).
+pub(crate) fn limit_excess(v: f64, lo: f64, hi: f64) -> (f64, f64) {
+    if v > hi {
+        (v - hi, 1.0)
+    } else if v < lo {
+        (lo - v, -1.0)
+    } else {
+        (0.0, 0.0)
+    }
 }
 
 fn hinge(v: f64, m: f64) -> (f64, f64) {
@@ -389,6 +416,18 @@ impl<'a> Problem<'a> {
                 if db != 0.0 {
                     d.lx[2 + j] += 0.5 * c.r_joint[j] * db;
                     d.lxx[(2 + j, 2 + j)] += c.r_joint[j];
+                }
+            }
+        }
+        if let Some([lo, hi]) = c.joint_limits {
+            for j in 0..2 {
+                let (e, slope) = limit_excess(x[j], lo[j], hi[j]);
+                parts.joint_limit += 0.5 * c.r_joint[j] * e * e;
+                if let Some(d) = d.as_deref_mut() {
+                    if slope != 0.0 {
+                        d.lx[j] += c.r_joint[j] * e * slope;
+                        d.lxx[(j, j)] += c.r_joint[j];
+                    }
                 }
             }
         }

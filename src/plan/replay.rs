@@ -110,6 +110,8 @@ pub struct SolveColumns {
     pub cost_acceleration: Vec<f64>,
     /// Potential.
     pub cost_potential: Vec<f64>,
+    /// Joint-position limit hinges.
+    pub cost_joint_limit: Vec<f64>,
     /// sum |dJ/du|_1 at the solution.
     pub gradient_l1: Vec<f64>,
     /// Basin: sign of theta2 at the end of the plan (+1 elbow left, -1 right).
@@ -229,6 +231,7 @@ pub fn replay(
             c.cost_velocity.push(s.cost.velocity);
             c.cost_acceleration.push(s.cost.acceleration);
             c.cost_potential.push(s.cost.potential);
+            c.cost_joint_limit.push(s.cost.joint_limit);
             c.gradient_l1.push(s.gradient_l1);
             let last = xs[xs.len() - 1];
             c.elbow_sign.push(if last[1] >= 0.0 { 1 } else { -1 });

@@ -18,7 +18,8 @@
 //!
 //! Each outer iteration builds a model of J around the current a: the
 //! potential and phi by their exact second-order expansions (indefinite in
-//! general), the hinges *exactly* (they are piecewise quadratic in a). The
+//! general), the hinges (speed, acceleration, joint position) *exactly*
+//! (they are piecewise quadratic in a). The
 //! model is minimised by an inner semi-smooth Newton loop: fix every hinge's
 //! side (below, inside, above its limit), solve the resulting LQ problem by a
 //! Riccati recursion (regularised by mu I on Q_aa, Levenberg-Marquardt
@@ -205,6 +206,8 @@ pub struct Workspace {
     /// Hinge sides (-1, 0, 1) of the accelerations a_k and speeds at x_k.
     side_a: Vec<[i8; 2]>,
     side_v: Vec<[i8; 2]>,
+    /// Sides of the joint-position limits at x_k.
+    side_p: Vec<[i8; 2]>,
 }
 
 impl Workspace {
@@ -226,6 +229,7 @@ impl Workspace {
             sxx: Vec::with_capacity(capacity + 1),
             side_a: Vec::with_capacity(capacity),
             side_v: Vec::with_capacity(capacity + 1),
+            side_p: Vec::with_capacity(capacity + 1),
         }
     }
 
@@ -246,6 +250,7 @@ impl Workspace {
         self.sxx.resize(n + 1, Matrix4::zeros());
         self.side_a.resize(n, [0; 2]);
         self.side_v.resize(n + 1, [0; 2]);
+        self.side_p.resize(n + 1, [0; 2]);
     }
 
     /// Warm start for the next receding-horizon step: the accelerations of the
@@ -387,6 +392,17 @@ fn side(v: f64, m: f64) -> i8 {
     }
 }
 
+/// The side of the joint-position limit interval [lo, hi] that v is on.
+fn limit_side(v: f64, lo: f64, hi: f64) -> i8 {
+    if v > hi {
+        1
+    } else if v < lo {
+        -1
+    } else {
+        0
+    }
+}
+
 /// dB/dv of B(v) = max(|v| - m, 0)^2.
 fn hinge_slope(v: f64, m: f64) -> f64 {
     let e = v.abs() - m;
@@ -453,6 +469,13 @@ pub fn newton(
                 side(ws.x[k][2], c.max_velocity[0]),
                 side(ws.x[k][3], c.max_velocity[1]),
             ];
+            ws.side_p[k] = match c.joint_limits {
+                Some([lo, hi]) => [
+                    limit_side(ws.x[k][0], lo[0], hi[0]),
+                    limit_side(ws.x[k][1], lo[1], hi[1]),
+                ],
+                None => [0; 2],
+            };
         }
         // Inner loop: LQ solve at fixed hinge sides until the sides settle.
         let mut solved = false;
@@ -477,6 +500,14 @@ pub fn newton(
                 ];
                 changed |= s != ws.side_v[k];
                 ws.side_v[k] = s;
+                if let Some([lo, hi]) = c.joint_limits {
+                    let sp = [
+                        limit_side(ws.x[k][0] + ws.dx[k][0], lo[0], hi[0]),
+                        limit_side(ws.x[k][1] + ws.dx[k][1], lo[1], hi[1]),
+                    ];
+                    changed |= sp != ws.side_p[k];
+                    ws.side_p[k] = sp;
+                }
             }
             if !changed {
                 break;
@@ -503,6 +534,10 @@ pub fn newton(
             let mut g = ws.sx[k];
             for i in 0..2 {
                 g[2 + i] += 0.5 * c.r_joint[i] * hinge_slope(ws.x[k][2 + i], c.max_velocity[i]);
+                if let Some([lo, hi]) = c.joint_limits {
+                    let (e, slope) = super::limit_excess(ws.x[k][i], lo[i], hi[i]);
+                    g[i] += c.r_joint[i] * e * slope;
+                }
             }
             dd += g.dot(&ws.dx[k]);
         }
@@ -596,6 +631,13 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
                     let m = c.max_velocity[i];
                     q[2 + i] += c.r_joint[i] * (ws.x[k][2 + i] - f64::from(s) * m);
                     qq[(2 + i, 2 + i)] += c.r_joint[i];
+                }
+                if let (Some([lo, hi]), sp) = (c.joint_limits, ws.side_p[k][i]) {
+                    if sp != 0 {
+                        let bound = if sp > 0 { hi[i] } else { lo[i] };
+                        q[i] += c.r_joint[i] * (ws.x[k][i] - bound);
+                        qq[(i, i)] += c.r_joint[i];
+                    }
                 }
             }
         }
@@ -795,5 +837,48 @@ mod tests {
             s.cost.velocity + s.cost.acceleration > 0.0,
             "the limits bind"
         );
+    }
+
+    #[test]
+    fn joint_limits_keep_the_plan_from_wrapping_through_them() {
+        // Target just past theta1 = -pi from theta1 = 3.0: the short way crosses
+        // the +-pi limit, the long way is 6 rad.
+        let n = 70;
+        let (arm, cost, pts) = setup();
+        let worker = walking_worker(n, 0.03);
+        let q0 = State::new(3.0, 0.5, 0.0, 0.0);
+        let target = arm.end_point(&Vector2::new(-3.0, 0.5));
+        let max_th1 = |cost: &super::super::CostParams| {
+            let p = Problem {
+                arm: &arm,
+                cost,
+                dt: 0.03,
+                q0,
+                target,
+                worker: &worker,
+                points: &pts,
+            };
+            let mut ws = Workspace::new(n);
+            ws.resize(n);
+            let s = newton(&p, &mut ws, &SolveOptions::default(), &Unlimited);
+            assert!(s.termination.converged(), "{s:?}");
+            (
+                ws.x.iter().map(|q| q[0]).fold(f64::NEG_INFINITY, f64::max),
+                s.cost.joint_limit,
+            )
+        };
+        let (with, part) = max_th1(&cost);
+        assert!(with < std::f64::consts::PI + 0.02, "theta1 up to {with}");
+        let free = super::super::CostParams {
+            joint_limits: None,
+            ..cost
+        };
+        let (without, none_part) = max_th1(&free);
+        assert!(
+            without > std::f64::consts::PI + 0.1,
+            "without limits the plan wraps: {without}"
+        );
+        assert_eq!(none_part, 0.0);
+        assert!(part >= 0.0);
     }
 }

@@ -218,6 +218,7 @@ fn solve_columns(r: &ReplayRun, timings: bool) -> Vec<Column> {
         Column::new("cost_velocity".into(), &s.cost_velocity),
         Column::new("cost_acceleration".into(), &s.cost_acceleration),
         Column::new("cost_potential".into(), &s.cost_potential),
+        Column::new("cost_joint_limit".into(), &s.cost_joint_limit),
         Column::new("gradient_l1".into(), &s.gradient_l1),
         Column::new("elbow_sign".into(), &s.elbow_sign),
         Column::new("end_error_m".into(), &s.end_error_m),
