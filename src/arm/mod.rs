@@ -145,6 +145,11 @@ impl Arm {
         self.elbow(th) + self.l[1] * Vector2::new(s.cos(), s.sin())
     }
 
+    /// End-point position at a joint state.
+    pub fn end_point_at(&self, q: &State) -> Vector2<f64> {
+        self.end_point(&Vector2::new(q[0], q[1]))
+    }
+
     /// Position of a point on the arm.
     pub fn point(&self, th: &Vector2<f64>, p: LinkPoint) -> Vector2<f64> {
         if p.link == 0 {

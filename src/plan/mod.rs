@@ -51,7 +51,7 @@ pub mod solver;
 use crate::arm::{AccelDerivs, Arm, LinkPoint, State};
 use crate::cell::Cell;
 use crate::predict::gmr::Step;
-use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
+use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};
 
 /// Planner errors.
@@ -247,14 +247,15 @@ pub struct Problem<'a> {
     pub points: &'a [LinkPoint],
 }
 
-/// First and (Gauss-Newton) second derivatives of one stage's terms.
+/// Derivatives of one stage's terms: always the gradient; the state Hessian
+/// of the smooth terms (potential, phi) only when `hessian` is set (the
+/// adjoint gradient needs first derivatives only).
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct StageDerivs {
     pub lx: Vector4<f64>,
     pub lu: Vector2<f64>,
     pub lxx: Matrix4<f64>,
-    pub luu: Matrix2<f64>,
-    pub lux: Matrix2x4<f64>,
+    pub hessian: bool,
 }
 
 /// How far v lies outside [lo, hi] and the sign of d excess / dv (0 inside).
@@ -388,16 +389,9 @@ impl<'a> Problem<'a> {
             v += 0.5 * c.r_joint[j] * b;
             if let Some(d) = d.as_deref_mut() {
                 if db != 0.0 {
-                    let gx = ad.d_q.row(j).transpose();
-                    let gu = ad.d_u.row(j).transpose();
                     let s = 0.5 * c.r_joint[j] * db;
-                    d.lx += s * gx;
-                    d.lu += s * gu;
-                    // Gauss-Newton: r_j (grad a_j)(grad a_j)^T where active.
-                    let r = c.r_joint[j];
-                    d.lxx += r * gx * gx.transpose();
-                    d.luu += r * gu * gu.transpose();
-                    d.lux += r * gu * gx.transpose();
+                    d.lx += s * ad.d_q.row(j).transpose();
+                    d.lu += s * ad.d_u.row(j).transpose();
                 }
             }
         }
@@ -413,10 +407,7 @@ impl<'a> Problem<'a> {
             let (b, db) = hinge(x[2 + j], c.max_velocity[j]);
             parts.velocity += 0.5 * c.r_joint[j] * b;
             if let Some(d) = d.as_deref_mut() {
-                if db != 0.0 {
-                    d.lx[2 + j] += 0.5 * c.r_joint[j] * db;
-                    d.lxx[(2 + j, 2 + j)] += c.r_joint[j];
-                }
+                d.lx[2 + j] += 0.5 * c.r_joint[j] * db;
             }
         }
         if let Some([lo, hi]) = c.joint_limits {
@@ -424,10 +415,7 @@ impl<'a> Problem<'a> {
                 let (e, slope) = limit_excess(x[j], lo[j], hi[j]);
                 parts.joint_limit += 0.5 * c.r_joint[j] * e * e;
                 if let Some(d) = d.as_deref_mut() {
-                    if slope != 0.0 {
-                        d.lx[j] += c.r_joint[j] * e * slope;
-                        d.lxx[(j, j)] += c.r_joint[j];
-                    }
+                    d.lx[j] += c.r_joint[j] * e * slope;
                 }
             }
         }
@@ -459,14 +447,16 @@ impl<'a> Problem<'a> {
                     let jp = self.arm.point_jacobian(&th, *p);
                     let d3 = dm * d2;
                     let grad_p = -c.w * le / d3;
-                    let hess_p = c.w * (3.0 * le * le.transpose() / (d3 * d2) - g.info / d3);
                     let gth = jp.transpose() * grad_p;
                     d.lx[0] += gth.x;
                     d.lx[1] += gth.y;
-                    let (hx, hy) = self.arm.point_hessians(&th, *p);
-                    let hth = jp.transpose() * hess_p * jp + grad_p.x * hx + grad_p.y * hy;
-                    let mut blk = d.lxx.fixed_view_mut::<2, 2>(0, 0);
-                    blk += hth;
+                    if d.hessian {
+                        let hess_p = c.w * (3.0 * le * le.transpose() / (d3 * d2) - g.info / d3);
+                        let (hx, hy) = self.arm.point_hessians(&th, *p);
+                        let hth = jp.transpose() * hess_p * jp + grad_p.x * hx + grad_p.y * hy;
+                        let mut blk = d.lxx.fixed_view_mut::<2, 2>(0, 0);
+                        blk += hth;
+                    }
                 }
             }
         }
@@ -476,7 +466,10 @@ impl<'a> Problem<'a> {
     /// Derivatives of the smooth terms at step k: the potential (k >= 1) and
     /// phi (k == n), exact second derivatives.
     pub(crate) fn smooth_derivs(&self, k: usize, n: usize, x: &State) -> StageDerivs {
-        let mut d = StageDerivs::default();
+        let mut d = StageDerivs {
+            hessian: true,
+            ..StageDerivs::default()
+        };
         if k >= 1 {
             self.potential_terms(k, x, Some(&mut d));
         }
@@ -494,44 +487,49 @@ impl<'a> Problem<'a> {
         let re = r.component_mul(&e);
         if let Some(d) = d {
             d.lx += dk.transpose() * re;
-            d.lxx += dk.transpose() * Matrix4::from_diagonal(&r) * dk;
-            for (i, h) in self.arm.end_state_hessians(x).iter().enumerate() {
-                d.lxx += re[i] * h;
+            if d.hessian {
+                d.lxx += dk.transpose() * Matrix4::from_diagonal(&r) * dk;
+                for (i, h) in self.arm.end_state_hessians(x).iter().enumerate() {
+                    d.lxx += re[i] * h;
+                }
             }
         }
         0.5 * e.dot(&re)
     }
 
-    /// Derivatives of l_k (k < N: stage with control; k == N: terminal).
-    pub(crate) fn stage_derivs(
+    /// Gradient of l_k (k < N: stage with control; k == N: terminal) and
+    /// its value by part.
+    fn stage_derivs(
         &self,
         k: usize,
         n: usize,
         x: &State,
         ad: Option<&AccelDerivs>,
-    ) -> StageDerivs {
+    ) -> (StageDerivs, CostParts) {
         let mut d = StageDerivs::default();
+        let mut parts = CostParts::default();
         if let Some(ad) = ad {
-            self.accel_terms(ad, Some(&mut d));
+            parts.acceleration += self.accel_terms(ad, Some(&mut d));
         }
         if k >= 1 {
-            self.state_terms(k, x, Some(&mut d));
+            parts.add(&self.state_terms(k, x, Some(&mut d)));
         }
         if k == n {
-            self.terminal(x, Some(&mut d));
+            parts.terminal += self.terminal(x, Some(&mut d));
         }
-        d
+        (d, parts)
     }
 
     /// Exact gradient dJ/du by the discrete adjoint; `x` must hold the
-    /// rollout of `u`. Returns J by part.
+    /// rollout of `u`. Returns J by part (summed in the same pass).
     pub fn gradient(&self, u: &[Vector2<f64>], x: &[State], g: &mut [Vector2<f64>]) -> CostParts {
         let n = u.len();
-        let parts = self.cost_of(u, x);
-        let mut lam = self.stage_derivs(n, n, &x[n], None).lx;
+        let (d, mut parts) = self.stage_derivs(n, n, &x[n], None);
+        let mut lam = d.lx;
         for k in (0..n).rev() {
             let (_, a, b, ad) = self.arm.euler_step(&x[k], &u[k], self.dt);
-            let d = self.stage_derivs(k, n, &x[k], Some(&ad));
+            let (d, p) = self.stage_derivs(k, n, &x[k], Some(&ad));
+            parts.add(&p);
             g[k] = d.lu + b.transpose() * lam;
             lam = d.lx + a.transpose() * lam;
         }

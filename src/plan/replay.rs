@@ -23,7 +23,6 @@ use crate::predict::arrival::{delivery_target, optimisation_length};
 use crate::predict::model::{Forecaster, Predictor};
 use crate::predict::online::OnlinePredictor;
 use crate::track::Resampled;
-use nalgebra::Vector2;
 
 /// Replay settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -235,20 +234,20 @@ pub fn replay(
             c.gradient_l1.push(s.gradient_l1);
             let last = xs[xs.len() - 1];
             c.elbow_sign.push(if last[1] >= 0.0 { 1 } else { -1 });
-            let end_at = |x: &State| arm.end_point(&Vector2::new(x[0], x[1]));
-            c.end_error_m.push((end_at(&last) - target).norm());
+            c.end_error_m
+                .push((arm.end_point_at(&last) - target).norm());
             let min_d = xs
                 .iter()
                 .skip(1)
                 .zip(op.rollout())
-                .map(|(x, w)| (end_at(x) - w.mean).norm())
+                .map(|(x, w)| (arm.end_point_at(x) - w.mean).norm())
                 .fold(f64::INFINITY, f64::min);
             c.min_distance_m.push(min_d);
             c.wall_s.push(wall);
             if solves % settings.table_stride.max(1) == 0 {
                 let pc = &mut run.plan;
                 for (k, x) in xs.iter().enumerate() {
-                    let e = end_at(x);
+                    let e = arm.end_point_at(x);
                     pc.t_s.push(t_s);
                     pc.step.push(k as u32);
                     pc.theta1.push(x[0]);
@@ -274,23 +273,11 @@ mod tests {
     use super::super::solver::SolveOptions;
     use super::super::Avoidance;
     use super::*;
-    use crate::cell::CellParams;
-    use crate::predict::gmr::RolloutMode;
-    use crate::predict::model::{GmrForecaster, LearnSettings};
+    use nalgebra::Vector2;
 
     #[test]
     fn replay_plans_towards_task_1_and_arrives() {
-        let cell = CellParams::default().check().expect("cell");
-        let tr = crate::predict::online::walk_to_task_1(&cell, 40);
-        let settings = LearnSettings {
-            init_components: 4,
-            ..LearnSettings::default()
-        };
-        let (pred, _) = Predictor::learn(None, &tr, &cell, &settings).expect("learn");
-        let mut f = GmrForecaster {
-            compiled: pred.gmr.compile(1e-9).expect("compile"),
-            mode: RolloutMode::MomentMatching,
-        };
+        let (cell, tr, pred, mut f) = crate::predict::online::walk_fixture(40);
         let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
         let run = replay(
             &pred,

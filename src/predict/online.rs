@@ -280,31 +280,34 @@ pub(crate) fn walk_to_task_1(cell: &Cell, stand: usize) -> Resampled {
     }
 }
 
+/// Test setup: the default cell, [`walk_to_task_1`], a predictor learned on
+/// it (4 initial units) and its moment-matching forecaster.
+#[cfg(test)]
+pub(crate) fn walk_fixture(
+    stand: usize,
+) -> (Cell, Resampled, Predictor, super::model::GmrForecaster) {
+    let cell = crate::cell::CellParams::default().check().expect("cell");
+    let tr = walk_to_task_1(&cell, stand);
+    let settings = super::model::LearnSettings {
+        init_components: 4,
+        ..super::model::LearnSettings::default()
+    };
+    let (pred, _) = Predictor::learn(None, &tr, &cell, &settings).expect("learn");
+    let f = super::model::GmrForecaster {
+        compiled: pred.gmr.compile(1e-9).expect("compile"),
+        mode: super::gmr::RolloutMode::MomentMatching,
+    };
+    (cell, tr, pred, f)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cell::CellParams;
-    use crate::predict::gmr::RolloutMode;
-    use crate::predict::model::{ConstantVelocity, GmrForecaster, LearnSettings};
+    use crate::predict::model::ConstantVelocity;
 
     #[test]
     fn causal_run_detects_tasks_and_fills_the_table() {
-        let cell = CellParams::default().check().expect("cell");
-        let tr = walk_to_task_1(&cell, 60);
-        let (pred, _) = Predictor::learn(
-            None,
-            &tr,
-            &cell,
-            &LearnSettings {
-                init_components: 4,
-                ..LearnSettings::default()
-            },
-        )
-        .expect("learn");
-        let mut f = GmrForecaster {
-            compiled: pred.gmr.compile(1e-9).expect("compile"),
-            mode: RolloutMode::MomentMatching,
-        };
+        let (cell, tr, pred, mut f) = walk_fixture(60);
         let n = tr.segments[0].points.len();
         let walk_end = (n - 60) as f64 * cell.dt_s();
         let truth = |t: f64| -> Option<usize> {

@@ -236,7 +236,6 @@ pub fn simulate(
     // No delivery starts before the worker has been seen at a working position.
     let mut seen_position = false;
     let mut step_count = 0usize;
-    let end_of = |q: &State| arm.end_point(&Vector2::new(q[0], q[1]));
     let end_speed =
         |q: &State| (arm.jacobian(&Vector2::new(q[0], q[1])) * Vector2::new(q[2], q[3])).norm();
     for seg in &track.segments {
@@ -343,7 +342,7 @@ pub fn simulate(
                 run.joint_limit_steps += u64::from(held);
                 let ts = t_s + (i + 1) as f64 * h;
                 let worker = w0 + (w1 - w0) * ((i + 1) as f64 / sub as f64);
-                let end = end_of(&q);
+                let end = arm.end_point_at(&q);
                 let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
                 let (de, dl) = ((end - worker).norm(), (elbow - worker).norm());
                 if let (RobotState::Delivering { .. }, Some(l)) = (state, live.as_mut()) {
@@ -412,7 +411,7 @@ pub fn simulate(
                 }
             }
             if state == RobotState::Returning
-                && (end_of(&q) - home_end).norm() < task_p.target_tolerance_m
+                && (arm.end_point_at(&q) - home_end).norm() < task_p.target_tolerance_m
                 && end_speed(&q) < task_p.rest_speed_m_s
             {
                 state = RobotState::Idle;
@@ -448,25 +447,12 @@ fn solve(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cell::CellParams;
     use crate::plan::solver::SolveOptions;
     use crate::plan::Avoidance;
-    use crate::predict::gmr::RolloutMode;
-    use crate::predict::model::{GmrForecaster, LearnSettings};
 
     #[test]
     fn delivers_to_task_1_and_measures_waiting_and_distance() {
-        let cell = CellParams::default().check().expect("cell");
-        let tr = crate::predict::online::walk_to_task_1(&cell, 40);
-        let settings = LearnSettings {
-            init_components: 4,
-            ..LearnSettings::default()
-        };
-        let (pred, _) = Predictor::learn(None, &tr, &cell, &settings).expect("learn");
-        let mut f = GmrForecaster {
-            compiled: pred.gmr.compile(1e-9).expect("compile"),
-            mode: RolloutMode::MomentMatching,
-        };
+        let (cell, tr, pred, mut f) = crate::predict::online::walk_fixture(40);
         let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
         let run = simulate(
             &pred,

@@ -8,7 +8,7 @@ mod predict;
 mod simulate;
 mod synth;
 
-use crate::cli::{Cli, Command, CsvArgs, ModelRunArgs};
+use crate::cli::{AvoidanceArg, Cli, Command, CsvArgs, ModeArg, ModelRunArgs};
 use crate::Outcome;
 use anyhow::{Context, Result};
 use clap::CommandFactory;
@@ -16,6 +16,8 @@ use coworker::cell::Cell;
 use coworker::io::manifest::{parse_indices, Manifest, Role, Selection, Trial};
 use coworker::io::model_file::ModelFile;
 use coworker::io::recording::{read_worker, ReadOptions};
+use coworker::plan::Avoidance;
+use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::Predictor;
 use coworker::track::{prepare, Resampled};
 use std::path::{Path, PathBuf};
@@ -104,6 +106,25 @@ impl ModelInputs {
             .with_context(|| format!("reading {rel}"))?;
         let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
         Ok((r, issues.iter().chain(&w.issues).any(|i| i.is_warning())))
+    }
+}
+
+impl From<AvoidanceArg> for Avoidance {
+    fn from(a: AvoidanceArg) -> Self {
+        match a {
+            AvoidanceArg::Predicted => Avoidance::Predicted,
+            AvoidanceArg::ConstantVariance => Avoidance::ConstantVariance,
+            AvoidanceArg::None => Avoidance::None,
+        }
+    }
+}
+
+impl From<ModeArg> for RolloutMode {
+    fn from(m: ModeArg) -> Self {
+        match m {
+            ModeArg::Paper => RolloutMode::Paper,
+            ModeArg::MomentMatching => RolloutMode::MomentMatching,
+        }
     }
 }
 

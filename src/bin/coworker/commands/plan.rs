@@ -2,7 +2,7 @@
 //! trials - a plan file and a solve-diagnostics file per trial.
 
 use super::ModelInputs;
-use crate::cli::{AvoidanceArg, ModeArg, PlanArgs, SolverArg};
+use crate::cli::{PlanArgs, SolverArg};
 use crate::progress::Bar;
 use crate::Outcome;
 use anyhow::{bail, Context, Result};
@@ -30,11 +30,7 @@ impl Clock for Wall {
 
 pub fn run(a: PlanArgs) -> Result<Outcome> {
     let inp = ModelInputs::load(&a.run)?;
-    let avoidance = match a.avoidance {
-        AvoidanceArg::Predicted => Avoidance::Predicted,
-        AvoidanceArg::ConstantVariance => Avoidance::ConstantVariance,
-        AvoidanceArg::None => Avoidance::None,
-    };
+    let avoidance = Avoidance::from(a.avoidance);
     let options = SolveOptions {
         method: match a.solver {
             SolverArg::Newton => Method::Newton,
@@ -49,10 +45,7 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
             bail!("--w must be finite and >= 0, got {w}");
         }
     }
-    let mode = match a.mode {
-        ModeArg::Paper => RolloutMode::Paper,
-        ModeArg::MomentMatching => RolloutMode::MomentMatching,
-    };
+    let mode = RolloutMode::from(a.mode);
     let settings = ReplaySettings {
         table_stride: a.table_stride,
         budget_s: a.budget_ms.map(|ms| ms / 1e3),

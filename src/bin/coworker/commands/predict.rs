@@ -3,7 +3,7 @@
 //! constant-velocity baseline.
 
 use super::ModelInputs;
-use crate::cli::{ModeArg, PredictArgs};
+use crate::cli::PredictArgs;
 use crate::Outcome;
 use anyhow::Result;
 use coworker::io::manifest::InputRef;
@@ -35,10 +35,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         .map(|t| load(t).map(|x| x.0))
         .collect::<Result<_>>()?;
     let mut cv = ConstantVelocity::fit(&training.iter().collect::<Vec<_>>(), t_p);
-    let mode = match a.mode {
-        ModeArg::Paper => RolloutMode::Paper,
-        ModeArg::MomentMatching => RolloutMode::MomentMatching,
-    };
+    let mode = RolloutMode::from(a.mode);
     let other = if mode == RolloutMode::Paper {
         RolloutMode::MomentMatching
     } else {

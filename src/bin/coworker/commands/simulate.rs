@@ -3,7 +3,7 @@
 //! per-delivery metrics table.
 
 use super::ModelInputs;
-use crate::cli::{AvoidanceArg, ModeArg, SimulateArgs};
+use crate::cli::SimulateArgs;
 use crate::progress::Bar;
 use crate::Outcome;
 use anyhow::{bail, Context, Result};
@@ -37,19 +37,8 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             })
             .collect::<Result<_>>()?,
     };
-    let modes: Vec<Avoidance> = a
-        .avoidance
-        .iter()
-        .map(|m| match m {
-            AvoidanceArg::Predicted => Avoidance::Predicted,
-            AvoidanceArg::ConstantVariance => Avoidance::ConstantVariance,
-            AvoidanceArg::None => Avoidance::None,
-        })
-        .collect();
-    let mode = match a.mode {
-        ModeArg::Paper => RolloutMode::Paper,
-        ModeArg::MomentMatching => RolloutMode::MomentMatching,
-    };
+    let modes: Vec<Avoidance> = a.avoidance.iter().map(|&m| Avoidance::from(m)).collect();
+    let mode = RolloutMode::from(a.mode);
     let settings = SimSettings {
         decimate: a.decimate,
     };
