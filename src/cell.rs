@@ -292,7 +292,7 @@ pub struct TaskParams {
 impl Default for TaskParams {
     fn default() -> Self {
         Self {
-            target_tolerance_m: 0.1,
+            target_tolerance_m: 0.2,
             rest_speed_m_s: 0.02,
             dwell_s: 0.1,
             min_separation_m: 0.3,

@@ -56,6 +56,31 @@ pub struct StepReport {
     pub other_cost: Option<f64>,
 }
 
+/// Joint accelerations (Euler steps of `dt`, one per element of `a`) of a
+/// cubic Hermite path from the state `q` to rest at `goal`: a seed that
+/// reaches an inverse-kinematics solution of the target.
+fn hermite_accelerations(q: &State, goal: &Vector2<f64>, dt: f64, a: &mut [Vector2<f64>]) {
+    let n = a.len();
+    if n == 0 {
+        return;
+    }
+    let t = n as f64 * dt;
+    let (p0, v0) = (Vector2::new(q[0], q[1]), Vector2::new(q[2], q[3]));
+    // p(s) = h00 p0 + h10 T v0 + h01 goal (end speed 0); v(s) = p'(s) / T.
+    let vel = |s: f64| {
+        let (d00, d10, d01) = (
+            6.0 * s * s - 6.0 * s,
+            3.0 * s * s - 4.0 * s + 1.0,
+            -6.0 * s * s + 6.0 * s,
+        );
+        (p0 * d00 + v0 * (t * d10) + goal * d01) / t
+    };
+    for (k, ak) in a.iter_mut().enumerate() {
+        let (s0, s1) = (k as f64 / n as f64, (k + 1) as f64 / n as f64);
+        *ak = (vel(s1) - vel(s0)) / dt;
+    }
+}
+
 impl Planner {
     /// A planner for a checked cell, an avoidance mode and solver options.
     pub fn new(cell: &Cell, mode: Avoidance, options: SolveOptions, link_points: usize) -> Self {
@@ -195,15 +220,42 @@ impl Planner {
                 .u
                 .iter_mut()
                 .for_each(|u| *u = Vector2::zeros());
-            let cold = solve(&p, &mut self.ws_cold, &self.options, budget);
-            // Only a clearly lower optimum replaces the warm one (continuity).
-            if cold.cost.total() < stats.cost.total() * (1.0 - 1e-6) {
-                other_cost = Some(stats.cost.total());
-                std::mem::swap(&mut self.ws, &mut self.ws_cold);
-                stats = cold;
-                cold_won = true;
-            } else {
-                other_cost = Some(cold.cost.total());
+            // Candidates besides the warm start: the cold start (zero
+            // acceleration) and a smooth joint-space path to each inverse-
+            // kinematics solution of the target within the joint limits (the
+            // problem is non-convex; the hinge on the joint limits alone can
+            // leave a local method pushing into a hard stop).
+            let ik: [Option<Vector2<f64>>; 2] = [1.0, -1.0].map(|s| {
+                self.arm
+                    .inverse_kinematics(target, s)
+                    .filter(|th| self.arm.within_limits(th))
+            });
+            for seed in [None].into_iter().chain(ik.into_iter().flatten().map(Some)) {
+                if budget.exhausted() {
+                    break;
+                }
+                self.ws_cold.resize(t_o);
+                match seed {
+                    None => self
+                        .ws_cold
+                        .u
+                        .iter_mut()
+                        .for_each(|u| *u = Vector2::zeros()),
+                    Some(goal) => {
+                        hermite_accelerations(q, &goal, self.dt, self.ws_cold.accelerations_mut());
+                        self.ws_cold.torques_from_accelerations(&p);
+                    }
+                }
+                let cold = solve(&p, &mut self.ws_cold, &self.options, budget);
+                // Only a clearly lower optimum replaces the best so far (continuity).
+                if cold.cost.total() < stats.cost.total() * (1.0 - 1e-6) {
+                    other_cost = Some(stats.cost.total());
+                    std::mem::swap(&mut self.ws, &mut self.ws_cold);
+                    stats = cold;
+                    cold_won = true;
+                } else if other_cost.is_none_or(|c| cold.cost.total() < c) {
+                    other_cost = Some(cold.cost.total());
+                }
             }
         }
         self.warm = stats.cost.total().is_finite();

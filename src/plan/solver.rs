@@ -269,6 +269,12 @@ impl Workspace {
         }
     }
 
+    /// The joint accelerations of the guess (set them, then call
+    /// [`Self::torques_from_accelerations`]).
+    pub fn accelerations_mut(&mut self) -> &mut [Vector2<f64>] {
+        &mut self.a
+    }
+
     /// Sets `u` to the torques that realise `a` from the problem's q0.
     pub fn torques_from_accelerations(&mut self, p: &Problem) {
         p.rollout_acc(&self.a, &mut self.x);

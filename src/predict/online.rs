@@ -167,6 +167,11 @@ impl OnlinePredictor {
         self.cycle_pos
     }
 
+    /// The working position at step `c` of the cycle.
+    pub fn cycle_position(&self, c: usize) -> Option<usize> {
+        self.cycle.get(c).copied()
+    }
+
     /// The last working position reached (Start before the first).
     pub fn last_position(&self) -> usize {
         self.cycle[self.cycle_pos]

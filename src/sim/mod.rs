@@ -22,16 +22,27 @@
 //!
 //! # The robot's task (Sec. VI-A, PAPER-NOTES 12-13)
 //!
-//! Idle at home. When the worker, having been seen at a working position, is
-//! walking and the next working position in the cycle has a delivery not yet
-//! made, the robot delivers to that
-//! position's eq. 43 target, T_o = T_a (eq. 42, floor/cap of PAPER-NOTES 10),
-//! avoiding the worker. The delivery *movement* ends when the end point is
-//! within `task.target_tolerance_m` of the target at an end-point speed below
+//! Idle at home. When the worker, having been seen at a working position,
+//! has *left* it (eq. 3 fails and the observed position is outside that
+//! position's gate: a speed flicker while working does not count) and the
+//! next working position in the cycle has a delivery not yet made, the robot
+//! delivers to that position's eq. 43 target, T_o = T_a (eq. 42, floor/cap of
+//! PAPER-NOTES 10), avoiding the worker. Once the worker has arrived, T_o is
+//! the floor: they wait for the parts (the replayed worker may walk on
+//! regardless). The delivery *movement* ends when the end point is within
+//! `task.target_tolerance_m` of the target at an end-point speed below
 //! `task.rest_speed_m_s`; the delivery is complete when, in addition, the
-//! worker has been at the position for `task.dwell_s`. Then the robot returns
-//! home (still avoiding, T_o = T_p) and idles until the next delivery is due;
-//! a new delivery pre-empts a return.
+//! worker has been at the position for `task.dwell_s` (or arrived and has
+//! already left). Then the robot returns home (still avoiding, T_o = T_p) and
+//! idles until the next delivery is due; a new delivery pre-empts a return.
+//! A delivery still open when the worker reaches a later position is closed
+//! as *missed* (no waiting time), and the position the worker is at gets its
+//! delivery at once.
+//!
+//! The soft potential (eq. 26-29) leaves the arm short of a target next to a
+//! standing worker: with T_o at the floor the equilibrium is where the
+//! potential's pull over the horizon balances the terminal cost, measured
+//! 0.1-0.16 m short on the shipped cell, hence a 0.2 m tolerance.
 //!
 //! # Metrics, per delivery segment (Start -> Task 1, Task 1 -> Task 2, ...)
 //!
@@ -161,6 +172,9 @@ pub struct SegmentMetrics {
     pub time_below_separation_s: f64,
     /// Entries of the end point or elbow into the worker's body radius.
     pub contacts: u32,
+    /// The worker left (or went past) the position before the delivery was
+    /// complete: no waiting time.
+    pub missed: bool,
 }
 
 /// Solver statistics over a run.
@@ -252,18 +266,53 @@ pub fn simulate(
             let with_delivery = |i: usize| cell.positions()[i].delivery_offset.is_some();
             // Robot task logic at the sensor rate.
             let next = op.next_position();
+            // The worker has *left* the last position: eq. 3 fails and the
+            // observed position is outside that position's gate (a speed
+            // flicker while working at a task does not count as leaving).
+            let x_now = Vector2::from(p[t]);
+            let departed =
+                task.is_none() && predictor.working.nearest_within(&x_now) != Some(last_position);
+            // A delivery still open when the worker reaches a *later* position
+            // is closed as missed (no waiting time) and the next one is due.
+            if let (RobotState::Delivering { cycle_index, .. }, Some(l)) = (state, live) {
+                if op.cycle_index() > cycle_index {
+                    let mut m = l.m;
+                    m.missed = true;
+                    run.segments.push(m);
+                    delivered_upto = Some(cycle_index);
+                    live = None;
+                    state = RobotState::Returning;
+                }
+            }
             let cidx = op.cycle_index() + 1;
-            let due = next.filter(|&n| with_delivery(n) && delivered_upto.is_none_or(|d| d < cidx));
-            if let (Some(n), None, true) = (due, task, seen_position) {
+            let undelivered = |c: usize| delivered_upto.is_none_or(|d| d < c);
+            let cur = op.cycle_index();
+            // Due: the next position's delivery once the worker has left; or,
+            // when a delivery was missed, the one of the position the worker
+            // is already at (waiting from now).
+            let due = match task {
+                Some(i)
+                    if cur > 0
+                        && i == op.last_position()
+                        && with_delivery(i)
+                        && undelivered(cur) =>
+                {
+                    Some((i, cur))
+                }
+                _ => next
+                    .filter(|&n| with_delivery(n) && undelivered(cidx) && departed)
+                    .map(|n| (n, cidx)),
+            };
+            if let (Some((n, c)), true) = (due, seen_position) {
                 if !matches!(state, RobotState::Delivering { .. }) {
                     state = RobotState::Delivering {
                         position: n,
-                        cycle_index: cidx,
+                        cycle_index: c,
                     };
                     let target = delivery_target(&predictor.working, cell, n).unwrap_or(home_end);
                     live = Some(Live {
                         m: SegmentMetrics {
-                            from: last_position,
+                            from: op.cycle_position(c - 1).unwrap_or(last_position),
                             to: n,
                             started_s: t_s,
                             min_distance_end_m: f64::INFINITY,
@@ -290,7 +339,10 @@ pub fn simulate(
                 (RobotState::Idle, _) | (_, false) => (q, State::new(q[0], q[1], 0.0, 0.0)),
                 (RobotState::Delivering { position, .. }, true) => {
                     let target = live.map_or(home_end, |l| l.target);
-                    let at = task == Some(position);
+                    // Once the worker has arrived, they wait for the parts
+                    // (the replayed worker may walk on): the floor horizon.
+                    let at = task == Some(position)
+                        || live.is_some_and(|l| l.m.worker_arrived_s.is_some());
                     let arrival = if at { None } else { op.arrival() };
                     let t_o = optimisation_length(arrival, at, floor, t_p);
                     solve(planner, &q, &target, t_o, op.rollout(), &mut run.solver)?
@@ -398,7 +450,10 @@ pub fn simulate(
                 let dwelt = l
                     .worker_since
                     .is_some_and(|s| t_s + dt - s >= task_p.dwell_s);
-                if !l.moving && dwelt {
+                // The replayed worker may have left while waiting: then the
+                // delivery completes when the movement ends.
+                let left = l.worker_since.is_none() && l.m.worker_arrived_s.is_some();
+                if !l.moving && (dwelt || left) {
                     let mut m = l.m;
                     m.waiting_s = match (m.worker_arrived_s, m.robot_reached_s) {
                         (Some(a), Some(r)) => Some((r - a).max(0.0)),

@@ -17,6 +17,8 @@ use coworker::predict::model::GmrForecaster;
 use coworker::sim::{simulate, SimRun, SimSettings};
 use coworker::Observe;
 use polars::prelude::Column;
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Schema version of `coworker.sim` Parquet files.
 const SIM_SCHEMA: u32 = 1;
@@ -50,8 +52,139 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             ws.clone()
         }
     };
-    let total = (modes.iter().map(|&m| ws_of(m).len()).sum::<usize>() * inp.trials.len()) as u64;
+    // Every (mode, w, trial) is one job; jobs run in parallel (rayon) and
+    // are written and summarised in job order, so output does not depend
+    // on the number of threads.
+    let mut jobs = Vec::new();
+    for &av in &modes {
+        for w in ws_of(av) {
+            let dir = a.out.join(format!("{}_w{w}", av.name()));
+            for t in &inp.trials {
+                let path = dir.join(format!(
+                    "{}/trial_{:02}.sim.parquet",
+                    t.participant, t.index
+                ));
+                if path.exists() && !a.force {
+                    bail!(
+                        "{} already exists; pass --force to replace it",
+                        path.display()
+                    );
+                }
+                jobs.push((av, w, t, path));
+            }
+        }
+    }
+    let total = jobs.len() as u64;
     let bar = Bar::new(total, "simulate");
+    let done = AtomicU64::new(0);
+    let model_ref = InputRef::of(&a.run.model)?;
+    let results: Vec<Result<(SimRun, bool)>> = jobs
+        .par_iter()
+        .map(|(av, w, t, path)| {
+            let (track, wn) = inp.track(&t.path)?;
+            let mut planner = Planner::new(&inp.cell, *av, SolveOptions::default(), a.link_points);
+            planner.set_w(*w);
+            planner.set_basin_guard(!a.no_basin_guard);
+            let mut f = GmrForecaster {
+                compiled: inp.predictor.gmr.compile(1e-9)?,
+                mode,
+            };
+            let r = simulate(
+                &inp.predictor,
+                &mut f,
+                &track,
+                &inp.cell,
+                &mut planner,
+                &settings,
+            )
+            .with_context(|| format!("simulating {}", t.path))?;
+            let prov = serde_json::json!({
+                "command": "coworker simulate",
+                "model": model_ref,
+                "recording": InputRef { path: t.path.clone(), ..InputRef::of(&inp.root.join(&t.path))? },
+                "participant": t.participant, "trial": t.index, "label": t.label,
+                "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
+                "link_points": a.link_points, "basin_guard": !a.no_basin_guard,
+                "decimate": a.decimate, "planner": inp.cell.params().planner,
+                "arm": inp.cell.params().arm, "task": inp.cell.params().task,
+            })
+            .to_string();
+            write_parquet(path, sim_columns(&r), "coworker.sim", SIM_SCHEMA, &prov)?;
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            bar.progress(n, total, &t.path);
+            Ok((r, wn))
+        })
+        .collect();
+    let mut rows = Vec::new();
+    let mut summary = Vec::new();
+    let mut warned = false;
+    let names: Vec<String> = inp
+        .cell
+        .positions()
+        .iter()
+        .map(|p| p.name.clone())
+        .collect();
+    for ((av, w, t, path), res) in jobs.iter().zip(results) {
+        let (r, wn) = res?;
+        let (av, w) = (*av, *w);
+        warned |= wn;
+        let unfinished = r.segments.iter().filter(|s| s.waiting_s.is_none()).count();
+        warned |= unfinished > 0 || r.solver.converged < r.solver.solves;
+        let f6 = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
+        let label = format!("{:?}", t.label).to_lowercase();
+        let mut seg_json = Vec::new();
+        for s in &r.segments {
+            rows.push(vec![
+                av.name().to_string(),
+                format!("{w}"),
+                t.participant.clone(),
+                t.index.to_string(),
+                label.clone(),
+                names[s.from].clone(),
+                names[s.to].clone(),
+                format!("{:.3}", s.started_s),
+                f6(s.worker_arrived_s),
+                f6(s.robot_reached_s),
+                f6(s.waiting_s),
+                format!("{:.6}", s.min_distance_end_m),
+                format!("{:.6}", s.min_distance_elbow_m),
+                format!("{:.3}", s.time_below_separation_s),
+                s.contacts.to_string(),
+                s.missed.to_string(),
+            ]);
+            seg_json.push(serde_json::json!({
+                "from": names[s.from], "to": names[s.to], "started_s": s.started_s,
+                "worker_arrived_s": s.worker_arrived_s, "robot_reached_s": s.robot_reached_s,
+                "waiting_s": s.waiting_s, "min_distance_end_m": s.min_distance_end_m,
+                "min_distance_elbow_m": s.min_distance_elbow_m,
+                "time_below_separation_s": s.time_below_separation_s,
+                "contacts": s.contacts, "missed": s.missed,
+            }));
+        }
+        let min_d = r
+            .segments
+            .iter()
+            .map(|s| s.min_distance_end_m)
+            .fold(f64::INFINITY, f64::min);
+        let wait: f64 = r.segments.iter().filter_map(|s| s.waiting_s).sum();
+        println!(
+            "{} w={w} {}/{:02} {:?}: {} deliveries ({} unfinished), waiting {:.2} s in all, end point >= {:.3} m from the worker while delivering, {} solves ({} converged)",
+            av.name(), t.participant, t.index, t.label, r.segments.len(), unfinished, wait, min_d,
+            r.solver.solves, r.solver.converged
+        );
+        let rel = path.strip_prefix(&a.out).unwrap_or(path);
+        summary.push(serde_json::json!({
+            "avoidance": av.name(), "w": w, "participant": t.participant, "trial": t.index,
+            "label": t.label, "recording": t.path, "sim_file": rel.to_string_lossy(),
+            "deliveries": r.segments.len(), "unfinished": unfinished,
+            "solves": r.solver.solves, "converged": r.solver.converged,
+            "iterations_mean": r.solver.iterations as f64 / r.solver.solves.max(1) as f64,
+            "iterations_max": r.solver.max_iterations, "cold_won": r.solver.cold_won,
+            "joint_limit_steps": r.joint_limit_steps, "torque_limit_steps": r.torque_limit_steps,
+            "segments": seg_json,
+        }));
+    }
+    bar.finish();
     let header = [
         "avoidance",
         "w",
@@ -68,111 +201,10 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         "min_distance_elbow_m",
         "time_below_separation_s",
         "contacts",
+        "missed",
     ];
-    let mut rows = Vec::new();
-    let mut summary = Vec::new();
-    let mut warned = false;
-    let mut done = 0u64;
-    let names: Vec<String> = inp
-        .cell
-        .positions()
-        .iter()
-        .map(|p| p.name.clone())
-        .collect();
-    for &av in &modes {
-        for w in ws_of(av) {
-            let dir = a.out.join(format!("{}_w{w}", av.name()));
-            for t in &inp.trials {
-                let path = dir.join(format!(
-                    "{}/trial_{:02}.sim.parquet",
-                    t.participant, t.index
-                ));
-                if path.exists() && !a.force {
-                    bail!(
-                        "{} already exists; pass --force to replace it",
-                        path.display()
-                    );
-                }
-                let (track, wn) = inp.track(&t.path)?;
-                warned |= wn;
-                let mut planner =
-                    Planner::new(&inp.cell, av, SolveOptions::default(), a.link_points);
-                planner.set_w(w);
-                planner.set_basin_guard(!a.no_basin_guard);
-                let mut f = GmrForecaster {
-                    compiled: inp.predictor.gmr.compile(1e-9)?,
-                    mode,
-                };
-                let r = simulate(
-                    &inp.predictor,
-                    &mut f,
-                    &track,
-                    &inp.cell,
-                    &mut planner,
-                    &settings,
-                )
-                .with_context(|| format!("simulating {}", t.path))?;
-                let prov = serde_json::json!({
-                    "command": "coworker simulate",
-                    "model": InputRef::of(&a.run.model)?,
-                    "recording": InputRef { path: t.path.clone(), ..InputRef::of(&inp.root.join(&t.path))? },
-                    "participant": t.participant, "trial": t.index, "label": t.label,
-                    "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
-                    "link_points": a.link_points, "basin_guard": !a.no_basin_guard,
-                    "decimate": a.decimate, "planner": inp.cell.params().planner,
-                    "arm": inp.cell.params().arm, "task": inp.cell.params().task,
-                })
-                .to_string();
-                write_parquet(&path, sim_columns(&r), "coworker.sim", SIM_SCHEMA, &prov)?;
-                let unfinished = r.segments.iter().filter(|s| s.waiting_s.is_none()).count();
-                warned |= unfinished > 0 || r.solver.converged < r.solver.solves;
-                let f6 = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
-                for s in &r.segments {
-                    rows.push(vec![
-                        av.name().to_string(),
-                        format!("{w}"),
-                        t.participant.clone(),
-                        t.index.to_string(),
-                        format!("{:?}", t.label).to_lowercase(),
-                        names[s.from].clone(),
-                        names[s.to].clone(),
-                        format!("{:.3}", s.started_s),
-                        f6(s.worker_arrived_s),
-                        f6(s.robot_reached_s),
-                        f6(s.waiting_s),
-                        format!("{:.6}", s.min_distance_end_m),
-                        format!("{:.6}", s.min_distance_elbow_m),
-                        format!("{:.3}", s.time_below_separation_s),
-                        s.contacts.to_string(),
-                    ]);
-                }
-                let min_d = r
-                    .segments
-                    .iter()
-                    .map(|s| s.min_distance_end_m)
-                    .fold(f64::INFINITY, f64::min);
-                let wait: f64 = r.segments.iter().filter_map(|s| s.waiting_s).sum();
-                println!(
-                    "{} w={w} {}/{:02} {:?}: {} deliveries ({} unfinished), waiting {:.2} s in all, end point >= {:.3} m from the worker while delivering, {} solves ({} converged)",
-                    av.name(), t.participant, t.index, t.label, r.segments.len(), unfinished, wait, min_d,
-                    r.solver.solves, r.solver.converged
-                );
-                summary.push(serde_json::json!({
-                    "avoidance": av.name(), "w": w, "participant": t.participant, "trial": t.index,
-                    "label": t.label, "deliveries": r.segments.len(), "unfinished": unfinished,
-                    "solves": r.solver.solves, "converged": r.solver.converged,
-                    "iterations_mean": r.solver.iterations as f64 / r.solver.solves.max(1) as f64,
-                    "iterations_max": r.solver.max_iterations, "cold_won": r.solver.cold_won,
-                    "joint_limit_steps": r.joint_limit_steps, "torque_limit_steps": r.torque_limit_steps,
-                }));
-                done += 1;
-                bar.progress(done, total, &t.path);
-            }
-        }
-    }
-    bar.finish();
     write_csv(&a.out.join("segments.csv"), &header, &rows)?;
-    let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "runs": summary});
+    let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": model_ref, "model_trials_seen": inp.model.trials_seen.len(), "runs": summary});
     coworker::io::atomic::write_file(
         &a.out.join("simulate-summary.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
