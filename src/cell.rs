@@ -276,8 +276,8 @@ impl Default for PlannerParams {
 pub struct TaskParams {
     /// End point within this distance of the target counts as delivered, m.
     /// The potential is a soft cost, so with the worker standing 0.45 m from
-    /// the target the arm settles short of it: ~8 cm at w = 100 on the
-    /// default cell (measured in the closed loop); 0.1 m accepts that.
+    /// the target the arm settles short of it: 0.1-0.16 m at w = 100 on the
+    /// default cell (measured in the closed loop); 0.2 m accepts that.
     pub target_tolerance_m: f64,
     /// End-point speed below this counts as at rest, m/s.
     pub rest_speed_m_s: f64,
@@ -287,6 +287,9 @@ pub struct TaskParams {
     pub min_separation_m: f64,
     /// Radius of the worker's body for contact counting, m.
     pub body_radius_m: f64,
+    /// Longest acceptable waiting time per delivery, s (safety review's
+    /// work-efficiency requirement; the report's pass/fail).
+    pub max_waiting_s: f64,
 }
 
 impl Default for TaskParams {
@@ -297,6 +300,7 @@ impl Default for TaskParams {
             dwell_s: 0.1,
             min_separation_m: 0.3,
             body_radius_m: 0.2,
+            max_waiting_s: 2.0,
         }
     }
 }
@@ -539,6 +543,7 @@ impl CellParams {
         }
         finite_pos("task.min_separation_m", t.min_separation_m)?;
         finite_pos("task.body_radius_m", t.body_radius_m)?;
+        finite_pos("task.max_waiting_s", t.max_waiting_s)?;
 
         if self.working_position.len() < 2 {
             return Err(invalid(

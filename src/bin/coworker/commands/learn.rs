@@ -73,6 +73,7 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
         let dir = a.out.join(&p);
         let mut csv = String::from("participant,trial,k,components,added,deleted,eta,joint_samples,prequential_joint_ll,prequential_ade_1s_m,prequential_ade_2s_m,prequential_median_nll,prequential_coverage95_1s\n");
         let mut seen = Vec::new();
+        let mut curve_json = Vec::new();
         let mut inputs = Vec::new();
         for (t, st) in trials.iter().zip(&steps) {
             seen.push(t.path.clone());
@@ -93,6 +94,15 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
                 a.force,
             )?;
             let q = st.prequential;
+            curve_json.push(serde_json::json!({
+                "trial": t.index, "k": st.model.k, "components": st.stats.components,
+                "added": st.stats.added, "deleted": st.stats.deleted, "eta": st.stats.eta,
+                "joint_samples": st.stats.joint_samples,
+                "prequential_joint_ll": q.map(|q| q.joint_log_likelihood),
+                "prequential_ade_1s_m": q.map(|q| q.ade_1s), "prequential_ade_2s_m": q.map(|q| q.ade_2s),
+                "prequential_median_nll": q.map(|q| q.median_nll),
+                "prequential_coverage95_1s": q.map(|q| q.coverage95_1s),
+            }));
             let f = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
             let _ = writeln!(
                 csv,
@@ -114,6 +124,14 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
         let curve = dir.join("learning_curve.csv");
         coworker::io::atomic::write_file(&curve, csv.as_bytes())
             .with_context(|| format!("writing {}", curve.display()))?;
+        // The same curve as a versioned file (what `report` reads).
+        let doc = serde_json::json!({
+            "format": "coworker.learning-curve", "schema_version": 1,
+            "written_by": coworker::WRITTEN_BY, "participant": p, "rows": curve_json,
+        });
+        let curve_j = dir.join("learning_curve.json");
+        coworker::io::atomic::write_file(&curve_j, serde_json::to_string_pretty(&doc)?.as_bytes())
+            .with_context(|| format!("writing {}", curve_j.display()))?;
         print!("{csv}");
     }
     Ok(if warned {

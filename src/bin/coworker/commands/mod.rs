@@ -5,8 +5,11 @@ mod inspect;
 mod learn;
 mod plan;
 mod predict;
+mod report;
+mod run;
 mod simulate;
 mod synth;
+mod tune;
 
 use crate::cli::{AvoidanceArg, Cli, Command, CsvArgs, ModeArg, ModelRunArgs};
 use crate::Outcome;
@@ -31,7 +34,9 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Predict(a) => predict::run(a),
         Command::Plan(a) => plan::run(a),
         Command::Simulate(a) => simulate::run(a),
-        Command::Report(_) => pending("report"),
+        Command::Report(a) => report::run(a),
+        Command::Run(a) => run::run(a),
+        Command::Tune(a) => tune::run(a),
         Command::Completions { shell } => {
             clap_complete::generate(
                 shell,
@@ -42,12 +47,6 @@ pub fn run(cli: Cli) -> Result<Outcome> {
             Ok(Outcome::Ok)
         }
     }
-}
-
-fn pending(name: &str) -> Result<Outcome> {
-    anyhow::bail!(
-        "`coworker {name}` is not built yet (see the project's open issues); nothing was written"
-    )
 }
 
 /// What `predict`, `plan` and `simulate` start from: a model snapshot, its

@@ -1,0 +1,1133 @@
+//! `coworker report`: reads a run directory's versioned files (refusing
+//! other kinds and newer schemas) and writes the safety-review report:
+//! tables (CSV, Markdown, Parquet), SVG plots, the separation findings and a
+//! self-contained `index.html`.
+
+use crate::cli::ReportArgs;
+use crate::Outcome;
+use anyhow::{bail, Context, Result};
+use coworker::cell::Cell;
+use coworker::io::table::{read_parquet, write_parquet};
+use coworker::report::svg::{Chart, Reference, Series, Style};
+use coworker::report::{escape_html, fmt_opt, intervals_below, mean, roc_auc, Table};
+use polars::prelude::{Column, DataType};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Schema version of the report's tables.
+const REPORT_SCHEMA: u32 = 1;
+
+/// Reads a versioned JSON file, refusing another format or a newer schema.
+fn read_doc(path: &Path, format: &str, max_schema: u64) -> Result<Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let found = v.get("format").and_then(Value::as_str).unwrap_or("");
+    if found != format {
+        bail!(
+            "{}: format is {found:?}, expected {format:?}",
+            path.display()
+        );
+    }
+    let sv = v.get("schema_version").and_then(Value::as_u64).unwrap_or(0);
+    if sv > max_schema {
+        bail!(
+            "{}: schema_version {sv} is newer than this coworker reads ({max_schema}); upgrade coworker",
+            path.display()
+        );
+    }
+    Ok(v)
+}
+
+/// One delivery of a simulated trial.
+#[derive(Debug, Clone)]
+pub(super) struct Seg {
+    pub(super) from: String,
+    pub(super) to: String,
+    pub(super) waiting_s: Option<f64>,
+    pub(super) min_end: f64,
+    pub(super) min_elbow: f64,
+    pub(super) below_s: f64,
+    pub(super) contacts: u64,
+    pub(super) missed: bool,
+}
+
+/// One simulated trial (mode, w) of a run.
+#[derive(Debug, Clone)]
+pub(super) struct SimRow {
+    pub(super) group: String,
+    pub(super) avoidance: String,
+    pub(super) w: f64,
+    pub(super) participant: String,
+    pub(super) trial: u64,
+    pub(super) irregular: bool,
+    pub(super) recording: String,
+    pub(super) sim_file: PathBuf,
+    pub(super) solves: u64,
+    pub(super) converged: u64,
+    pub(super) iterations_mean: f64,
+    pub(super) iterations_max: u64,
+    pub(super) cold_won: u64,
+    pub(super) segments: Vec<Seg>,
+}
+
+impl SimRow {
+    pub(super) fn min_end(&self) -> f64 {
+        self.segments
+            .iter()
+            .map(|s| s.min_end)
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Everything read from a run directory.
+pub(super) struct Run {
+    pub(super) dir: PathBuf,
+    pub(super) doc: Value,
+    pub(super) cell: Cell,
+    pub(super) curves: BTreeMap<String, Vec<Value>>,
+    pub(super) metrics: BTreeMap<String, Vec<Value>>,
+    pub(super) sims: Vec<SimRow>,
+}
+
+fn f(v: &Value, k: &str) -> Option<f64> {
+    v.get(k).and_then(Value::as_f64)
+}
+
+fn s(v: &Value, k: &str) -> String {
+    v.get(k).and_then(Value::as_str).unwrap_or("").to_string()
+}
+
+fn find_files(dir: &Path, name: &str, out: &mut Vec<PathBuf>) -> Result<()> {
+    let mut entries: Vec<_> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .collect::<std::io::Result<_>>()
+        .with_context(|| format!("reading {}", dir.display()))?;
+    entries.sort_by_key(|e| e.file_name());
+    for e in entries {
+        let p = e.path();
+        if p.is_dir() {
+            find_files(&p, name, out)?;
+        } else if p.file_name().is_some_and(|n| n == name) {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
+pub(super) fn load(dir: &Path) -> Result<Run> {
+    let doc = read_doc(
+        &dir.join("run.json"),
+        "coworker.run",
+        u64::from(super::run::RUN_SCHEMA),
+    )
+    .with_context(|| {
+        format!(
+            "{} is not a run directory written by `coworker run`",
+            dir.display()
+        )
+    })?;
+    let cell = super::load_cell(Some(&dir.join("cell.toml")))?;
+    let participants: Vec<String> = doc
+        .get("participants")
+        .and_then(Value::as_array)
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str().map(String::from))
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut curves = BTreeMap::new();
+    let mut metrics = BTreeMap::new();
+    for p in &participants {
+        let c = read_doc(
+            &dir.join(format!("models/{p}/learning_curve.json")),
+            "coworker.learning-curve",
+            1,
+        )?;
+        curves.insert(p.clone(), c["rows"].as_array().cloned().unwrap_or_default());
+        let m = read_doc(
+            &dir.join(format!("predict/{p}/metrics.json")),
+            "coworker.predict-metrics",
+            1,
+        )?;
+        metrics.insert(p.clone(), m["rows"].as_array().cloned().unwrap_or_default());
+    }
+    let mut files = Vec::new();
+    if dir.join("sim").is_dir() {
+        find_files(&dir.join("sim"), "simulate-summary.json", &mut files)?;
+    }
+    let mut sims = Vec::new();
+    for path in files {
+        let d = read_doc(&path, "coworker.simulate-summary", 1)?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let rel = base.strip_prefix(dir.join("sim")).unwrap_or(&base);
+        let group = rel
+            .components()
+            .nth(1)
+            .map(|c| c.as_os_str().to_string_lossy().into_owned())
+            .unwrap_or_default();
+        for r in d["runs"].as_array().into_iter().flatten() {
+            let segments = r["segments"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|g| Seg {
+                    from: s(g, "from"),
+                    to: s(g, "to"),
+                    waiting_s: f(g, "waiting_s"),
+                    min_end: f(g, "min_distance_end_m").unwrap_or(f64::INFINITY),
+                    min_elbow: f(g, "min_distance_elbow_m").unwrap_or(f64::INFINITY),
+                    below_s: f(g, "time_below_separation_s").unwrap_or(0.0),
+                    contacts: g["contacts"].as_u64().unwrap_or(0),
+                    missed: g["missed"].as_bool().unwrap_or(false),
+                })
+                .collect();
+            sims.push(SimRow {
+                group: group.clone(),
+                avoidance: s(r, "avoidance"),
+                w: f(r, "w").unwrap_or(f64::NAN),
+                participant: s(r, "participant"),
+                trial: r["trial"].as_u64().unwrap_or(0),
+                irregular: s(r, "label") == "irregular",
+                recording: s(r, "recording"),
+                sim_file: base.join(s(r, "sim_file")),
+                solves: r["solves"].as_u64().unwrap_or(0),
+                converged: r["converged"].as_u64().unwrap_or(0),
+                iterations_mean: f(r, "iterations_mean").unwrap_or(f64::NAN),
+                iterations_max: r["iterations_max"].as_u64().unwrap_or(0),
+                cold_won: r["cold_won"].as_u64().unwrap_or(0),
+                segments,
+            });
+        }
+    }
+    if sims.is_empty() {
+        bail!(
+            "{}: the run has no simulations (sim/**/simulate-summary.json)",
+            dir.display()
+        );
+    }
+    Ok(Run {
+        dir: dir.to_path_buf(),
+        doc,
+        cell,
+        curves,
+        metrics,
+        sims,
+    })
+}
+
+/// The headline numbers of a run (for pass/fail and --compare).
+#[derive(Debug, Clone, Default)]
+struct Headline {
+    rows: Vec<(String, Option<f64>)>,
+}
+
+impl Headline {
+    fn get(&self, k: &str) -> Option<f64> {
+        self.rows.iter().find(|r| r.0 == k).and_then(|r| r.1)
+    }
+}
+
+const M4: usize = 4;
+
+fn headline(run: &Run) -> Headline {
+    let w = run.cell.params().planner.w;
+    let main = |r: &&SimRow| r.avoidance == "predicted" && r.w == w;
+    let regular_waits: Vec<f64> = run
+        .sims
+        .iter()
+        .filter(main)
+        .filter(|r| !r.irregular)
+        .flat_map(|r| r.segments.iter().filter_map(|g| g.waiting_s))
+        .collect();
+    let deliveries = run
+        .sims
+        .iter()
+        .filter(main)
+        .map(|r| r.segments.len())
+        .sum::<usize>();
+    let missed = run
+        .sims
+        .iter()
+        .filter(main)
+        .map(|r| r.segments.iter().filter(|g| g.waiting_s.is_none()).count())
+        .sum::<usize>();
+    let irr = |av: &str| {
+        run.sims
+            .iter()
+            .filter(|r| r.irregular && r.avoidance == av && r.w == w && r.group == "test")
+            .map(SimRow::min_end)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let pairs = irregular_pairs(run);
+    let larger = pairs.iter().filter(|p| p.2 > p.3).count();
+    let method = |name: &str, k: &str| {
+        mean(run.metrics.values().flat_map(|rows| {
+            rows.iter()
+                .filter(|r| s(r, "trial") == "all" && s(r, "method") == name)
+                .filter_map(|r| r["metrics"].get(k).and_then(Value::as_f64))
+                .collect::<Vec<_>>()
+        }))
+    };
+    let fin = |x: f64| x.is_finite().then_some(x);
+    Headline {
+        rows: vec![
+            (
+                "mean waiting, regular trials (s)".into(),
+                mean(regular_waits.iter().copied()),
+            ),
+            (
+                "max waiting, regular trials (s)".into(),
+                fin(regular_waits
+                    .iter()
+                    .copied()
+                    .fold(f64::NEG_INFINITY, f64::max)),
+            ),
+            (
+                "deliveries (predicted, cell w)".into(),
+                Some(deliveries as f64),
+            ),
+            (
+                "missed or unfinished deliveries".into(),
+                Some(missed as f64),
+            ),
+            (
+                "min end-point distance, irregular, predicted variance (m)".into(),
+                fin(irr("predicted")),
+            ),
+            (
+                "min end-point distance, irregular, constant variance (m)".into(),
+                fin(irr("constant-variance")),
+            ),
+            (
+                "irregular trials where predicted keeps the larger distance".into(),
+                (!pairs.is_empty()).then(|| larger as f64 / pairs.len() as f64),
+            ),
+            (
+                "abnormality ROC AUC (mean D_M^2)".into(),
+                abnormality_auc(run),
+            ),
+            (
+                "ADE 1 s, GMR (m)".into(),
+                method("gmr_MomentMatching", "ade_1s"),
+            ),
+            (
+                "ADE 1 s, constant velocity (m)".into(),
+                method("constant_velocity", "ade_1s"),
+            ),
+            (
+                "95 % coverage at 1 s, GMR".into(),
+                method("gmr_MomentMatching", "cov95_1s"),
+            ),
+            ("separation findings (predicted, cell w)".into(), None),
+        ],
+    }
+}
+
+/// (participant, trial, predicted min, constant min) of irregular test trials.
+fn irregular_pairs(run: &Run) -> Vec<(String, u64, f64, f64)> {
+    let w = run.cell.params().planner.w;
+    let mut out = Vec::new();
+    for r in run
+        .sims
+        .iter()
+        .filter(|r| r.irregular && r.group == "test" && r.avoidance == "predicted" && r.w == w)
+    {
+        if let Some(c) = run.sims.iter().find(|c| {
+            c.group == "test"
+                && c.avoidance == "constant-variance"
+                && c.participant == r.participant
+                && c.trial == r.trial
+        }) {
+            out.push((r.participant.clone(), r.trial, r.min_end(), c.min_end()));
+        }
+    }
+    out
+}
+
+fn abnormality_rows(run: &Run) -> Vec<(String, String, bool, f64, f64, f64)> {
+    let mut out = Vec::new();
+    for (p, rows) in &run.metrics {
+        for r in rows {
+            if let Some(a) = r.get("abnormality_h1").filter(|a| !a.is_null()) {
+                let trial = s(r, "trial");
+                let label = r["label"].as_str().unwrap_or("").to_lowercase();
+                out.push((
+                    p.clone(),
+                    trial,
+                    label == "irregular",
+                    f(a, "max").unwrap_or(f64::NAN),
+                    f(a, "mean").unwrap_or(f64::NAN),
+                    f(a, "fraction_above").unwrap_or(f64::NAN),
+                ));
+            }
+        }
+    }
+    out
+}
+
+fn abnormality_auc(run: &Run) -> Option<f64> {
+    let v: Vec<(f64, bool)> = abnormality_rows(run).iter().map(|r| (r.4, r.2)).collect();
+    roc_auc(&v)
+}
+
+/// Separation findings of one simulated trial from its state file.
+fn findings(r: &SimRow, min_sep: f64) -> Result<Vec<coworker::report::BelowInterval>> {
+    let df = read_parquet(&r.sim_file, "coworker.sim", 1)?;
+    let col = |n: &str| -> Result<Vec<f64>> {
+        let c = df
+            .column(n)
+            .with_context(|| format!("{}: no column {n}", r.sim_file.display()))?
+            .cast(&DataType::Float64)
+            .with_context(|| format!("{}: column {n}", r.sim_file.display()))?;
+        let ca = c.f64()?;
+        Ok((0..ca.len())
+            .map(|i| ca.get(i).unwrap_or(f64::NAN))
+            .collect())
+    };
+    let t = col("t_s")?;
+    let de = col("dist_end_m")?;
+    let dl = col("dist_elbow_m")?;
+    let st = df
+        .column("state")
+        .with_context(|| format!("{}: no column state", r.sim_file.display()))?;
+    let st = st.str()?;
+    let active: Vec<bool> = (0..st.len())
+        .map(|i| st.get(i).is_some_and(|s| s != "idle"))
+        .collect();
+    let d: Vec<f64> = de.iter().zip(&dl).map(|(a, b)| a.min(*b)).collect();
+    Ok(intervals_below(&t, &d, &active, min_sep))
+}
+
+struct Out {
+    dir: PathBuf,
+    html: String,
+    md: String,
+}
+
+impl Out {
+    fn table(&mut self, name: &str, title: &str, t: &Table, note: &str) -> Result<()> {
+        let tdir = self.dir.join("tables");
+        let csv = {
+            let mut w = String::new();
+            let q = |c: &str| {
+                if c.contains([',', '"', '\n']) {
+                    format!("\"{}\"", c.replace('"', "\"\""))
+                } else {
+                    c.to_string()
+                }
+            };
+            let _ = writeln!(
+                w,
+                "{}",
+                t.header.iter().map(|h| q(h)).collect::<Vec<_>>().join(",")
+            );
+            for r in &t.rows {
+                let _ = writeln!(
+                    w,
+                    "{}",
+                    r.iter().map(|c| q(c)).collect::<Vec<_>>().join(",")
+                );
+            }
+            w
+        };
+        coworker::io::atomic::write_file(&tdir.join(format!("{name}.csv")), csv.as_bytes())?;
+        let md = format!("## {title}\n\n{note}\n\n{}", t.markdown());
+        coworker::io::atomic::write_file(&tdir.join(format!("{name}.md")), md.as_bytes())?;
+        // Parquet: a column is Float64 when every non-empty cell parses, else text.
+        let cols: Vec<Column> = t
+            .header
+            .iter()
+            .enumerate()
+            .map(|(i, h)| {
+                let cells: Vec<&str> = t.rows.iter().map(|r| r[i].as_str()).collect();
+                let nums: Option<Vec<Option<f64>>> = cells
+                    .iter()
+                    .map(|c| {
+                        if c.is_empty() {
+                            Some(None)
+                        } else {
+                            c.parse::<f64>().ok().map(Some)
+                        }
+                    })
+                    .collect();
+                match nums {
+                    Some(v) if !cells.is_empty() => Column::new(h.as_str().into(), v),
+                    _ => Column::new(h.as_str().into(), cells),
+                }
+            })
+            .collect();
+        write_parquet(
+            &tdir.join(format!("{name}.parquet")),
+            cols,
+            &format!("coworker.report.{name}"),
+            REPORT_SCHEMA,
+            &serde_json::json!({"command": "coworker report", "title": title}).to_string(),
+        )?;
+        let _ = write!(
+            self.html,
+            "<h2 id=\"{name}\">{}</h2>\n<p>{}</p>\n{}",
+            escape_html(title),
+            escape_html(note),
+            t.html()
+        );
+        self.md.push_str(&md);
+        self.md.push('\n');
+        Ok(())
+    }
+
+    fn plot(&mut self, name: &str, c: &Chart, caption: &str) -> Result<()> {
+        let svg = c.svg();
+        coworker::io::atomic::write_file(
+            &self.dir.join(format!("plots/{name}.svg")),
+            svg.as_bytes(),
+        )?;
+        let _ = writeln!(
+            self.html,
+            "<figure id=\"plot-{name}\">{svg}<figcaption>{}</figcaption></figure>",
+            escape_html(caption)
+        );
+        let _ = writeln!(self.md, "![{caption}](plots/{name}.svg)\n");
+        Ok(())
+    }
+}
+
+pub fn run(a: ReportArgs) -> Result<Outcome> {
+    let run = load(&a.run_dir)?;
+    let out_dir = a.out.clone().unwrap_or_else(|| run.dir.join("report"));
+    let other = a.compare.as_deref().map(load).transpose()?;
+    let tp = run.cell.params().task.clone();
+    let w_cell = run.cell.params().planner.w;
+    let min_sep = tp.min_separation_m;
+    let mut o = Out {
+        dir: out_dir.clone(),
+        html: String::new(),
+        md: String::from("# coworker safety-review report\n\n"),
+    };
+    let mut head = headline(&run);
+
+    // Separation findings (predicted and constant variance at the cell's w, learning and test).
+    let mut find = Table::new(&[
+        "participant",
+        "trial",
+        "label",
+        "avoidance",
+        "w",
+        "recording",
+        "start_s",
+        "end_s",
+        "min_distance_m",
+        "min_at_s",
+    ]);
+    let mut main_findings = 0usize;
+    for r in run.sims.iter().filter(|r| r.w == w_cell) {
+        for iv in findings(r, min_sep)? {
+            if r.avoidance == "predicted" {
+                main_findings += 1;
+            }
+            find.push(vec![
+                r.participant.clone(),
+                r.trial.to_string(),
+                if r.irregular { "irregular" } else { "regular" }.into(),
+                r.avoidance.clone(),
+                format!("{}", r.w),
+                r.recording.clone(),
+                format!("{:.3}", iv.start_s),
+                format!("{:.3}", iv.end_s),
+                format!("{:.4}", iv.min_value),
+                format!("{:.3}", iv.min_at_s),
+            ]);
+        }
+    }
+    if let Some(r) = head
+        .rows
+        .iter_mut()
+        .find(|r| r.0.starts_with("separation findings"))
+    {
+        r.1 = Some(main_findings as f64);
+    }
+
+    // Pass/fail.
+    let max_wait = head.get("max waiting, regular trials (s)");
+    let sep_pass = main_findings == 0;
+    let wait_pass = max_wait.is_some_and(|m| m <= tp.max_waiting_s)
+        && head.get("missed or unfinished deliveries") == Some(0.0);
+    let mut pf = Table::new(&["requirement", "value", "result"]);
+    pf.push(vec![
+        format!(
+            "separation >= {min_sep} m while the robot moves (predicted variance, w = {w_cell})"
+        ),
+        format!("{main_findings} intervals below"),
+        if sep_pass { "PASS" } else { "FAIL" }.into(),
+    ]);
+    pf.push(vec![
+        format!(
+            "waiting <= {} s per delivery, every delivery finished (regular trials)",
+            tp.max_waiting_s
+        ),
+        format!(
+            "max {} s, {} missed/unfinished",
+            fmt_opt(max_wait, 3),
+            fmt_opt(head.get("missed or unfinished deliveries"), 0)
+        ),
+        if wait_pass { "PASS" } else { "FAIL" }.into(),
+    ]);
+    o.table("requirements", "Requirements", &pf, "Pass/fail against the cell's [task] requirements (min_separation_m, max_waiting_s), on the configured system (predicted variance at the cell's w).")?;
+    let mut hl = Table::new(&["metric", "value"]);
+    for (k, v) in &head.rows {
+        hl.push(vec![k.clone(), fmt_opt(*v, M4)]);
+    }
+    o.table("headline", "Headline", &hl, "Summary of the run.")?;
+    if let Some(other) = &other {
+        let oh = headline(other);
+        let mut t = Table::new(&["metric", "this run", "compared run", "difference"]);
+        for (k, v) in &head.rows {
+            let ov = oh.get(k);
+            t.push(vec![
+                k.clone(),
+                fmt_opt(*v, M4),
+                fmt_opt(ov, M4),
+                fmt_opt(v.zip(ov).map(|(a, b)| a - b), M4),
+            ]);
+        }
+        o.table(
+            "compare",
+            "Comparison",
+            &t,
+            &format!(
+                "This run ({}) against {}.",
+                run.dir.display(),
+                other.dir.display()
+            ),
+        )?;
+    }
+    o.table(
+        "findings",
+        "Safety findings: separation below the requirement",
+        &find,
+        &format!("Every interval where the end point or the elbow was closer than {min_sep} m to the worker's observed position while the robot was moving (delivering or returning), at the cell's w. Times are seconds from the recording's first sample; open the moment in Foxglove on the recording."),
+    )?;
+
+    // Waiting time per participant x trial x segment (Figs. 12-14).
+    let mut wt = Table::new(&[
+        "participant",
+        "trial",
+        "segment",
+        "waiting_s",
+        "missed",
+        "min_distance_end_m",
+    ]);
+    let mut regular: Vec<&SimRow> = run
+        .sims
+        .iter()
+        .filter(|r| !r.irregular && r.avoidance == "predicted" && r.w == w_cell)
+        .collect();
+    regular.sort_by(|a, b| (&a.participant, a.trial).cmp(&(&b.participant, b.trial)));
+    for r in &regular {
+        for g in &r.segments {
+            wt.push(vec![
+                r.participant.clone(),
+                r.trial.to_string(),
+                format!("{} -> {}", g.from, g.to),
+                fmt_opt(g.waiting_s, 3),
+                g.missed.to_string(),
+                format!("{:.4}", g.min_end),
+            ]);
+        }
+    }
+    o.table("waiting_time", "Waiting time per participant, trial and segment (Figs. 12-14)", &wt, "Waiting time (PAPER-NOTES 12): from the worker's arrival at the working position (eq. 3 on the observed position) to the end of the robot's delivery movement (end point within task.target_tolerance_m of the target and at rest); 0 when the robot is there first; empty when the delivery was missed (the worker reached a later position first) or unfinished. Regular trials, each simulated with the model learned from the trials before it, predicted variance at the cell's w.")?;
+    let segs: Vec<String> = {
+        let mut v: Vec<String> = regular
+            .iter()
+            .flat_map(|r| r.segments.iter().map(|g| format!("{} -> {}", g.from, g.to)))
+            .collect();
+        v.sort();
+        v.dedup();
+        v
+    };
+    for (i, sg) in segs.iter().enumerate() {
+        let mut c = Chart {
+            title: format!("Waiting time, {sg}"),
+            x_label: "trial".into(),
+            y_label: "waiting time (s)".into(),
+            y_from_zero: true,
+            references: vec![Reference::Horizontal(
+                tp.max_waiting_s,
+                format!("max {} s", tp.max_waiting_s),
+            )],
+            ..Chart::default()
+        };
+        for p in run.curves.keys() {
+            let pts = regular
+                .iter()
+                .filter(|r| &r.participant == p)
+                .flat_map(|r| {
+                    r.segments
+                        .iter()
+                        .filter(|g| &format!("{} -> {}", g.from, g.to) == sg)
+                        .map(|g| (r.trial as f64, g.waiting_s.unwrap_or(f64::NAN)))
+                })
+                .collect();
+            c.series.push(Series {
+                name: p.clone(),
+                points: pts,
+                style: Style::LinePoints,
+            });
+        }
+        o.plot(&format!("waiting_segment_{}", i + 1), &c, &format!("Waiting time per trial, {sg} (Figs. 12-14 equivalent); gaps are missed deliveries."))?;
+    }
+
+    // Minimum distance per irregular trial (Fig. 18).
+    let pairs = irregular_pairs(&run);
+    let mut md = Table::new(&[
+        "participant",
+        "trial",
+        "predicted_variance_m",
+        "constant_variance_m",
+        "difference_m",
+        "predicted_larger",
+    ]);
+    for (p, t, a1, b1) in &pairs {
+        md.push(vec![
+            p.clone(),
+            t.to_string(),
+            format!("{a1:.4}"),
+            format!("{b1:.4}"),
+            format!("{:.4}", a1 - b1),
+            (a1 > b1).to_string(),
+        ]);
+    }
+    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11).", run.cell.params().planner.sigma_const_m))?;
+    o.plot("min_distance_irregular", &Chart {
+        title: "Minimum distance, irregular trials (Fig. 18)".into(),
+        x_label: "constant variance (m)".into(),
+        y_label: "predicted variance (m)".into(),
+        series: vec![Series { name: "irregular trial".into(), points: pairs.iter().map(|p| (p.3, p.2)).collect(), style: Style::Points }],
+        references: vec![Reference::Diagonal],
+        y_from_zero: false,
+    }, "Each point an irregular trial; above the diagonal the predicted variance kept the worker farther away.")?;
+
+    // The w trade-off (Fig. 10).
+    let mut ws: Vec<f64> = run
+        .sims
+        .iter()
+        .filter(|r| r.avoidance == "predicted" && r.group != "learning")
+        .map(|r| r.w)
+        .collect();
+    ws.sort_by(f64::total_cmp);
+    ws.dedup();
+    let mut wtab = Table::new(&[
+        "w",
+        "mean_waiting_regular_s",
+        "mean_min_distance_irregular_m",
+        "min_min_distance_irregular_m",
+        "unfinished_deliveries",
+    ]);
+    let (mut wpts, mut dpts) = (Vec::new(), Vec::new());
+    for &w in &ws {
+        let rs: Vec<&SimRow> = run
+            .sims
+            .iter()
+            .filter(|r| r.avoidance == "predicted" && r.group != "learning" && r.w == w)
+            .collect();
+        let wait = mean(
+            rs.iter()
+                .filter(|r| !r.irregular)
+                .flat_map(|r| r.segments.iter().filter_map(|g| g.waiting_s)),
+        );
+        let dist: Vec<f64> = rs
+            .iter()
+            .filter(|r| r.irregular)
+            .map(|r| r.min_end())
+            .collect();
+        let unf = rs
+            .iter()
+            .map(|r| r.segments.iter().filter(|g| g.waiting_s.is_none()).count())
+            .sum::<usize>();
+        let dmean = mean(dist.iter().copied());
+        let dmin = dist.iter().copied().fold(f64::INFINITY, f64::min);
+        wtab.push(vec![
+            format!("{w}"),
+            fmt_opt(wait, 3),
+            fmt_opt(dmean, 4),
+            fmt_opt(dmin.is_finite().then_some(dmin), 4),
+            unf.to_string(),
+        ]);
+        wpts.push((w, wait.unwrap_or(f64::NAN)));
+        dpts.push((w, dmean.unwrap_or(f64::NAN)));
+    }
+    o.table("w_tradeoff", "The w trade-off (Fig. 10)", &wtab, "Test trials with the last snapshot, predicted variance: waiting time of the regular trial against the minimum end-point distance of the irregular trials, per w.")?;
+    o.plot(
+        "w_waiting",
+        &Chart {
+            title: "Waiting time against w (Fig. 10)".into(),
+            x_label: "w".into(),
+            y_label: "mean waiting, regular (s)".into(),
+            series: vec![Series {
+                name: "waiting".into(),
+                points: wpts,
+                style: Style::LinePoints,
+            }],
+            references: vec![],
+            y_from_zero: true,
+        },
+        "Mean waiting time of the regular test trials per w.",
+    )?;
+    o.plot(
+        "w_distance",
+        &Chart {
+            title: "Minimum distance against w (Fig. 10)".into(),
+            x_label: "w".into(),
+            y_label: "mean min distance, irregular (m)".into(),
+            series: vec![Series {
+                name: "min distance".into(),
+                points: dpts,
+                style: Style::LinePoints,
+            }],
+            references: vec![Reference::Horizontal(min_sep, format!("{min_sep} m"))],
+            y_from_zero: true,
+        },
+        "Mean over irregular test trials of the minimum end-point distance, per w.",
+    )?;
+
+    // Fig. 16/17 equivalents on the most critical irregular trial.
+    if let Some((p, t, _, _)) = pairs.iter().min_by(|a, b| a.2.total_cmp(&b.2)).cloned() {
+        let pick = |av: &str| {
+            run.sims.iter().find(|r| {
+                r.group == "test"
+                    && r.avoidance == av
+                    && r.participant == p
+                    && r.trial == t
+                    && r.w == w_cell
+            })
+        };
+        let reg = run.sims.iter().find(|r| {
+            r.group == "test"
+                && r.avoidance == "predicted"
+                && r.participant == p
+                && !r.irregular
+                && r.w == w_cell
+        });
+        let mut paths = Chart {
+            title: format!("Paths while delivering, {p} trial {t} (Fig. 16)"),
+            x_label: "x (m)".into(),
+            y_label: "y (m)".into(),
+            ..Chart::default()
+        };
+        let mut dist = Chart {
+            title: format!("Distance to the worker, {p} trial {t} (Fig. 17)"),
+            x_label: "time (s)".into(),
+            y_label: "end point to worker (m)".into(),
+            references: vec![Reference::Horizontal(min_sep, format!("{min_sep} m"))],
+            y_from_zero: true,
+            ..Chart::default()
+        };
+        let mut worker_done = false;
+        for (label, r) in [
+            ("regular, predicted", reg),
+            ("irregular, constant variance", pick("constant-variance")),
+            ("irregular, predicted", pick("predicted")),
+        ] {
+            let Some(r) = r else { continue };
+            let df = read_parquet(&r.sim_file, "coworker.sim", 1)?;
+            let get = |n: &str| -> Result<Vec<f64>> {
+                let c = df.column(n)?.cast(&DataType::Float64)?;
+                let ca = c.f64()?;
+                Ok((0..ca.len())
+                    .map(|i| ca.get(i).unwrap_or(f64::NAN))
+                    .collect())
+            };
+            let sc = df.column("state")?.str()?;
+            let st: Vec<bool> = (0..sc.len())
+                .map(|i| sc.get(i) == Some("delivering"))
+                .collect();
+            let (tt, ex, ey, wx, wy, de) = (
+                get("t_s")?,
+                get("end_x_m")?,
+                get("end_y_m")?,
+                get("worker_x_m")?,
+                get("worker_y_m")?,
+                get("dist_end_m")?,
+            );
+            let pts = |xs: &[f64], ys: &[f64]| -> Vec<(f64, f64)> {
+                xs.iter()
+                    .zip(ys)
+                    .zip(&st)
+                    .map(|((x, y), on)| if *on { (*x, *y) } else { (f64::NAN, f64::NAN) })
+                    .collect()
+            };
+            paths.series.push(Series {
+                name: format!("robot, {label}"),
+                points: pts(&ex, &ey),
+                style: Style::Line,
+            });
+            if r.irregular && !worker_done {
+                paths.series.push(Series {
+                    name: "worker, irregular".into(),
+                    points: pts(&wx, &wy),
+                    style: Style::Line,
+                });
+                worker_done = true;
+            }
+            if r.irregular {
+                dist.series.push(Series {
+                    name: label.into(),
+                    points: tt
+                        .iter()
+                        .zip(&de)
+                        .zip(&st)
+                        .map(|((a, b), on)| if *on { (*a, *b) } else { (*a, f64::NAN) })
+                        .collect(),
+                    style: Style::Line,
+                });
+            }
+        }
+        o.plot("paths", &paths, "End-point paths while delivering: the regular test trial, and the irregular trial with the smallest predicted-variance distance in both modes, with the worker's path.")?;
+        o.plot("distance_over_time", &dist, "Distance between the end point and the worker while delivering, on that irregular trial (Fig. 17 equivalent).")?;
+    }
+
+    // Prediction accuracy and calibration per participant and learning trial.
+    let mut lc = Table::new(&[
+        "participant",
+        "trial",
+        "components",
+        "prequential_ade_1s_m",
+        "prequential_ade_2s_m",
+        "prequential_coverage95_1s",
+        "prequential_median_nll",
+    ]);
+    let mut lchart = Chart {
+        title: "Learning curve: prequential ADE at 1 s".into(),
+        x_label: "trial predicted (model of the trials before it)".into(),
+        y_label: "ADE 1 s (m)".into(),
+        y_from_zero: true,
+        ..Chart::default()
+    };
+    for (p, rows) in &run.curves {
+        let mut pts = Vec::new();
+        for r in rows {
+            let t = r["trial"].as_u64().unwrap_or(0);
+            lc.push(vec![
+                p.clone(),
+                t.to_string(),
+                r["components"].to_string(),
+                fmt_opt(f(r, "prequential_ade_1s_m"), 4),
+                fmt_opt(f(r, "prequential_ade_2s_m"), 4),
+                fmt_opt(f(r, "prequential_coverage95_1s"), 3),
+                fmt_opt(f(r, "prequential_median_nll"), 3),
+            ]);
+            if let Some(v) = f(r, "prequential_ade_1s_m") {
+                pts.push((t as f64, v));
+            }
+        }
+        lchart.series.push(Series {
+            name: p.clone(),
+            points: pts,
+            style: Style::LinePoints,
+        });
+    }
+    o.table("learning_curve", "Learning curves (prequential)", &lc, "Before each update, the next learning trial predicted by the current model: ADE at 1 and 2 s, 95 % ellipse coverage at 1 s, median NLL.")?;
+    o.plot(
+        "learning_curve",
+        &lchart,
+        "Prequential ADE at 1 s per participant over the learning trials.",
+    )?;
+    let mut acc = Table::new(&[
+        "participant",
+        "method",
+        "ade_1s_m",
+        "ade_2s_m",
+        "fde_2s_m",
+        "median_nll",
+        "cov50_1s",
+        "cov90_1s",
+        "cov95_1s",
+        "cov95_2s",
+    ]);
+    let mut cal = Chart {
+        title: "Calibration at 1 s (held-out trials)".into(),
+        x_label: "nominal coverage".into(),
+        y_label: "empirical coverage".into(),
+        references: vec![Reference::Diagonal],
+        ..Chart::default()
+    };
+    for (p, rows) in &run.metrics {
+        for r in rows.iter().filter(|r| s(r, "trial") == "all") {
+            let m = &r["metrics"];
+            let method = s(r, "method");
+            acc.push(vec![
+                p.clone(),
+                method.clone(),
+                fmt_opt(f(m, "ade_1s"), 4),
+                fmt_opt(f(m, "ade_2s"), 4),
+                fmt_opt(f(m, "fde_2s"), 4),
+                fmt_opt(f(m, "median_nll"), 3),
+                fmt_opt(f(m, "cov50_1s"), 3),
+                fmt_opt(f(m, "cov90_1s"), 3),
+                fmt_opt(f(m, "cov95_1s"), 3),
+                fmt_opt(f(m, "cov95_2s"), 3),
+            ]);
+            if method == "gmr_MomentMatching" {
+                cal.series.push(Series {
+                    name: p.clone(),
+                    points: vec![
+                        (0.5, f(m, "cov50_1s").unwrap_or(f64::NAN)),
+                        (0.9, f(m, "cov90_1s").unwrap_or(f64::NAN)),
+                        (0.95, f(m, "cov95_1s").unwrap_or(f64::NAN)),
+                    ],
+                    style: Style::LinePoints,
+                });
+            }
+        }
+    }
+    o.table("prediction_accuracy", "Prediction accuracy and calibration on the held-out trials", &acc, "The last snapshot of each participant run causally over its test trials: ADE/FDE, median NLL and ellipse coverage, the GMR (both rollout modes) against the constant-velocity baseline.")?;
+    o.plot("calibration", &cal, "Empirical against nominal coverage of the predicted ellipses at 1 s (GMR, moment matching); the diagonal is perfect calibration.")?;
+
+    // Abnormality score.
+    let ab = abnormality_rows(&run);
+    let mut at = Table::new(&[
+        "participant",
+        "trial",
+        "label",
+        "max_d2",
+        "mean_d2",
+        "fraction_above_threshold",
+    ]);
+    for r in &ab {
+        at.push(vec![
+            r.0.clone(),
+            r.1.clone(),
+            if r.2 { "irregular" } else { "regular" }.into(),
+            format!("{:.3}", r.3),
+            format!("{:.3}", r.4),
+            format!("{:.4}", r.5),
+        ]);
+    }
+    let auc_note = format!(
+        "Per step the squared Mahalanobis distance of the observed position under the prediction made one step earlier; per trial its max, mean and the fraction above a_th,2(alpha). ROC AUC of the mean score, irregular against regular: {}.",
+        fmt_opt(abnormality_auc(&run), 3)
+    );
+    o.table("abnormality", "Abnormality score per trial", &at, &auc_note)?;
+
+    // Solver statistics.
+    let mut sv = Table::new(&[
+        "participant",
+        "group",
+        "avoidance",
+        "w",
+        "trials",
+        "solves",
+        "converged_fraction",
+        "iterations_mean",
+        "iterations_max",
+        "cold_won",
+    ]);
+    let mut keys: Vec<(String, String, String, String)> = run
+        .sims
+        .iter()
+        .map(|r| {
+            (
+                r.participant.clone(),
+                r.group.clone(),
+                r.avoidance.clone(),
+                format!("{}", r.w),
+            )
+        })
+        .collect();
+    keys.sort();
+    keys.dedup();
+    for k in keys {
+        let rs: Vec<&SimRow> = run
+            .sims
+            .iter()
+            .filter(|r| {
+                (
+                    r.participant.as_str(),
+                    r.group.as_str(),
+                    r.avoidance.as_str(),
+                ) == (k.0.as_str(), k.1.as_str(), k.2.as_str())
+                    && format!("{}", r.w) == k.3
+            })
+            .collect();
+        let solves: u64 = rs.iter().map(|r| r.solves).sum();
+        let conv: u64 = rs.iter().map(|r| r.converged).sum();
+        let it = mean(rs.iter().map(|r| r.iterations_mean));
+        sv.push(vec![
+            k.0,
+            k.1,
+            k.2,
+            k.3,
+            rs.len().to_string(),
+            solves.to_string(),
+            format!("{:.4}", conv as f64 / solves.max(1) as f64),
+            fmt_opt(it, 2),
+            rs.iter()
+                .map(|r| r.iterations_max)
+                .max()
+                .unwrap_or(0)
+                .to_string(),
+            rs.iter().map(|r| r.cold_won).sum::<u64>().to_string(),
+        ]);
+    }
+    o.table("solver", "Solver statistics", &sv, "Receding-horizon solves of the closed-loop simulations: how many ended by a convergence rule, Newton iterations, and how often a basin-guard candidate (cold or inverse-kinematics start) beat the warm start.")?;
+
+    // Separation time and contacts per delivery.
+    let mut ct = Table::new(&[
+        "participant",
+        "trial",
+        "label",
+        "avoidance",
+        "w",
+        "segment",
+        "min_distance_end_m",
+        "min_distance_elbow_m",
+        "time_below_separation_s",
+        "contacts",
+    ]);
+    for r in run.sims.iter().filter(|r| r.group == "test") {
+        for g in &r.segments {
+            ct.push(vec![
+                r.participant.clone(),
+                r.trial.to_string(),
+                if r.irregular { "irregular" } else { "regular" }.into(),
+                r.avoidance.clone(),
+                format!("{}", r.w),
+                format!("{} -> {}", g.from, g.to),
+                format!("{:.4}", g.min_end),
+                format!("{:.4}", g.min_elbow),
+                format!("{:.3}", g.below_s),
+                g.contacts.to_string(),
+            ]);
+        }
+    }
+    o.table("separation", "Separation per delivery (test trials)", &ct, &format!("Minimum end-point and elbow distance to the worker during each delivery movement, time below {min_sep} m, contacts (entries into the worker's {} m body radius).", tp.body_radius_m))?;
+
+    // index.html.
+    let prov = serde_json::to_string_pretty(&run.doc)?;
+    let verdict = if sep_pass && wait_pass {
+        "PASS"
+    } else {
+        "FAIL"
+    };
+    let html = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>coworker safety review: {title}</title>\n<style>\nbody{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}\ntable{{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:13px}}\nth,td{{border:1px solid #ccc;padding:3px 7px;text-align:left}}\nth{{background:#f0f0f0}}\nfigure{{margin:1em 0}}\n.verdict{{font-size:1.4em;font-weight:bold}}\npre{{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}}\n</style>\n</head>\n<body>\n<h1>coworker safety review: {title}</h1>\n<p class=\"verdict\">Overall: {verdict}</p>\n<p>Written by {by}. Every number below is read from the run directory's versioned files; the tables are also in <code>tables/</code> (CSV, Markdown, Parquet) and the plots in <code>plots/</code> (SVG).</p>\n<h2>Definitions</h2>\n<ul>\n<li><b>Waiting time</b>: from the worker's arrival at the next working position (eq. 3 holds on the observed position) to the end of the robot's delivery movement (end point within {tol} m of the eq. 43 target and slower than {rest} m/s); 0 when the robot is there first (PAPER-NOTES 12).</li>\n<li><b>Minimum distance</b>: between the robot's end point (also the elbow) and the worker's observed position during the delivery movement.</li>\n<li><b>Separation finding</b>: an interval where the end point or elbow is closer than {sep} m to the worker while the robot moves.</li>\n<li><b>Missed delivery</b>: the worker reached a later working position before the delivery ended (no waiting time).</li>\n<li><b>Abnormality score</b>: squared Mahalanobis distance of the observed position under the one-step-ahead prediction.</li>\n<li><b>Predicted / constant variance</b>: the planner's potential uses the predictor's covariance, or Sigma_const = ({sc} m)^2 I on the predicted mean (the paper's baseline).</li>\n</ul>\n{body}\n<h2>What was run</h2>\n<pre>{prov}</pre>\n</body>\n</html>\n",
+        title = escape_html(&run.dir.display().to_string()),
+        by = escape_html(coworker::WRITTEN_BY),
+        tol = tp.target_tolerance_m,
+        rest = tp.rest_speed_m_s,
+        sep = min_sep,
+        sc = run.cell.params().planner.sigma_const_m,
+        body = o.html,
+        prov = escape_html(&prov),
+    );
+    coworker::io::atomic::write_file(&out_dir.join("index.html"), html.as_bytes())?;
+    coworker::io::atomic::write_file(&out_dir.join("report.md"), o.md.as_bytes())?;
+    println!("{}", pf.markdown());
+    println!("{}", hl.markdown());
+    println!("report written to {}", out_dir.join("index.html").display());
+    Ok(Outcome::Ok)
+}

@@ -1,0 +1,216 @@
+//! `coworker run`: the whole chain from a dataset's manifest - learn per
+//! participant, predict on the held-back trials, simulate (the learning
+//! trials with the snapshot before each, the test trials in predicted- and
+//! constant-variance modes, the w sweep), then report. Each stage writes its
+//! versioned files under the run directory, so any stage can be rerun alone.
+
+use super::{dataset_cell, report, simulate};
+use crate::cli::{
+    AvoidanceArg, LearnArgs, ModeArg, ModelRunArgs, PredictArgs, ReportArgs, RunArgs, SimulateArgs,
+};
+use crate::Outcome;
+use anyhow::{bail, Context, Result};
+use coworker::io::manifest::{InputRef, Label, Manifest, Role};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Schema version of `run.json`.
+pub const RUN_SCHEMA: u32 = 1;
+
+pub fn run(a: RunArgs) -> Result<Outcome> {
+    let (m, mpath) = Manifest::load(&a.dataset).context("reading the dataset manifest")?;
+    let root = mpath.parent().map(PathBuf::from).unwrap_or_default();
+    let name = root
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "dataset".into());
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("reports").join(&name));
+    // The run directory belongs to `run`: a previous run there is replaced;
+    // anything else is refused so no user file is overwritten.
+    if out.exists() {
+        let non_empty = std::fs::read_dir(&out)
+            .with_context(|| format!("reading {}", out.display()))?
+            .next()
+            .is_some();
+        if non_empty && !out.join("run.json").is_file() && !a.force {
+            bail!(
+                "{} exists and is not a coworker run directory (no run.json); choose another --out or pass --force",
+                out.display()
+            );
+        }
+    }
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let cell_path = dataset_cell(a.cell.as_deref(), Some(&root))
+        .context("the dataset has no cell.toml; pass --cell")?;
+    let cell = super::load_cell(Some(&cell_path))?;
+    // The run keeps a copy of its cell, so the report does not depend on the dataset staying put.
+    let cell_bytes =
+        std::fs::read(&cell_path).with_context(|| format!("reading {}", cell_path.display()))?;
+    coworker::io::atomic::write_file(&out.join("cell.toml"), &cell_bytes)
+        .with_context(|| format!("writing {}", out.join("cell.toml").display()))?;
+    let cell_w = cell.params().planner.w;
+    let sweep: Vec<f64> = parse_ws(&a.sweep)?
+        .into_iter()
+        .filter(|w| *w != cell_w)
+        .collect();
+    let mut warned = false;
+    let mut note = |o: Outcome| warned |= o == Outcome::Warnings;
+
+    eprintln!("== learn");
+    note(super::learn::run(LearnArgs {
+        dataset: a.dataset.clone(),
+        participant: None,
+        trials: None,
+        out: out.join("models"),
+        cell: Some(cell_path.clone()),
+        seed: a.seed,
+        init_components: 12,
+        force: true,
+    })?);
+    let participants = m.participants();
+    let mut sims = Vec::new();
+    let mut predicts = Vec::new();
+    for p in &participants {
+        let mut learn: Vec<_> = m
+            .trials
+            .iter()
+            .filter(|t| &t.participant == p && t.role == Role::Learn)
+            .collect();
+        learn.sort_by_key(|t| t.index);
+        let Some(last) = learn.last() else {
+            bail!(
+                "participant {p} has no learning trials in {}",
+                mpath.display()
+            );
+        };
+        let snap = |i: u32| out.join(format!("models/{p}/model_trial_{i:02}.json"));
+        let model = |path: PathBuf, trials: Option<String>| ModelRunArgs {
+            model: path,
+            dataset: a.dataset.clone(),
+            trials,
+            cell: Some(cell_path.clone()),
+        };
+        predicts.push(PredictArgs {
+            run: model(snap(last.index), None),
+            out: out.join(format!("predict/{p}")),
+            mode: ModeArg::MomentMatching,
+            table_stride: 10,
+        });
+        let sim =
+            |run: ModelRunArgs, dir: String, avoidance: Vec<AvoidanceArg>, w: Option<String>| {
+                SimulateArgs {
+                    run,
+                    out: out.join(format!("sim/{p}/{dir}")),
+                    avoidance,
+                    w,
+                    mode: ModeArg::MomentMatching,
+                    link_points: 0,
+                    no_basin_guard: false,
+                    decimate: 10,
+                    force: true,
+                }
+            };
+        // Learning trials 2.. (and the regular test trial): each with the
+        // snapshot learned before it, as the system would have run then.
+        let mut regular: Vec<_> = m
+            .trials
+            .iter()
+            .filter(|t| &t.participant == p && t.label == Label::Regular)
+            .collect();
+        regular.sort_by_key(|t| t.index);
+        for w in regular.windows(2) {
+            let (prev, t) = (w[0], w[1]);
+            let before = if t.role == Role::Learn {
+                prev.index
+            } else {
+                last.index
+            };
+            sims.push(sim(
+                model(snap(before), Some(t.index.to_string())),
+                format!("learning/trial_{:02}", t.index),
+                vec![AvoidanceArg::Predicted],
+                None,
+            ));
+        }
+        sims.push(sim(
+            model(snap(last.index), None),
+            "test".into(),
+            vec![AvoidanceArg::Predicted, AvoidanceArg::ConstantVariance],
+            None,
+        ));
+        if !sweep.is_empty() {
+            sims.push(sim(
+                model(snap(last.index), None),
+                "sweep".into(),
+                vec![AvoidanceArg::Predicted],
+                Some(
+                    sweep
+                        .iter()
+                        .map(|w| w.to_string())
+                        .collect::<Vec<_>>()
+                        .join(","),
+                ),
+            ));
+        }
+    }
+    eprintln!("== predict");
+    for pa in predicts {
+        note(super::predict::run(pa)?);
+    }
+    eprintln!("== simulate ({} runs)", sims.len());
+    let outcomes: Vec<Result<Outcome>> = sims.into_par_iter().map(simulate::run).collect();
+    for o in outcomes {
+        note(o?);
+    }
+    let doc = serde_json::json!({
+        "format": "coworker.run",
+        "schema_version": RUN_SCHEMA,
+        "written_by": coworker::WRITTEN_BY,
+        "command": "coworker run",
+        "dataset": a.dataset.to_string_lossy(),
+        "manifest": InputRef::of(&mpath)?,
+        "cell": InputRef { path: cell_path.to_string_lossy().into_owned(), ..InputRef::of(&cell_path)? },
+        "seed": a.seed,
+        "w": cell_w,
+        "sweep": sweep,
+        "participants": participants,
+        "stages": {"learn": "models", "predict": "predict", "simulate": "sim", "report": "report"},
+    });
+    coworker::io::atomic::write_file(
+        &out.join("run.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
+    eprintln!("== report");
+    note(report::run(ReportArgs {
+        run_dir: out.clone(),
+        out: None,
+        compare: None,
+    })?);
+    println!(
+        "run written to {} (report: {})",
+        out.display(),
+        out.join("report/index.html").display()
+    );
+    Ok(if warned {
+        Outcome::Warnings
+    } else {
+        Outcome::Ok
+    })
+}
+
+/// Parses a comma-separated list of weights >= 0.
+pub fn parse_ws(list: &str) -> Result<Vec<f64>> {
+    list.split(',')
+        .filter(|s| !s.trim().is_empty())
+        .map(|s| {
+            s.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|w| w.is_finite() && *w >= 0.0)
+                .with_context(|| format!("{s:?} is not a weight >= 0"))
+        })
+        .collect()
+}

@@ -1,0 +1,83 @@
+//! `coworker tune`: tuning by requirement (the paper's Sec. VI-B-3): the
+//! smallest w of a run's sweep whose irregular test trials all keep the
+//! required minimum end-point distance, the waiting time that costs, and a
+//! cell file with that w.
+
+use super::report::{load, SimRow};
+use crate::cli::TuneArgs;
+use crate::Outcome;
+use anyhow::{bail, Context, Result};
+use coworker::report::mean;
+
+pub fn run(a: TuneArgs) -> Result<Outcome> {
+    let run = load(&a.run_dir)?;
+    let req = a
+        .require_min_distance
+        .unwrap_or(run.cell.params().task.min_separation_m);
+    if !(req.is_finite() && req > 0.0) {
+        bail!("--require-min-distance must be a distance > 0 m, got {req}");
+    }
+    if a.out.exists() && !a.force {
+        bail!(
+            "{} already exists; pass --force to replace it",
+            a.out.display()
+        );
+    }
+    let mut ws: Vec<f64> = run
+        .sims
+        .iter()
+        .filter(|r| r.avoidance == "predicted" && r.group != "learning")
+        .map(|r| r.w)
+        .collect();
+    ws.sort_by(f64::total_cmp);
+    ws.dedup();
+    println!("w  min_distance_irregular_m  mean_waiting_regular_s");
+    let mut chosen = None;
+    for &w in &ws {
+        let rs: Vec<&SimRow> = run
+            .sims
+            .iter()
+            .filter(|r| r.avoidance == "predicted" && r.group != "learning" && r.w == w)
+            .collect();
+        let dmin = rs
+            .iter()
+            .filter(|r| r.irregular)
+            .map(|r| r.min_end())
+            .fold(f64::INFINITY, f64::min);
+        let wait = mean(
+            rs.iter()
+                .filter(|r| !r.irregular)
+                .flat_map(|r| r.segments.iter().filter_map(|g| g.waiting_s)),
+        );
+        println!(
+            "{w}  {dmin:.4}  {}",
+            wait.map(|v| format!("{v:.3}"))
+                .unwrap_or_else(|| "-".into())
+        );
+        if chosen.is_none() && dmin >= req {
+            chosen = Some((w, dmin, wait));
+        }
+    }
+    let Some((w, dmin, wait)) = chosen else {
+        bail!(
+            "no w of the run's sweep ({ws:?}) keeps every irregular trial >= {req} m from the worker; extend the sweep (coworker run --sweep)"
+        );
+    };
+    let mut params = run.cell.params().clone();
+    params.planner.w = w;
+    params.clone().check().context("the tuned cell")?;
+    let text = format!(
+        "# Written by {} (coworker tune {}): the smallest w of the run's sweep whose irregular\n# test trials all keep >= {req} m (measured {dmin:.4} m); mean regular waiting {} s.\n{}",
+        coworker::WRITTEN_BY,
+        a.run_dir.display(),
+        wait.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into()),
+        toml::to_string(&params)?
+    );
+    coworker::io::atomic::write_file(&a.out, text.as_bytes())
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    println!(
+        "chosen w = {w}: irregular trials keep >= {dmin:.4} m (required {req} m); cell written to {}",
+        a.out.display()
+    );
+    Ok(Outcome::Ok)
+}
