@@ -35,10 +35,14 @@ fn usage_errors_exit_2_and_help_exits_0() {
 }
 
 #[test]
-fn commands_not_built_yet_say_so_and_exit_1() {
+fn report_refuses_a_directory_that_is_not_a_run() {
     let o = run(&["report", "datasets/paper-cell"]);
     assert_eq!(code(&o), 1);
-    assert!(stderr(&o).contains("not built yet"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("run.json") && stderr(&o).contains("not a run directory"),
+        "{}",
+        stderr(&o)
+    );
     assert!(o.stdout.is_empty(), "report printed output");
 }
 
@@ -211,16 +215,22 @@ fn readme_commands_work() {
     let main = cmds[0]
         .strip_prefix("cargo run --release -- ")
         .expect("main command runs the binary");
-    let args: Vec<&str> = main.split_whitespace().collect();
+    // The main job, into a temporary run directory instead of reports/.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("run");
+    let out_s = out.to_str().expect("utf-8 path");
+    let mut args: Vec<&str> = main.split_whitespace().collect();
+    args.extend(["--out", out_s]);
     let o = run(&args);
-    assert_eq!(
-        code(&o),
-        0,
+    // 3: finished with warnings (unfinished deliveries are reported, not hidden).
+    assert!(
+        matches!(code(&o), 0 | 3),
         "README main command `{}` failed: {}",
         cmds[0],
         stderr(&o)
     );
     assert!(!o.stdout.is_empty());
+    check_run_report(&out);
     // The test command is what CI runs.
     let ci = std::fs::read_to_string(root().join(".ci/run")).expect(".ci/run");
     assert!(
@@ -228,4 +238,132 @@ fn readme_commands_work() {
         ".ci/run does not run the README's test command `{}`",
         cmds[1]
     );
+}
+
+/// The report of a run carries the run's numbers; report refuses other
+/// kinds and newer schemas; --compare and tune work on it.
+fn check_run_report(out: &Path) {
+    let rep = out.join("report");
+    for f in [
+        "index.html",
+        "report.md",
+        "tables/waiting_time.csv",
+        "tables/waiting_time.parquet",
+        "tables/findings.csv",
+        "tables/w_tradeoff.md",
+        "tables/min_distance_irregular.csv",
+        "tables/abnormality.csv",
+        "plots/w_distance.svg",
+        "plots/waiting_segment_1.svg",
+    ] {
+        assert!(rep.join(f).is_file(), "report lacks {f}");
+    }
+    // The waiting-time table holds exactly the run's numbers: participant B's
+    // regular test trial as written by simulate.
+    let seg = std::fs::read_to_string(out.join("sim/B/test/segments.csv")).expect("segments");
+    let wt = std::fs::read_to_string(rep.join("tables/waiting_time.csv")).expect("waiting table");
+    let mut checked = 0;
+    for line in seg.lines().skip(1) {
+        let c: Vec<&str> = line.split(',').collect();
+        if c[0] != "predicted" || c[4] != "regular" {
+            continue;
+        }
+        let want = c[10]
+            .parse::<f64>()
+            .map(|v| format!("{v:.3}"))
+            .unwrap_or_default();
+        let row = format!("B,{},{} -> {},{want},", c[3], c[5], c[6]);
+        assert!(wt.contains(&row), "waiting table lacks {row:?}:\n{wt}");
+        checked += 1;
+    }
+    assert!(checked >= 2, "B's regular test trial has deliveries");
+    // Every finding is a real interval below the cell's separation.
+    let find = std::fs::read_to_string(rep.join("tables/findings.csv")).expect("findings");
+    for line in find.lines().skip(1) {
+        let c: Vec<&str> = line.split(',').collect();
+        let d: f64 = c[8].parse().expect("min distance");
+        assert!((0.0..0.3).contains(&d), "{line}");
+    }
+    let html = std::fs::read_to_string(rep.join("index.html")).expect("html");
+    assert!(html.starts_with("<!DOCTYPE html>") && html.trim_end().ends_with("</html>"));
+    assert_eq!(
+        html.matches("<svg ").count(),
+        html.matches("</svg>").count()
+    );
+    assert!(html.matches("<svg ").count() >= 8, "plots inline");
+    assert!(html.contains("Overall: PASS") || html.contains("Overall: FAIL"));
+    // --compare against itself: every difference is zero.
+    let cmp = out.join("cmp");
+    let o = run(&[
+        "report",
+        out.to_str().expect("utf-8"),
+        "--out",
+        cmp.to_str().expect("utf-8"),
+        "--compare",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let c = std::fs::read_to_string(cmp.join("tables/compare.csv")).expect("compare");
+    for line in c.lines().skip(1) {
+        let last = line.rsplit(',').next().expect("difference");
+        assert!(
+            last.is_empty() || last.parse::<f64>().expect("number") == 0.0,
+            "{line}"
+        );
+    }
+    // tune: the chosen w is one of the run's and the cell it writes loads.
+    let cell = out.join("tuned.toml");
+    let o = run(&[
+        "tune",
+        out.to_str().expect("utf-8"),
+        "--require-min-distance",
+        "0.05",
+        "--out",
+        cell.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o2 = run(&[
+        "inspect",
+        "--cell",
+        cell.to_str().expect("utf-8"),
+        "datasets/paper-cell/B/trial_10",
+    ]);
+    assert_eq!(code(&o2), 0, "tuned cell loads: {}", stderr(&o2));
+    let o = run(&[
+        "tune",
+        out.to_str().expect("utf-8"),
+        "--require-min-distance",
+        "5",
+        "--out",
+        out.join("t2.toml").to_str().expect("utf-8"),
+    ]);
+    assert_eq!(code(&o), 1);
+    assert!(
+        stderr(&o).contains("no w of the run's sweep"),
+        "{}",
+        stderr(&o)
+    );
+    // A run.json of another kind, then of a newer schema, is refused by name.
+    let runj = out.join("run.json");
+    let text = std::fs::read_to_string(&runj).expect("run.json");
+    std::fs::write(
+        &runj,
+        text.replace("\"coworker.run\"", "\"coworker.model\""),
+    )
+    .expect("write");
+    let o = run(&["report", out.to_str().expect("utf-8")]);
+    assert_eq!(code(&o), 1);
+    assert!(
+        stderr(&o).contains("run.json") && stderr(&o).contains("coworker.model"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::write(
+        &runj,
+        text.replace("\"schema_version\": 1", "\"schema_version\": 99"),
+    )
+    .expect("write");
+    let o = run(&["report", out.to_str().expect("utf-8")]);
+    assert_eq!(code(&o), 1);
+    assert!(stderr(&o).contains("newer"), "{}", stderr(&o));
 }
