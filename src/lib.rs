@@ -21,7 +21,7 @@
 //!   steepest descent (Alg. 3) and iLQR, the warm-started receding step (pure).
 //! - [`sim`]: the closed loop - 1 kHz reference and servo, the arm's dynamics, the
 //!   robot's delivery task, waiting time and separation metrics (pure).
-//! - [`report`]: tables, SVG charts, ROC AUC and separation intervals for the safety review (pure).
+//! - [`report`]: tables, charts (plotters: SVG and PNG), ROC AUC and separation intervals for the safety review (pure).
 //! - [`synth`]: the scenario generator behind the shipped dataset (pure, seeded).
 //! - [`io`]: recordings in (MCAP, rosbag2, CSV), CDR codecs, the rosbag2 writer,
 //!   the dataset manifest and atomic file writes.

@@ -3,7 +3,7 @@
 //! intervals where a separation signal stays below a requirement. No I/O:
 //! the `report` command reads the run's files and writes what these build.
 
-pub mod svg;
+pub mod chart;
 
 use std::fmt::Write as _;
 

@@ -8,7 +8,7 @@ use crate::Outcome;
 use anyhow::{bail, Context, Result};
 use coworker::cell::Cell;
 use coworker::io::table::{read_parquet, write_parquet};
-use coworker::report::svg::{Chart, Reference, Series, Style};
+use coworker::report::chart::{Chart, Reference, Series, Style};
 use coworker::report::{escape_html, fmt_opt, intervals_below, mean, roc_auc, Table};
 use polars::prelude::{Column, DataType};
 use serde_json::Value;
@@ -232,7 +232,13 @@ impl Headline {
     }
 }
 
-const M4: usize = 4;
+/// Integers without decimals, other values with four.
+fn fmt_num(v: Option<f64>) -> String {
+    match v {
+        Some(x) if x.fract() == 0.0 && x.abs() < 1e15 => format!("{x:.0}"),
+        _ => fmt_opt(v, 4),
+    }
+}
 
 fn headline(run: &Run) -> Headline {
     let w = run.cell.params().planner.w;
@@ -481,11 +487,17 @@ impl Out {
     }
 
     fn plot(&mut self, name: &str, c: &Chart, caption: &str) -> Result<()> {
-        let svg = c.svg();
+        let svg = c.svg()?;
         coworker::io::atomic::write_file(
             &self.dir.join(format!("plots/{name}.svg")),
             svg.as_bytes(),
         )?;
+        coworker::io::atomic::write_file(&self.dir.join(format!("plots/{name}.png")), &c.png()?)?;
+        // Inline in the page without any XML prolog.
+        let svg = svg
+            .find("<svg")
+            .map_or(svg.as_str(), |i| &svg[i..])
+            .to_string();
         let _ = writeln!(
             self.html,
             "<figure id=\"plot-{name}\">{svg}<figcaption>{}</figcaption></figure>",
@@ -579,7 +591,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     o.table("requirements", "Requirements", &pf, "Pass/fail against the cell's [task] requirements (min_separation_m, max_waiting_s), on the configured system (predicted variance at the cell's w).")?;
     let mut hl = Table::new(&["metric", "value"]);
     for (k, v) in &head.rows {
-        hl.push(vec![k.clone(), fmt_opt(*v, M4)]);
+        hl.push(vec![k.clone(), fmt_num(*v)]);
     }
     o.table("headline", "Headline", &hl, "Summary of the run.")?;
     if let Some(other) = &other {
@@ -589,9 +601,9 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
             let ov = oh.get(k);
             t.push(vec![
                 k.clone(),
-                fmt_opt(*v, M4),
-                fmt_opt(ov, M4),
-                fmt_opt(v.zip(ov).map(|(a, b)| a - b), M4),
+                fmt_num(*v),
+                fmt_num(ov),
+                fmt_num(v.zip(ov).map(|(a, b)| a - b)),
             ]);
         }
         o.table(
@@ -1012,6 +1024,59 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         fmt_opt(abnormality_auc(&run), 3)
     );
     o.table("abnormality", "Abnormality score per trial", &at, &auc_note)?;
+    // Over time, for each participant's test trials (trajectory files).
+    let a_th = coworker::gauss::chi2_threshold(2, run.cell.params().predictor.alpha)?;
+    for p in run.metrics.keys() {
+        let mut c = Chart {
+            title: format!("Abnormality score over time, participant {p}"),
+            x_label: "time (s)".into(),
+            y_label: "D_M^2, one step ahead".into(),
+            references: vec![Reference::Horizontal(a_th, format!("a_th,2 = {a_th:.2}"))],
+            y_from_zero: true,
+            ..Chart::default()
+        };
+        let dir = run.dir.join(format!("predict/{p}/{p}"));
+        let mut files: Vec<PathBuf> = match std::fs::read_dir(&dir) {
+            Ok(rd) => rd
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.to_string_lossy().ends_with(".trajectory.parquet"))
+                .collect(),
+            Err(_) => Vec::new(),
+        };
+        files.sort();
+        for f in files {
+            let df = read_parquet(&f, "coworker.trajectory", 1)?;
+            let get = |n: &str| -> Result<Vec<f64>> {
+                let c = df
+                    .column(n)
+                    .with_context(|| format!("{}: no column {n}", f.display()))?
+                    .cast(&DataType::Float64)?;
+                let ca = c.f64()?;
+                Ok((0..ca.len())
+                    .map(|i| ca.get(i).unwrap_or(f64::NAN))
+                    .collect())
+            };
+            let (t, step, d2) = (get("t_s")?, get("step")?, get("abnormality_d2")?);
+            let first = step.iter().copied().fold(f64::INFINITY, f64::min);
+            let pts = t
+                .iter()
+                .zip(&step)
+                .zip(&d2)
+                .filter(|((_, s), _)| **s == first)
+                .map(|((t, _), d)| (*t, *d))
+                .collect();
+            let name = f
+                .file_name()
+                .map(|n| n.to_string_lossy().replace(".trajectory.parquet", ""))
+                .unwrap_or_default();
+            c.series.push(Series {
+                name,
+                points: pts,
+                style: Style::Line,
+            });
+        }
+        o.plot(&format!("abnormality_{p}"), &c, &format!("Abnormality score of participant {p}'s test trials over time (every anchor the trajectory file keeps), with the chi-square threshold."))?;
+    }
 
     // Solver statistics.
     let mut sv = Table::new(&[
@@ -1114,7 +1179,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "FAIL"
     };
     let html = format!(
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>coworker safety review: {title}</title>\n<style>\nbody{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}\ntable{{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:13px}}\nth,td{{border:1px solid #ccc;padding:3px 7px;text-align:left}}\nth{{background:#f0f0f0}}\nfigure{{margin:1em 0}}\n.verdict{{font-size:1.4em;font-weight:bold}}\npre{{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}}\n</style>\n</head>\n<body>\n<h1>coworker safety review: {title}</h1>\n<p class=\"verdict\">Overall: {verdict}</p>\n<p>Written by {by}. Every number below is read from the run directory's versioned files; the tables are also in <code>tables/</code> (CSV, Markdown, Parquet) and the plots in <code>plots/</code> (SVG).</p>\n<h2>Definitions</h2>\n<ul>\n<li><b>Waiting time</b>: from the worker's arrival at the next working position (eq. 3 holds on the observed position) to the end of the robot's delivery movement (end point within {tol} m of the eq. 43 target and slower than {rest} m/s); 0 when the robot is there first (PAPER-NOTES 12).</li>\n<li><b>Minimum distance</b>: between the robot's end point (also the elbow) and the worker's observed position during the delivery movement.</li>\n<li><b>Separation finding</b>: an interval where the end point or elbow is closer than {sep} m to the worker while the robot moves.</li>\n<li><b>Missed delivery</b>: the worker reached a later working position before the delivery ended (no waiting time).</li>\n<li><b>Abnormality score</b>: squared Mahalanobis distance of the observed position under the one-step-ahead prediction.</li>\n<li><b>Predicted / constant variance</b>: the planner's potential uses the predictor's covariance, or Sigma_const = ({sc} m)^2 I on the predicted mean (the paper's baseline).</li>\n</ul>\n{body}\n<h2>What was run</h2>\n<pre>{prov}</pre>\n</body>\n</html>\n",
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>coworker safety review: {title}</title>\n<style>\nbody{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}\ntable{{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:13px}}\nth,td{{border:1px solid #ccc;padding:3px 7px;text-align:left}}\nth{{background:#f0f0f0}}\nfigure{{margin:1em 0}}\n.verdict{{font-size:1.4em;font-weight:bold}}\npre{{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}}\n</style>\n</head>\n<body>\n<h1>coworker safety review: {title}</h1>\n<p class=\"verdict\">Overall: {verdict}</p>\n<p>Written by {by}. Every number below is read from the run directory's versioned files; the tables are also in <code>tables/</code> (CSV, Markdown, Parquet) and the plots in <code>plots/</code> (SVG and PNG).</p>\n<h2>Definitions</h2>\n<ul>\n<li><b>Waiting time</b>: from the worker's arrival at the next working position (eq. 3 holds on the observed position) to the end of the robot's delivery movement (end point within {tol} m of the eq. 43 target and slower than {rest} m/s); 0 when the robot is there first (PAPER-NOTES 12).</li>\n<li><b>Minimum distance</b>: between the robot's end point (also the elbow) and the worker's observed position during the delivery movement.</li>\n<li><b>Separation finding</b>: an interval where the end point or elbow is closer than {sep} m to the worker while the robot moves.</li>\n<li><b>Missed delivery</b>: the worker reached a later working position before the delivery ended (no waiting time).</li>\n<li><b>Abnormality score</b>: squared Mahalanobis distance of the observed position under the one-step-ahead prediction.</li>\n<li><b>Predicted / constant variance</b>: the planner's potential uses the predictor's covariance, or Sigma_const = ({sc} m)^2 I on the predicted mean (the paper's baseline).</li>\n</ul>\n{body}\n<h2>What was run</h2>\n<pre>{prov}</pre>\n<script>\n// Self-check for headless review: how many plots laid out at a visible size.\nvar figs = document.querySelectorAll('figure svg'), shown = 0;\nfigs.forEach(function (s) {{ var b = s.getBoundingClientRect(); if (b.width > 100 && b.height > 100) shown++; }});\ndocument.body.setAttribute('data-plots-rendered', shown + '/' + figs.length);\n</script>\n</body>\n</html>\n",
         title = escape_html(&run.dir.display().to_string()),
         by = escape_html(coworker::WRITTEN_BY),
         tol = tp.target_tolerance_m,
