@@ -290,6 +290,11 @@ pub struct TaskParams {
     /// Longest acceptable waiting time per delivery, s (safety review's
     /// work-efficiency requirement; the report's pass/fail).
     pub max_waiting_s: f64,
+    /// Safe stop (simulate --safe-stop): time the abnormality score must stay
+    /// above a_th,2(alpha) before the arm brakes, s.
+    pub safe_stop_after_s: f64,
+    /// Time the score must be back below the threshold before resuming, s.
+    pub safe_resume_after_s: f64,
 }
 
 impl Default for TaskParams {
@@ -301,6 +306,8 @@ impl Default for TaskParams {
             min_separation_m: 0.3,
             body_radius_m: 0.2,
             max_waiting_s: 2.0,
+            safe_stop_after_s: 0.15,
+            safe_resume_after_s: 0.5,
         }
     }
 }
@@ -544,6 +551,8 @@ impl CellParams {
         finite_pos("task.min_separation_m", t.min_separation_m)?;
         finite_pos("task.body_radius_m", t.body_radius_m)?;
         finite_pos("task.max_waiting_s", t.max_waiting_s)?;
+        finite_pos("task.safe_stop_after_s", t.safe_stop_after_s)?;
+        finite_pos("task.safe_resume_after_s", t.safe_resume_after_s)?;
 
         if self.working_position.len() < 2 {
             return Err(invalid(

@@ -91,16 +91,85 @@ impl RobotState {
     }
 }
 
+/// Safe stop (the paper's future work): brake to rest within the joint
+/// acceleration limits when the abnormality score stays above its threshold
+/// for `after_s`, or while the tracker has lost the worker; resume once the
+/// score has been normal for `resume_s` (or the worker is tracked again).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafeStopParams {
+    /// Threshold on the one-step-ahead D_M^2 (a_th,2(alpha)).
+    pub threshold_d2: f64,
+    /// Time above the threshold before stopping, s.
+    pub after_s: f64,
+    /// Time back below it before resuming, s.
+    pub resume_s: f64,
+    /// Braking deceleration per joint, rad/s^2 (the planner's limits).
+    pub max_acceleration: [f64; 2],
+}
+
+impl SafeStopParams {
+    /// The cell's parameters: threshold a_th,2(alpha), `task.safe_stop_after_s`,
+    /// `task.safe_resume_after_s`, `planner.max_acceleration_rad_s2`.
+    pub fn from_cell(cell: &Cell) -> Result<Self, crate::gauss::GaussError> {
+        let p = cell.params();
+        Ok(Self {
+            threshold_d2: crate::gauss::chi2_threshold(2, p.predictor.alpha)?,
+            after_s: p.task.safe_stop_after_s,
+            resume_s: p.task.safe_resume_after_s,
+            max_acceleration: p.planner.max_acceleration_rad_s2,
+        })
+    }
+}
+
+/// Why the robot stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The abnormality score stayed above its threshold.
+    Abnormality,
+    /// No observation of the worker (a gap in the track).
+    TrackingLost,
+}
+
+impl StopReason {
+    /// Name used in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            StopReason::Abnormality => "abnormality",
+            StopReason::TrackingLost => "tracking_lost",
+        }
+    }
+}
+
+/// One safe stop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafeStopEvent {
+    /// Why.
+    pub reason: StopReason,
+    /// Braking started, s.
+    pub start_s: f64,
+    /// Resumed, s (None: still stopped at the end of the recording).
+    pub end_s: Option<f64>,
+    /// Arm at rest (all joint speeds below 1e-3 rad/s), s.
+    pub at_rest_s: Option<f64>,
+    /// Largest score while stopped (NaN for tracking loss).
+    pub max_score: f64,
+}
+
 /// Simulation settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimSettings {
     /// Control steps per output row (10: a row every 10 ms at dt_FB = 1 ms).
     pub decimate: usize,
+    /// Safe stop, when enabled.
+    pub safe_stop: Option<SafeStopParams>,
 }
 
 impl Default for SimSettings {
     fn default() -> Self {
-        Self { decimate: 10 }
+        Self {
+            decimate: 10,
+            safe_stop: None,
+        }
     }
 }
 
@@ -143,6 +212,10 @@ pub struct SimColumns {
     pub state: Vec<String>,
     /// Working position being delivered to.
     pub delivering_to: Vec<Option<u32>>,
+    /// Safe stop active (braking or held).
+    pub safe_stop: Vec<bool>,
+    /// One-step-ahead abnormality score D_M^2 of the last observation.
+    pub abnormality_d2: Vec<Option<f64>>,
     /// End point to worker distance, m.
     pub dist_end_m: Vec<f64>,
     /// Elbow to worker distance, m.
@@ -205,6 +278,8 @@ pub struct SimRun {
     pub joint_limit_steps: u64,
     /// Control steps with a torque at its limit.
     pub torque_limit_steps: u64,
+    /// Safe stops, in time order.
+    pub safe_stops: Vec<SafeStopEvent>,
 }
 
 /// Per-delivery bookkeeping during the run.
@@ -252,17 +327,136 @@ pub fn simulate(
     let mut step_count = 0usize;
     let end_speed =
         |q: &State| (arm.jacobian(&Vector2::new(q[0], q[1])) * Vector2::new(q[2], q[3])).norm();
+    let ss = settings.safe_stop;
+    let amax = ss.map_or([f64::INFINITY; 2], |s| s.max_acceleration);
+    let (mut above_since, mut below_since): (Option<f64>, Option<f64>) = (None, None);
+    let mut stopped: Option<SafeStopEvent> = None;
+    let mut prev_end: Option<f64> = None;
     for seg in &track.segments {
         planner.reset();
         let p = &seg.points;
+        // A gap in the track: the tracker lost the worker. With safe stop the
+        // arm brakes to rest and holds until the worker is seen again.
+        if let (Some(ss), Some(t_end)) = (ss, prev_end) {
+            let n = ((seg.t0_s - t_end) / h).round().max(0.0) as usize;
+            if n > 1 {
+                if let Some(mut ev) = stopped.take() {
+                    ev.end_s = Some(t_end);
+                    run.safe_stops.push(ev);
+                }
+                let mut ev = SafeStopEvent {
+                    reason: StopReason::TrackingLost,
+                    start_s: t_end,
+                    end_s: Some(seg.t0_s),
+                    at_rest_s: None,
+                    max_score: f64::NAN,
+                };
+                for i in 1..n {
+                    let acc = brake_acc(&q, kv, &ss.max_acceleration);
+                    let mut tau = arm.inverse_dynamics(&q, &acc);
+                    for j in 0..2 {
+                        tau[j] = tau[j].clamp(-tau_max[j], tau_max[j]);
+                    }
+                    q = arm.rk4_step(&q, &tau, h);
+                    for j in 0..2 {
+                        q[j] = q[j].clamp(jmin[j], jmax[j]);
+                    }
+                    let ts = t_end + i as f64 * h;
+                    if ev.at_rest_s.is_none() && q[2].abs().max(q[3].abs()) < 1e-3 {
+                        ev.at_rest_s = Some(ts);
+                    }
+                    step_count += 1;
+                    if step_count % settings.decimate.max(1) == 0 {
+                        let end = arm.end_point_at(&q);
+                        let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
+                        let c = &mut run.table;
+                        c.t_s.push(ts);
+                        c.theta1.push(q[0]);
+                        c.theta2.push(q[1]);
+                        c.dtheta1.push(q[2]);
+                        c.dtheta2.push(q[3]);
+                        c.tau1.push(tau.x);
+                        c.tau2.push(tau.y);
+                        c.end_x.push(end.x);
+                        c.end_y.push(end.y);
+                        c.elbow_x.push(elbow.x);
+                        c.elbow_y.push(elbow.y);
+                        c.worker_x.push(f64::NAN);
+                        c.worker_y.push(f64::NAN);
+                        c.pred_x.push(None);
+                        c.pred_y.push(None);
+                        c.pred_sigma_max.push(None);
+                        c.state.push(state.name().to_string());
+                        c.delivering_to.push(match state {
+                            RobotState::Delivering { position, .. } => Some(position as u32),
+                            _ => None,
+                        });
+                        c.dist_end_m.push(f64::NAN);
+                        c.dist_elbow_m.push(f64::NAN);
+                        c.safe_stop.push(true);
+                        c.abnormality_d2.push(None);
+                    }
+                }
+                run.safe_stops.push(ev);
+                (above_since, below_since) = (None, None);
+            }
+        }
+        prev_end = Some(seg.t0_s + p.len().saturating_sub(1) as f64 * dt);
+        let mut have_prev = false;
         for t in 0..p.len() {
             let t_s = seg.t0_s + t as f64 * dt;
+            // Abnormality: the observation under the previous step's one-step
+            // prediction (before this step's forecast replaces it).
+            let score = (have_prev && t > 0)
+                .then(|| {
+                    let s0 = op.rollout()[0];
+                    let d = Vector2::from(p[t]) - s0.mean;
+                    s0.cov
+                        .try_inverse()
+                        .map(|ci| (d.transpose() * ci * d)[(0, 0)])
+                })
+                .flatten();
+            if let Some(ss) = ss {
+                match score {
+                    Some(d2) if d2 > ss.threshold_d2 => {
+                        below_since = None;
+                        let since = *above_since.get_or_insert(t_s);
+                        if let Some(ev) = stopped.as_mut() {
+                            ev.max_score = ev.max_score.max(d2);
+                        } else if t_s - since >= ss.after_s {
+                            stopped = Some(SafeStopEvent {
+                                reason: StopReason::Abnormality,
+                                start_s: t_s,
+                                end_s: None,
+                                at_rest_s: None,
+                                max_score: d2,
+                            });
+                        }
+                    }
+                    _ => {
+                        above_since = None;
+                        if stopped.is_some() {
+                            let since = *below_since.get_or_insert(t_s);
+                            if t_s - since >= ss.resume_s {
+                                if let Some(mut ev) = stopped.take() {
+                                    ev.end_s = Some(t_s);
+                                    run.safe_stops.push(ev);
+                                }
+                                below_since = None;
+                                planner.reset();
+                            }
+                        }
+                    }
+                }
+            }
+            let braking = stopped.is_some();
             let task = op.observe(predictor, p, t);
             if let Some(i) = task {
                 last_position = i;
                 seen_position = true;
             }
             let have = op.forecast(predictor, f, p, t);
+            have_prev = have;
             let with_delivery = |i: usize| cell.positions()[i].delivery_offset.is_some();
             // Robot task logic at the sensor rate.
             let next = op.next_position();
@@ -335,7 +529,7 @@ pub fn simulate(
                 }
             }
             // Plan (or hold) for this sensor period.
-            let (x0, x1) = match (state, have) {
+            let (x0, x1) = match (state, have && !braking) {
                 (RobotState::Idle, _) | (_, false) => (q, State::new(q[0], q[1], 0.0, 0.0)),
                 (RobotState::Delivering { position, .. }, true) => {
                     let target = live.map_or(home_end, |l| l.target);
@@ -368,7 +562,11 @@ pub fn simulate(
                 let dth = Vector2::new(q[2], q[3]);
                 let dth_ref =
                     Vector2::new(des[2], des[3]) + kp * (Vector2::new(des[0], des[1]) - th);
-                let acc = a_ff + kv * (dth_ref - dth);
+                let acc = if braking {
+                    brake_acc(&q, kv, &amax)
+                } else {
+                    a_ff + kv * (dth_ref - dth)
+                };
                 let mut tau = arm.inverse_dynamics(&q, &acc);
                 let mut clipped = false;
                 for j in 0..2 {
@@ -393,6 +591,11 @@ pub fn simulate(
                 }
                 run.joint_limit_steps += u64::from(held);
                 let ts = t_s + (i + 1) as f64 * h;
+                if let Some(ev) = stopped.as_mut().filter(|e| e.at_rest_s.is_none()) {
+                    if q[2].abs().max(q[3].abs()) < 1e-3 {
+                        ev.at_rest_s = Some(ts);
+                    }
+                }
                 let worker = w0 + (w1 - w0) * ((i + 1) as f64 / sub as f64);
                 let end = arm.end_point_at(&q);
                 let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
@@ -443,6 +646,8 @@ pub fn simulate(
                     });
                     c.dist_end_m.push(de);
                     c.dist_elbow_m.push(dl);
+                    c.safe_stop.push(braking);
+                    c.abnormality_d2.push(score);
                 }
             }
             // Delivery complete: the movement ended and the worker has dwelt.
@@ -473,11 +678,23 @@ pub fn simulate(
             }
         }
     }
+    if let Some(ev) = stopped.take() {
+        run.safe_stops.push(ev);
+    }
     // A delivery still open at the end of the recording is reported unfinished.
     if let Some(l) = live {
         run.segments.push(l.m);
     }
     Ok(run)
+}
+
+/// Joint accelerations that brake `q` to rest within `amax` (a velocity
+/// servo towards zero, each joint clipped to its limit).
+fn brake_acc(q: &State, kv: f64, amax: &[f64; 2]) -> Vector2<f64> {
+    Vector2::new(
+        (-kv * q[2]).clamp(-amax[0], amax[0]),
+        (-kv * q[3]).clamp(-amax[1], amax[1]),
+    )
 }
 
 /// One planner step; returns the plan's first two states.
@@ -540,5 +757,103 @@ mod tests {
         }
         // The arm ends near the target or on its way home.
         assert!(run.table.state.iter().any(|s| s == "delivering"));
+    }
+
+    /// The walk of the fixture with the worker's track displaced sideways
+    /// mid-walk (an irregular swerve the model has never seen), or cut by a
+    /// tracking gap.
+    fn altered(tr: &Resampled, swerve: bool) -> Resampled {
+        let mut tr = tr.clone();
+        let pts = tr.segments[0].points.clone();
+        let n = pts.len();
+        let mid = 40 + (n - 100) / 2;
+        if swerve {
+            for (k, p) in tr.segments[0]
+                .points
+                .iter_mut()
+                .enumerate()
+                .skip(mid)
+                .take(25)
+            {
+                p[1] -= 0.4 * ((k - mid) as f64 / 25.0 * std::f64::consts::PI).sin();
+            }
+        } else {
+            // 1 s without observations (33 samples) mid-walk.
+            let dt = tr.dt_s;
+            let (a, b) = (pts[..mid].to_vec(), pts[mid + 33..].to_vec());
+            tr.segments = vec![
+                crate::track::Segment {
+                    t0_s: 0.0,
+                    points: a,
+                },
+                crate::track::Segment {
+                    t0_s: (mid + 33) as f64 * dt,
+                    points: b,
+                },
+            ];
+        }
+        tr
+    }
+
+    #[test]
+    fn safe_stop_brakes_within_limits_on_abnormal_motion_and_on_tracking_loss() {
+        let (cell, tr, pred, _) = crate::predict::online::walk_fixture(40);
+        let ss = SafeStopParams::from_cell(&cell).expect("params");
+        let settings = SimSettings {
+            safe_stop: Some(ss),
+            ..SimSettings::default()
+        };
+        let sim = |tr: &Resampled, settings: &SimSettings| {
+            let mut f = crate::predict::model::GmrForecaster {
+                compiled: pred.gmr.compile(1e-9).expect("compile"),
+                mode: crate::predict::gmr::RolloutMode::MomentMatching,
+            };
+            let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+            simulate(&pred, &mut f, tr, &cell, &mut planner, settings).expect("simulate")
+        };
+        // The regular walk the model learned: no stop.
+        assert!(sim(&tr, &settings).safe_stops.is_empty());
+        // A swerve: the score exceeds a_th,2 long enough, the arm brakes to
+        // rest within the acceleration limits, then resumes.
+        let swerve = altered(&tr, true);
+        let run = sim(&swerve, &settings);
+        assert_eq!(run.safe_stops.len(), 1, "{:?}", run.safe_stops);
+        let e = run.safe_stops[0];
+        assert_eq!(e.reason, StopReason::Abnormality);
+        assert!(e.max_score > ss.threshold_d2);
+        let (start, end) = (e.start_s, e.end_s.expect("resumed"));
+        assert!(e.at_rest_s.is_some_and(|r| r > start && r <= end), "{e:?}");
+        let c = &run.table;
+        let amax = cell.params().planner.max_acceleration_rad_s2;
+        for k in 1..c.t_s.len() {
+            if c.safe_stop[k] && c.safe_stop[k - 1] {
+                let dt = c.t_s[k] - c.t_s[k - 1];
+                let a1 = (c.dtheta1[k] - c.dtheta1[k - 1]) / dt;
+                let a2 = (c.dtheta2[k] - c.dtheta2[k - 1]) / dt;
+                // Torque held over each 1 ms RK4 step: the realised deceleration is within 1 %.
+                assert!(
+                    a1.abs() <= amax[0] * 1.01 && a2.abs() <= amax[1] * 1.01,
+                    "t {} a {a1} {a2}",
+                    c.t_s[k]
+                );
+            }
+        }
+        assert!(c.safe_stop.iter().any(|&b| b) && !c.safe_stop.last().copied().unwrap_or(true));
+        // Without safe stop the same swerve runs through.
+        assert!(sim(&swerve, &SimSettings::default()).safe_stops.is_empty());
+        // A tracking gap: one stop for the gap, the arm held, no panic.
+        let gap = altered(&tr, false);
+        let run = sim(&gap, &settings);
+        let lost: Vec<_> = run
+            .safe_stops
+            .iter()
+            .filter(|e| e.reason == StopReason::TrackingLost)
+            .collect();
+        assert_eq!(lost.len(), 1, "{:?}", run.safe_stops);
+        assert!((lost[0].end_s.expect("end") - lost[0].start_s - 34.0 * cell.dt_s()).abs() < 1e-9);
+        assert!(
+            run.table.worker_x.iter().any(|x| x.is_nan()),
+            "gap rows carry no worker"
+        );
     }
 }

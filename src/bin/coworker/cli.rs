@@ -318,6 +318,9 @@ pub struct SimulateArgs {
     /// Control steps (1 ms) per row of the state file.
     #[arg(long, default_value_t = 10)]
     pub decimate: usize,
+    /// Safe stop: brake when the abnormality score stays above a_th,2 (task.safe_stop_after_s) or the tracker loses the worker; resume when normal (task.safe_resume_after_s).
+    #[arg(long)]
+    pub safe_stop: bool,
     /// Replace existing state files.
     #[arg(long)]
     pub force: bool,

@@ -55,6 +55,9 @@ pub(super) struct Seg {
     pub(super) missed: bool,
 }
 
+/// (reason, start_s, at_rest_s, end_s, max_score) of a safe stop.
+pub(super) type StopRow = (String, f64, Option<f64>, Option<f64>, Option<f64>);
+
 /// One simulated trial (mode, w) of a run.
 #[derive(Debug, Clone)]
 pub(super) struct SimRow {
@@ -72,6 +75,8 @@ pub(super) struct SimRow {
     pub(super) iterations_max: u64,
     pub(super) cold_won: u64,
     pub(super) segments: Vec<Seg>,
+    /// Each safe stop.
+    pub(super) safe_stops: Vec<StopRow>,
 }
 
 impl SimRow {
@@ -188,7 +193,12 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
                 .collect();
             sims.push(SimRow {
                 group: group.clone(),
-                avoidance: s(r, "avoidance"),
+                // Safe-stop runs are their own mode, apart from the paper's.
+                avoidance: if r["safe_stop"].as_bool().unwrap_or(false) {
+                    format!("{}+safe-stop", s(r, "avoidance"))
+                } else {
+                    s(r, "avoidance")
+                },
                 w: f(r, "w").unwrap_or(f64::NAN),
                 participant: s(r, "participant"),
                 trial: r["trial"].as_u64().unwrap_or(0),
@@ -201,6 +211,20 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
                 iterations_max: r["iterations_max"].as_u64().unwrap_or(0),
                 cold_won: r["cold_won"].as_u64().unwrap_or(0),
                 segments,
+                safe_stops: r["safe_stops"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .map(|e| {
+                        (
+                            s(e, "reason"),
+                            f(e, "start_s").unwrap_or(f64::NAN),
+                            f(e, "at_rest_s"),
+                            f(e, "end_s"),
+                            f(e, "max_score"),
+                        )
+                    })
+                    .collect(),
             });
         }
     }
@@ -280,6 +304,13 @@ fn headline(run: &Run) -> Headline {
         }))
     };
     let fin = |x: f64| x.is_finite().then_some(x);
+    let stops = |irr: bool| {
+        run.sims
+            .iter()
+            .filter(|r| r.group == "safe-stop" && r.irregular == irr)
+            .map(|r| r.safe_stops.len())
+            .sum::<usize>() as f64
+    };
     Headline {
         rows: vec![
             (
@@ -328,6 +359,11 @@ fn headline(run: &Run) -> Headline {
             (
                 "95 % coverage at 1 s, GMR".into(),
                 method("gmr_MomentMatching", "cov95_1s"),
+            ),
+            ("safe stops, regular test trials".into(), Some(stops(false))),
+            (
+                "safe stops, irregular test trials".into(),
+                Some(stops(true)),
             ),
             ("separation findings (predicted, cell w)".into(), None),
         ],
@@ -1077,6 +1113,55 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         }
         o.plot(&format!("abnormality_{p}"), &c, &format!("Abnormality score of participant {p}'s test trials over time (every anchor the trajectory file keeps), with the chi-square threshold."))?;
     }
+
+    // Safe stops (test trials simulated with --safe-stop).
+    let ssr: Vec<&SimRow> = run.sims.iter().filter(|r| r.group == "safe-stop").collect();
+    let mut sst = Table::new(&[
+        "participant",
+        "trial",
+        "label",
+        "reason",
+        "start_s",
+        "at_rest_s",
+        "resumed_s",
+        "stopped_s",
+        "max_score_d2",
+        "recording",
+    ]);
+    for r in &ssr {
+        for e in &r.safe_stops {
+            sst.push(vec![
+                r.participant.clone(),
+                r.trial.to_string(),
+                if r.irregular { "irregular" } else { "regular" }.into(),
+                e.0.clone(),
+                format!("{:.3}", e.1),
+                fmt_opt(e.2, 3),
+                fmt_opt(e.3, 3),
+                fmt_opt(e.3.map(|x| x - e.1), 3),
+                fmt_opt(e.4, 2),
+                r.recording.clone(),
+            ]);
+        }
+    }
+    let count = |irr: bool| {
+        (
+            ssr.iter()
+                .filter(|r| r.irregular == irr && !r.safe_stops.is_empty())
+                .count(),
+            ssr.iter().filter(|r| r.irregular == irr).count(),
+        )
+    };
+    let ((sr, nr), (si, ni)) = (count(false), count(true));
+    let ss_min = ssr
+        .iter()
+        .filter(|r| r.irregular)
+        .map(|r| r.min_end())
+        .fold(f64::INFINITY, f64::min);
+    o.table("safe_stops", "Safe stops", &sst, &format!(
+        "The test trials simulated again with safe stop (predicted variance, w = {w_cell}): the arm brakes to rest within the joint acceleration limits when the one-step abnormality score stays above a_th,2(alpha) for task.safe_stop_after_s = {} s, or while the tracker has lost the worker, and resumes after task.safe_resume_after_s = {} s of normal score. Trials with a stop: regular {sr}/{nr}, irregular {si}/{ni}. Smallest end-point distance on irregular trials with safe stop: {} m.",
+        tp.safe_stop_after_s, tp.safe_resume_after_s, fmt_opt(ss_min.is_finite().then_some(ss_min), 4)
+    ))?;
 
     // Solver statistics.
     let mut sv = Table::new(&[

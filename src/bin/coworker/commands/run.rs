@@ -110,6 +110,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
                     link_points: 0,
                     no_basin_guard: false,
                     decimate: 10,
+                    safe_stop: false,
                     force: true,
                 }
             };
@@ -141,6 +142,14 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
             vec![AvoidanceArg::Predicted, AvoidanceArg::ConstantVariance],
             None,
         ));
+        let mut ss = sim(
+            model(snap(last.index), None),
+            "safe-stop".into(),
+            vec![AvoidanceArg::Predicted],
+            None,
+        );
+        ss.safe_stop = true;
+        sims.push(ss);
         if !sweep.is_empty() {
             sims.push(sim(
                 model(snap(last.index), None),

@@ -14,7 +14,7 @@ use coworker::plan::solver::SolveOptions;
 use coworker::plan::Avoidance;
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::GmrForecaster;
-use coworker::sim::{simulate, SimRun, SimSettings};
+use coworker::sim::{simulate, SafeStopParams, SimRun, SimSettings};
 use coworker::Observe;
 use polars::prelude::Column;
 use rayon::prelude::*;
@@ -43,6 +43,10 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
     let mode = RolloutMode::from(a.mode);
     let settings = SimSettings {
         decimate: a.decimate,
+        safe_stop: a
+            .safe_stop
+            .then(|| SafeStopParams::from_cell(&inp.cell))
+            .transpose()?,
     };
     // w does not matter without avoidance: that mode runs once, at w = 0.
     let ws_of = |av: Avoidance| {
@@ -105,7 +109,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
                 "participant": t.participant, "trial": t.index, "label": t.label,
                 "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
                 "link_points": a.link_points, "basin_guard": !a.no_basin_guard,
-                "decimate": a.decimate, "planner": inp.cell.params().planner,
+                "decimate": a.decimate, "safe_stop": a.safe_stop, "planner": inp.cell.params().planner,
                 "arm": inp.cell.params().arm, "task": inp.cell.params().task,
             })
             .to_string();
@@ -168,9 +172,10 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             .fold(f64::INFINITY, f64::min);
         let wait: f64 = r.segments.iter().filter_map(|s| s.waiting_s).sum();
         println!(
-            "{} w={w} {}/{:02} {:?}: {} deliveries ({} unfinished), waiting {:.2} s in all, end point >= {:.3} m from the worker while delivering, {} solves ({} converged)",
+            "{} w={w} {}/{:02} {:?}: {} deliveries ({} unfinished), waiting {:.2} s in all, end point >= {:.3} m from the worker while delivering, {} solves ({} converged){}",
             av.name(), t.participant, t.index, t.label, r.segments.len(), unfinished, wait, min_d,
-            r.solver.solves, r.solver.converged
+            r.solver.solves, r.solver.converged,
+            if a.safe_stop { format!(", {} safe stops", r.safe_stops.len()) } else { String::new() }
         );
         let rel = path.strip_prefix(&a.out).unwrap_or(path);
         summary.push(serde_json::json!({
@@ -182,6 +187,11 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "iterations_max": r.solver.max_iterations, "cold_won": r.solver.cold_won,
             "joint_limit_steps": r.joint_limit_steps, "torque_limit_steps": r.torque_limit_steps,
             "segments": seg_json,
+            "safe_stop": a.safe_stop,
+            "safe_stops": r.safe_stops.iter().map(|e| serde_json::json!({
+                "reason": e.reason.name(), "start_s": e.start_s, "end_s": e.end_s,
+                "at_rest_s": e.at_rest_s, "max_score": e.max_score.is_finite().then_some(e.max_score),
+            })).collect::<Vec<_>>(),
         }));
     }
     bar.finish();
@@ -239,5 +249,7 @@ fn sim_columns(r: &SimRun) -> Vec<Column> {
         Column::new("delivering_to".into(), &c.delivering_to),
         Column::new("dist_end_m".into(), &c.dist_end_m),
         Column::new("dist_elbow_m".into(), &c.dist_elbow_m),
+        Column::new("safe_stop".into(), &c.safe_stop),
+        Column::new("abnormality_d2".into(), &c.abnormality_d2),
     ]
 }
