@@ -49,6 +49,7 @@ fn simulate_writes_state_files_and_delivery_metrics() {
         "10",
         "--avoidance",
         "predicted,none",
+        "--viz",
         "--out",
         out.to_str().expect("utf8"),
     ]);
@@ -114,4 +115,42 @@ fn simulate_writes_state_files_and_delivery_metrics() {
     )
     .expect("json");
     assert_eq!(summary["format"], "coworker.simulate-summary");
+    // The Foxglove replay: scene per sensor step, events, JSON with schemas.
+    let viz = out.join("predicted_w100/E/trial_10.viz.mcap");
+    let bytes = std::fs::read(&viz).expect("viz.mcap");
+    let mut scenes = 0usize;
+    let mut topics = std::collections::BTreeSet::new();
+    for m in mcap::MessageStream::new(&bytes).expect("mcap") {
+        let m = m.expect("message");
+        topics.insert((
+            m.channel.topic.clone(),
+            m.channel.schema.as_ref().map(|s| s.name.clone()),
+        ));
+        let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json message");
+        if m.channel.topic == "/coworker/scene" {
+            scenes += 1;
+            assert_eq!(v["entities"][0]["id"], "worker");
+        }
+    }
+    assert!(topics.contains(&(
+        "/coworker/scene".to_string(),
+        Some("foxglove.SceneUpdate".to_string())
+    )));
+    assert!(topics.contains(&(
+        "/coworker/events".to_string(),
+        Some("foxglove.Log".to_string())
+    )));
+    let rows_df = coworker::io::table::read_parquet(
+        &out.join("predicted_w100/E/trial_10.sim.parquet"),
+        "coworker.sim",
+        1,
+    )
+    .expect("state");
+    // One scene per sensor step: the state file has 10 rows per 30 ms step.
+    let steps = rows_df.height() / 3;
+    assert!(
+        scenes * 10 >= steps * 9 && scenes <= steps + 2,
+        "{scenes} scenes, {} rows",
+        rows_df.height()
+    );
 }

@@ -11,6 +11,7 @@ pub mod model_file;
 pub mod recording;
 pub mod rosbag2;
 pub mod table;
+pub mod viz_mcap;
 
 use std::path::PathBuf;
 

@@ -53,6 +53,8 @@
 //!   position during the delivery movement; time spent below
 //!   `task.min_separation_m`; contacts (entries below `task.body_radius_m`).
 
+pub mod viz;
+
 use crate::arm::{Arm, State};
 use crate::cell::Cell;
 use crate::plan::receding::Planner;
@@ -162,6 +164,8 @@ pub struct SimSettings {
     pub decimate: usize,
     /// Safe stop, when enabled.
     pub safe_stop: Option<SafeStopParams>,
+    /// Keep a replay frame per sensor step and the events (for viz.mcap).
+    pub viz: bool,
 }
 
 impl Default for SimSettings {
@@ -169,6 +173,7 @@ impl Default for SimSettings {
         Self {
             decimate: 10,
             safe_stop: None,
+            viz: false,
         }
     }
 }
@@ -280,6 +285,10 @@ pub struct SimRun {
     pub torque_limit_steps: u64,
     /// Safe stops, in time order.
     pub safe_stops: Vec<SafeStopEvent>,
+    /// Replay frames (with [`SimSettings::viz`]).
+    pub viz: Vec<viz::VizFrame>,
+    /// Events for the replay's log (with [`SimSettings::viz`]).
+    pub events: Vec<viz::VizEvent>,
 }
 
 /// Per-delivery bookkeeping during the run.
@@ -343,6 +352,16 @@ pub fn simulate(
                 if let Some(mut ev) = stopped.take() {
                     ev.end_s = Some(t_end);
                     run.safe_stops.push(ev);
+                }
+                if settings.viz {
+                    run.events.push(viz::VizEvent {
+                        t_s: t_end,
+                        level: 3,
+                        message: format!(
+                            "safe stop: tracker lost the worker for {:.2} s",
+                            seg.t0_s - t_end
+                        ),
+                    });
                 }
                 let mut ev = SafeStopEvent {
                     reason: StopReason::TrackingLost,
@@ -424,6 +443,9 @@ pub fn simulate(
                         if let Some(ev) = stopped.as_mut() {
                             ev.max_score = ev.max_score.max(d2);
                         } else if t_s - since >= ss.after_s {
+                            if settings.viz {
+                                run.events.push(viz::VizEvent { t_s, level: 3, message: format!("safe stop: abnormality D_M^2 = {d2:.1} above {:.2} for {:.2} s", ss.threshold_d2, t_s - since) });
+                            }
                             stopped = Some(SafeStopEvent {
                                 reason: StopReason::Abnormality,
                                 start_s: t_s,
@@ -441,6 +463,14 @@ pub fn simulate(
                                 if let Some(mut ev) = stopped.take() {
                                     ev.end_s = Some(t_s);
                                     run.safe_stops.push(ev);
+                                    if settings.viz {
+                                        run.events.push(viz::VizEvent {
+                                            t_s,
+                                            level: 2,
+                                            message: "safe stop ended: abnormality normal again"
+                                                .into(),
+                                        });
+                                    }
                                 }
                                 below_since = None;
                                 planner.reset();
@@ -472,6 +502,16 @@ pub fn simulate(
                 if op.cycle_index() > cycle_index {
                     let mut m = l.m;
                     m.missed = true;
+                    if settings.viz {
+                        run.events.push(viz::VizEvent {
+                            t_s,
+                            level: 3,
+                            message: format!(
+                                "delivery to {} missed: the worker reached a later position",
+                                cell.positions()[m.to].name
+                            ),
+                        });
+                    }
                     run.segments.push(m);
                     delivered_upto = Some(cycle_index);
                     live = None;
@@ -503,6 +543,13 @@ pub fn simulate(
                         position: n,
                         cycle_index: c,
                     };
+                    if settings.viz {
+                        run.events.push(viz::VizEvent {
+                            t_s,
+                            level: 2,
+                            message: format!("delivery to {} started", cell.positions()[n].name),
+                        });
+                    }
                     let target = delivery_target(&predictor.working, cell, n).unwrap_or(home_end);
                     live = Some(Live {
                         m: SegmentMetrics {
@@ -545,6 +592,40 @@ pub fn simulate(
                     solve(planner, &q, &home_end, t_p, op.rollout(), &mut run.solver)?
                 }
             };
+            if settings.viz {
+                let th = Vector2::new(q[0], q[1]);
+                let solved = have && !braking && !matches!(state, RobotState::Idle);
+                run.viz.push(viz::VizFrame {
+                    t_s,
+                    worker: Vector2::from(p[t]),
+                    prediction: if have {
+                        op.rollout()
+                            .iter()
+                            .step_by(5)
+                            .map(|s| (s.mean, s.cov))
+                            .collect()
+                    } else {
+                        Vec::new()
+                    },
+                    plan: if solved {
+                        planner
+                            .states()
+                            .iter()
+                            .map(|x| arm.end_point_at(x))
+                            .collect()
+                    } else {
+                        Vec::new()
+                    },
+                    arm: [arm.base(), arm.elbow(&th), arm.end_point(&th)],
+                    target: match state {
+                        RobotState::Delivering { .. } => live.map(|l| l.target),
+                        RobotState::Returning => Some(home_end),
+                        RobotState::Idle => None,
+                    },
+                    state: state.name(),
+                    safe_stop: braking,
+                });
+            }
             let pred = have.then(|| op.rollout()[0].mean);
             let sigma = have.then(|| {
                 op.rollout()
@@ -664,6 +745,17 @@ pub fn simulate(
                         (Some(a), Some(r)) => Some((r - a).max(0.0)),
                         _ => None,
                     };
+                    if settings.viz {
+                        run.events.push(viz::VizEvent {
+                            t_s,
+                            level: 2,
+                            message: format!(
+                                "delivery to {} complete, waiting {} s",
+                                cell.positions()[m.to].name,
+                                m.waiting_s.map_or("-".to_string(), |w| format!("{w:.2}"))
+                            ),
+                        });
+                    }
                     run.segments.push(m);
                     delivered_upto = Some(cycle_index);
                     live = None;

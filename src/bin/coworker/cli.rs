@@ -321,6 +321,9 @@ pub struct SimulateArgs {
     /// Safe stop: brake when the abnormality score stays above a_th,2 (task.safe_stop_after_s) or the tracker loses the worker; resume when normal (task.safe_resume_after_s).
     #[arg(long)]
     pub safe_stop: bool,
+    /// Also write trial_NN.viz.mcap: a Foxglove replay (worker, predicted ellipses, plan, arm, events).
+    #[arg(long)]
+    pub viz: bool,
     /// Replace existing state files.
     #[arg(long)]
     pub force: bool,

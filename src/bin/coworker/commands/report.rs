@@ -69,6 +69,8 @@ pub(super) struct SimRow {
     pub(super) irregular: bool,
     pub(super) recording: String,
     pub(super) sim_file: PathBuf,
+    /// The Foxglove replay, relative to the run directory, if written.
+    pub(super) viz_file: Option<String>,
     pub(super) solves: u64,
     pub(super) converged: u64,
     pub(super) iterations_mean: f64,
@@ -205,6 +207,13 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
                 irregular: s(r, "label") == "irregular",
                 recording: s(r, "recording"),
                 sim_file: base.join(s(r, "sim_file")),
+                viz_file: r["viz_file"].as_str().map(|v| {
+                    let p = base.join(v);
+                    p.strip_prefix(dir)
+                        .unwrap_or(&p)
+                        .to_string_lossy()
+                        .into_owned()
+                }),
                 solves: r["solves"].as_u64().unwrap_or(0),
                 converged: r["converged"].as_u64().unwrap_or(0),
                 iterations_mean: f(r, "iterations_mean").unwrap_or(f64::NAN),
@@ -570,6 +579,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "end_s",
         "min_distance_m",
         "min_at_s",
+        "replay",
     ]);
     let mut main_findings = 0usize;
     for r in run.sims.iter().filter(|r| r.w == w_cell) {
@@ -588,6 +598,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
                 format!("{:.3}", iv.end_s),
                 format!("{:.4}", iv.min_value),
                 format!("{:.3}", iv.min_at_s),
+                r.viz_file.clone().unwrap_or_default(),
             ]);
         }
     }
@@ -657,7 +668,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "findings",
         "Safety findings: separation below the requirement",
         &find,
-        &format!("Every interval where the end point or the elbow was closer than {min_sep} m to the worker's observed position while the robot was moving (delivering or returning), at the cell's w. Times are seconds from the recording's first sample; open the moment in Foxglove on the recording."),
+        &format!("Every interval where the end point or the elbow was closer than {min_sep} m to the worker's observed position while the robot was moving (delivering or returning), at the cell's w. Times are seconds from the recording's first sample, which is the log time of the replay (`replay`, a viz.mcap for Foxglove: worker, predicted 2-sigma ellipses, plan, arm, events): open it and seek to `min_at_s`."),
     )?;
 
     // Waiting time per participant x trial x segment (Figs. 12-14).

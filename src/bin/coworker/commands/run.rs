@@ -111,6 +111,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
                     no_basin_guard: false,
                     decimate: 10,
                     safe_stop: false,
+                    viz: false,
                     force: true,
                 }
             };
@@ -136,12 +137,14 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
                 None,
             ));
         }
-        sims.push(sim(
+        let mut test = sim(
             model(snap(last.index), None),
             "test".into(),
             vec![AvoidanceArg::Predicted, AvoidanceArg::ConstantVariance],
             None,
-        ));
+        );
+        test.viz = true;
+        sims.push(test);
         let mut ss = sim(
             model(snap(last.index), None),
             "safe-stop".into(),

@@ -9,6 +9,7 @@ use crate::Outcome;
 use anyhow::{bail, Context, Result};
 use coworker::io::manifest::InputRef;
 use coworker::io::table::{write_csv, write_parquet};
+use coworker::io::viz_mcap::write_viz;
 use coworker::plan::receding::Planner;
 use coworker::plan::solver::SolveOptions;
 use coworker::plan::Avoidance;
@@ -47,6 +48,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             .safe_stop
             .then(|| SafeStopParams::from_cell(&inp.cell))
             .transpose()?,
+        viz: a.viz,
     };
     // w does not matter without avoidance: that mode runs once, at w = 0.
     let ws_of = |av: Avoidance| {
@@ -114,6 +116,14 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             })
             .to_string();
             write_parquet(path, sim_columns(&r), "coworker.sim", SIM_SCHEMA, &prov)?;
+            if a.viz {
+                write_viz(
+                    &viz_path(path),
+                    &r.viz,
+                    &r.events,
+                    inp.cell.params().task.body_radius_m,
+                )?;
+            }
             let n = done.fetch_add(1, Ordering::Relaxed) + 1;
             bar.progress(n, total, &t.path);
             Ok((r, wn))
@@ -181,6 +191,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         summary.push(serde_json::json!({
             "avoidance": av.name(), "w": w, "participant": t.participant, "trial": t.index,
             "label": t.label, "recording": t.path, "sim_file": rel.to_string_lossy(),
+            "viz_file": a.viz.then(|| viz_path(rel).to_string_lossy().into_owned()),
             "deliveries": r.segments.len(), "unfinished": unfinished,
             "solves": r.solver.solves, "converged": r.solver.converged,
             "iterations_mean": r.solver.iterations as f64 / r.solver.solves.max(1) as f64,
@@ -224,6 +235,15 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
     } else {
         Outcome::Ok
     })
+}
+
+/// `trial_NN.sim.parquet` -> `trial_NN.viz.mcap`.
+fn viz_path(p: &std::path::Path) -> std::path::PathBuf {
+    let name = p
+        .file_name()
+        .map(|n| n.to_string_lossy().replace(".sim.parquet", ".viz.mcap"))
+        .unwrap_or_default();
+    p.with_file_name(name)
 }
 
 fn sim_columns(r: &SimRun) -> Vec<Column> {
