@@ -154,3 +154,67 @@ fn simulate_writes_state_files_and_delivery_metrics() {
         rows_df.height()
     );
 }
+
+/// `--learn-online`: the first trial runs on the given model, each later one
+/// on the model updated with the trials before it.
+#[test]
+fn learn_online_updates_the_model_between_trials() {
+    let d = tempfile::tempdir().expect("tmp");
+    let models = d.path().join("m");
+    let o = run(&[
+        "learn",
+        "datasets/paper-cell",
+        "--participant",
+        "C",
+        "--trials",
+        "1-3",
+        "--out",
+        models.to_str().expect("utf8"),
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let model = models.join("C/model_trial_03.json");
+    let seg = |online: bool| {
+        let out = d.path().join(if online { "on" } else { "off" });
+        let mut args = vec![
+            "simulate",
+            "--model",
+            model.to_str().expect("utf8"),
+            "--dataset",
+            "datasets/paper-cell",
+            "--trials",
+            "4,5",
+            "--out",
+            out.to_str().expect("utf8"),
+        ];
+        if online {
+            args.push("--learn-online");
+        }
+        let o = run(&args);
+        assert!(
+            matches!(o.status.code(), Some(0) | Some(3)),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let csv = std::fs::read_to_string(out.join("segments.csv")).expect("segments");
+        let rows = |trial: &str| {
+            csv.lines()
+                .filter(|l| l.split(',').nth(3) == Some(trial))
+                .map(String::from)
+                .collect::<Vec<_>>()
+        };
+        (rows("4"), rows("5"))
+    };
+    let (off4, off5) = seg(false);
+    let (on4, on5) = seg(true);
+    assert!(!off4.is_empty() && !off5.is_empty());
+    assert_eq!(off4, on4, "the first trial uses the given model either way");
+    assert_ne!(
+        off5, on5,
+        "the second trial runs on the model updated with the first"
+    );
+}

@@ -324,6 +324,9 @@ pub struct SimulateArgs {
     /// Also write trial_NN.viz.mcap: a Foxglove replay (worker, predicted ellipses, plan, arm, events).
     #[arg(long)]
     pub viz: bool,
+    /// Update the models after each trial (one cycle), as the paper's system does; trials of a mode then run in order.
+    #[arg(long)]
+    pub learn_online: bool,
     /// Replace existing state files.
     #[arg(long)]
     pub force: bool,

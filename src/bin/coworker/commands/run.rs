@@ -112,6 +112,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
                     decimate: 10,
                     safe_stop: false,
                     viz: false,
+                    learn_online: false,
                     force: true,
                 }
             };

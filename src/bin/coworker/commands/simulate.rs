@@ -8,17 +8,20 @@ use crate::progress::Bar;
 use crate::Outcome;
 use anyhow::{bail, Context, Result};
 use coworker::io::manifest::InputRef;
+use coworker::io::manifest::Trial;
 use coworker::io::table::{write_csv, write_parquet};
 use coworker::io::viz_mcap::write_viz;
 use coworker::plan::receding::Planner;
 use coworker::plan::solver::SolveOptions;
 use coworker::plan::Avoidance;
 use coworker::predict::gmr::RolloutMode;
-use coworker::predict::model::GmrForecaster;
+use coworker::predict::model::{GmrForecaster, Predictor};
 use coworker::sim::{simulate, SafeStopParams, SimRun, SimSettings};
+use coworker::track::Resampled;
 use coworker::Observe;
 use polars::prelude::Column;
 use rayon::prelude::*;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Schema version of `coworker.sim` Parquet files.
@@ -84,51 +87,100 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
     let bar = Bar::new(total, "simulate");
     let done = AtomicU64::new(0);
     let model_ref = InputRef::of(&a.run.model)?;
-    let results: Vec<Result<(SimRun, bool)>> = jobs
-        .par_iter()
-        .map(|(av, w, t, path)| {
-            let (track, wn) = inp.track(&t.path)?;
-            let mut planner = Planner::new(&inp.cell, *av, SolveOptions::default(), a.link_points);
-            planner.set_w(*w);
-            planner.set_basin_guard(!a.no_basin_guard);
-            let mut f = GmrForecaster {
-                compiled: inp.predictor.gmr.compile(1e-9)?,
-                mode,
-            };
-            let r = simulate(
-                &inp.predictor,
-                &mut f,
-                &track,
-                &inp.cell,
-                &mut planner,
-                &settings,
-            )
-            .with_context(|| format!("simulating {}", t.path))?;
-            let prov = serde_json::json!({
-                "command": "coworker simulate",
-                "model": model_ref,
-                "recording": InputRef { path: t.path.clone(), ..InputRef::of(&inp.root.join(&t.path))? },
-                "participant": t.participant, "trial": t.index, "label": t.label,
-                "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
-                "link_points": a.link_points, "basin_guard": !a.no_basin_guard,
-                "decimate": a.decimate, "safe_stop": a.safe_stop, "planner": inp.cell.params().planner,
-                "arm": inp.cell.params().arm, "task": inp.cell.params().task,
-            })
-            .to_string();
-            write_parquet(path, sim_columns(&r), "coworker.sim", SIM_SCHEMA, &prov)?;
-            if a.viz {
-                write_viz(
-                    &viz_path(path),
-                    &r.viz,
-                    &r.events,
-                    inp.cell.params().task.body_radius_m,
-                )?;
+    // With --learn-online the trials of one (mode, w) run in order, the
+    // predictor updated after each (one cycle) as in the paper's system;
+    // otherwise every job is independent.
+    let groups: Vec<Vec<usize>> = if a.learn_online {
+        let mut g: Vec<Vec<usize>> = Vec::new();
+        for (i, j) in jobs.iter().enumerate() {
+            match g.last_mut() {
+                Some(last) if jobs[last[0]].0 == j.0 && jobs[last[0]].1 == j.1 => last.push(i),
+                _ => g.push(vec![i]),
             }
-            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-            bar.progress(n, total, &t.path);
-            Ok((r, wn))
+        }
+        g
+    } else {
+        (0..jobs.len()).map(|i| vec![i]).collect()
+    };
+    let one = |(av, w, t, path): &(Avoidance, f64, &Trial, PathBuf),
+               predictor: &Predictor|
+     -> Result<(SimRun, bool, Resampled)> {
+        let (track, wn) = inp.track(&t.path)?;
+        let mut planner = Planner::new(&inp.cell, *av, SolveOptions::default(), a.link_points);
+        planner.set_w(*w);
+        planner.set_basin_guard(!a.no_basin_guard);
+        let mut f = GmrForecaster {
+            compiled: predictor.gmr.compile(1e-9)?,
+            mode,
+        };
+        let r = simulate(
+            predictor,
+            &mut f,
+            &track,
+            &inp.cell,
+            &mut planner,
+            &settings,
+        )
+        .with_context(|| format!("simulating {}", t.path))?;
+        let prov = serde_json::json!({
+            "command": "coworker simulate",
+            "model": model_ref,
+            "recording": InputRef { path: t.path.clone(), ..InputRef::of(&inp.root.join(&t.path))? },
+            "participant": t.participant, "trial": t.index, "label": t.label,
+            "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
+            "link_points": a.link_points, "basin_guard": !a.no_basin_guard,
+            "decimate": a.decimate, "safe_stop": a.safe_stop, "learn_online": a.learn_online,
+            "planner": inp.cell.params().planner,
+            "arm": inp.cell.params().arm, "task": inp.cell.params().task,
+        })
+        .to_string();
+        write_parquet(path, sim_columns(&r), "coworker.sim", SIM_SCHEMA, &prov)?;
+        if a.viz {
+            write_viz(
+                &viz_path(path),
+                &r.viz,
+                &r.events,
+                inp.cell.params().task.body_radius_m,
+            )?;
+        }
+        let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+        bar.progress(n, total, &t.path);
+        Ok((r, wn, track))
+    };
+    let per_group: Vec<Vec<Result<(SimRun, bool)>>> = groups
+        .par_iter()
+        .map(|g| {
+            let mut predictor = inp.predictor.clone();
+            let mut out = Vec::with_capacity(g.len());
+            for &i in g {
+                match one(&jobs[i], &predictor) {
+                    Ok((r, wn, track)) => {
+                        if a.learn_online {
+                            match Predictor::learn(
+                                Some(predictor.clone()),
+                                &track,
+                                &inp.cell,
+                                &inp.model.learn,
+                            ) {
+                                Ok((p, _)) => predictor = p,
+                                Err(e) => {
+                                    out.push(Err(anyhow::Error::from(e).context(format!(
+                                        "learning online from {}",
+                                        jobs[i].2.path
+                                    ))));
+                                    continue;
+                                }
+                            }
+                        }
+                        out.push(Ok((r, wn)));
+                    }
+                    Err(e) => out.push(Err(e)),
+                }
+            }
+            out
         })
         .collect();
+    let results: Vec<Result<(SimRun, bool)>> = per_group.into_iter().flatten().collect();
     let mut rows = Vec::new();
     let mut summary = Vec::new();
     let mut warned = false;
