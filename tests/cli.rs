@@ -293,6 +293,20 @@ fn check_run_report(out: &Path) {
     assert!(html.matches("<svg ").count() >= 8, "plots inline");
     assert!(html.contains("Overall: PASS") || html.contains("Overall: FAIL"));
     chromium_renders(&rep.join("index.html"));
+    // Snapshots of the Markdown tables that carry no paths or times of day
+    // (the run is deterministic: same seed, same numbers, on any thread count).
+    for t in [
+        "requirements",
+        "headline",
+        "w_tradeoff",
+        "min_distance_irregular",
+        "waiting_time",
+        "safe_stops",
+        "abnormality",
+    ] {
+        let md = std::fs::read_to_string(rep.join(format!("tables/{t}.md"))).expect("table");
+        insta::assert_snapshot!(t, md);
+    }
     // --compare against itself: every difference is zero.
     let cmp = out.join("cmp");
     let o = run(&[
