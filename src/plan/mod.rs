@@ -112,6 +112,22 @@ pub struct CostParams {
     /// hard stop then holds the arm there). None: no limit term.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub joint_limits: Option<[[f64; 2]; 2]>,
+    /// Minimum-separation constraint (beyond the paper, its future work):
+    /// every potential point at least `distance_m` from the predicted worker
+    /// mean, as a stiff squared hinge. None: off (the paper's soft cost only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub separation: Option<Separation>,
+}
+
+/// The separation constraint ||p_j - mu_k|| >= distance_m, imposed by the
+/// penalty 0.5 weight max(0, distance_m - ||p_j - mu_k||)^2 per point and step
+/// (a stiff hinge: the violation left is about gradient / weight).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Separation {
+    /// Required distance, m.
+    pub distance_m: f64,
+    /// Penalty weight, 1/m^2.
+    pub weight: f64,
 }
 
 impl CostParams {
@@ -129,6 +145,7 @@ impl CostParams {
                 cell.params().arm.joint_min_rad,
                 cell.params().arm.joint_max_rad,
             ]),
+            separation: None,
         }
     }
 }
@@ -212,12 +229,20 @@ pub struct CostParts {
     /// Joint-position limit hinges (beyond the paper; 0 without limits).
     #[serde(default)]
     pub joint_limit: f64,
+    /// Separation-constraint penalty (beyond the paper; 0 when off).
+    #[serde(default)]
+    pub separation: f64,
 }
 
 impl CostParts {
     /// J.
     pub fn total(&self) -> f64 {
-        self.terminal + self.velocity + self.acceleration + self.potential + self.joint_limit
+        self.terminal
+            + self.velocity
+            + self.acceleration
+            + self.potential
+            + self.joint_limit
+            + self.separation
     }
     fn add(&mut self, o: &CostParts) {
         self.terminal += o.terminal;
@@ -225,6 +250,7 @@ impl CostParts {
         self.acceleration += o.acceleration;
         self.potential += o.potential;
         self.joint_limit += o.joint_limit;
+        self.separation += o.separation;
     }
 }
 
@@ -419,8 +445,42 @@ impl<'a> Problem<'a> {
                 }
             }
         }
+        parts.separation += self.separation_terms(k, x, d.as_deref_mut());
         parts.potential += self.potential_terms(k, x, d);
         parts
+    }
+
+    /// The separation penalty at state k (1..=N) with its gradient and
+    /// Gauss-Newton Hessian (J^T J of the distance residual, PSD).
+    fn separation_terms(&self, k: usize, x: &State, d: Option<&mut StageDerivs>) -> f64 {
+        let Some(sep) = self.cost.separation else {
+            return 0.0;
+        };
+        let mut d = d;
+        let g = &self.worker[k - 1];
+        let th = Vector2::new(x[0], x[1]);
+        let mut v = 0.0;
+        for p in self.points {
+            let e = self.arm.point(&th, *p) - g.mean;
+            let dist = e.norm();
+            let r = sep.distance_m - dist;
+            if r <= 0.0 || dist < 1e-12 {
+                continue;
+            }
+            v += 0.5 * sep.weight * r * r;
+            if let Some(d) = d.as_deref_mut() {
+                // dr/dtheta = -(e / |e|)^T J_p.
+                let jp = self.arm.point_jacobian(&th, *p);
+                let dr = -(jp.transpose() * (e / dist));
+                d.lx[0] += sep.weight * r * dr.x;
+                d.lx[1] += sep.weight * r * dr.y;
+                if d.hessian {
+                    let mut blk = d.lxx.fixed_view_mut::<2, 2>(0, 0);
+                    blk += sep.weight * dr * dr.transpose();
+                }
+            }
+        }
+        v
     }
 
     /// The potential at state k (1..=N), with its exact gradient and Hessian
@@ -472,6 +532,7 @@ impl<'a> Problem<'a> {
         };
         if k >= 1 {
             self.potential_terms(k, x, Some(&mut d));
+            self.separation_terms(k, x, Some(&mut d));
         }
         if k == n {
             self.terminal(x, Some(&mut d));
@@ -835,9 +896,12 @@ pub(crate) mod tests {
         fn adjoint_gradient_matches_central_differences(
             t1 in -2.5..2.5f64, t2 in 0.3..2.4f64, d1 in -2.0..2.0f64, d2 in -2.0..2.0f64,
             seed in 0u64..1000, n in 2usize..25, w in prop_oneof![Just(0.0), Just(100.0)],
+            sep in any::<bool>(),
         ) {
             let (arm, mut cost, pts) = setup();
             cost.w = w;
+            // A separation large enough to be active for the walking worker.
+            cost.separation = sep.then_some(Separation { distance_m: 0.9, weight: 1e3 });
             let dt = 0.03;
             let worker = walking_worker(n, dt);
             let p = Problem { arm: &arm, cost: &cost, dt, q0: State::new(t1, t2, d1, d2),

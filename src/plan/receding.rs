@@ -129,6 +129,11 @@ impl Planner {
         self.mode
     }
 
+    /// The minimum-separation constraint (beyond the paper; off by default).
+    pub fn set_separation(&mut self, sep: Option<super::Separation>) {
+        self.cost.separation = sep;
+    }
+
     /// The basin guard (default on): when warm-starting, also solve from a
     /// cold start and keep the lower local optimum. The problem is
     /// non-convex; on 33 problems from the shipped dataset the warm start
@@ -345,5 +350,50 @@ mod tests {
         // Too few predictions is an error, not a panic.
         let mut p = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
         assert!(p.step(&q, &target, 40, &pred[..10], &Unlimited).is_err());
+    }
+
+    #[test]
+    fn separation_constraint_keeps_the_plan_away_where_the_soft_cost_does_not() {
+        // A worker standing between the arm and the target; no potential (w = 0).
+        let cell = crate::cell::CellParams::default().check().expect("cell");
+        let worker = crate::predict::gmr::Step {
+            mean: Vector2::new(0.55, 0.25),
+            cov: nalgebra::Matrix2::identity() * 0.03f64.powi(2),
+        };
+        let pred = vec![worker; 40];
+        let home = Arm::from_cell(&cell).home();
+        let q = State::new(home.x, home.y, 0.0, 0.0);
+        let target = Vector2::new(0.6, 0.45);
+        let min_dist = |sep: Option<super::super::Separation>| {
+            let mut p = Planner::new(&cell, Avoidance::None, SolveOptions::default(), 1);
+            p.set_separation(sep);
+            let r = p
+                .step(&q, &target, 40, &pred, &crate::plan::solver::Unlimited)
+                .expect("step");
+            assert!(r.stats.cost.total().is_finite());
+            let arm = *p.arm();
+            p.states()
+                .iter()
+                .flat_map(|x| {
+                    p.points().iter().map(move |lp| {
+                        (arm.point(&Vector2::new(x[0], x[1]), *lp) - worker.mean).norm()
+                    })
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let free = min_dist(None);
+        let sep = super::super::Separation {
+            distance_m: 0.3,
+            weight: 1e5,
+        };
+        let kept = min_dist(Some(sep));
+        assert!(
+            free < 0.25,
+            "without the constraint the plan passes close: {free}"
+        );
+        assert!(
+            kept > 0.3 - 0.01,
+            "with it every point keeps ~0.3 m: {kept}"
+        );
     }
 }

@@ -196,10 +196,18 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
             sims.push(SimRow {
                 group: group.clone(),
                 // Safe-stop runs are their own mode, apart from the paper's.
-                avoidance: if r["safe_stop"].as_bool().unwrap_or(false) {
-                    format!("{}+safe-stop", s(r, "avoidance"))
-                } else {
-                    s(r, "avoidance")
+                avoidance: {
+                    let mut a = s(r, "avoidance");
+                    if r["safe_stop"].as_bool().unwrap_or(false) {
+                        a.push_str("+safe-stop");
+                    }
+                    if let Some(d) = f(r, "separation_m") {
+                        a.push_str(&format!("+separation-{d}m"));
+                    }
+                    if r["link_points"].as_u64().unwrap_or(0) > 0 {
+                        a.push_str(&format!("+link-points-{}", r["link_points"]));
+                    }
+                    a
                 },
                 w: f(r, "w").unwrap_or(f64::NAN),
                 participant: s(r, "participant"),
@@ -1173,6 +1181,75 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "The test trials simulated again with safe stop (predicted variance, w = {w_cell}): the arm brakes to rest within the joint acceleration limits when the one-step abnormality score stays above a_th,2(alpha) for task.safe_stop_after_s = {} s, or while the tracker has lost the worker, and resumes after task.safe_resume_after_s = {} s of normal score. Trials with a stop: regular {sr}/{nr}, irregular {si}/{ni}. Smallest end-point distance on irregular trials with safe stop: {} m.",
         tp.safe_stop_after_s, tp.safe_resume_after_s, fmt_opt(ss_min.is_finite().then_some(ss_min), 4)
     ))?;
+
+    // Modes against each other on the test trials at the cell's w.
+    let mut modes: Vec<String> = run
+        .sims
+        .iter()
+        .filter(|r| r.group != "learning" && r.group != "sweep" && r.w == w_cell)
+        .map(|r| r.avoidance.clone())
+        .collect();
+    modes.sort();
+    modes.dedup();
+    let mut mt = Table::new(&[
+        "mode",
+        "trials",
+        "min_end_distance_irregular_m",
+        "mean_min_end_distance_irregular_m",
+        "min_elbow_distance_irregular_m",
+        "time_below_separation_s",
+        "mean_waiting_regular_s",
+        "unfinished_deliveries",
+        "findings",
+    ]);
+    for m in &modes {
+        let rs: Vec<&SimRow> = run
+            .sims
+            .iter()
+            .filter(|r| {
+                r.group != "learning" && r.group != "sweep" && r.w == w_cell && &r.avoidance == m
+            })
+            .collect();
+        let irr: Vec<&&SimRow> = rs.iter().filter(|r| r.irregular).collect();
+        let dmin = irr
+            .iter()
+            .map(|r| r.min_end())
+            .fold(f64::INFINITY, f64::min);
+        let emin = irr
+            .iter()
+            .flat_map(|r| r.segments.iter().map(|g| g.min_elbow))
+            .fold(f64::INFINITY, f64::min);
+        let below: f64 = rs
+            .iter()
+            .flat_map(|r| r.segments.iter().map(|g| g.below_s))
+            .sum();
+        let nf: usize = rs
+            .iter()
+            .map(|r| findings(r, min_sep).map(|v| v.len()).unwrap_or(0))
+            .sum();
+        mt.push(vec![
+            m.clone(),
+            rs.len().to_string(),
+            fmt_opt(dmin.is_finite().then_some(dmin), 4),
+            fmt_opt(mean(irr.iter().map(|r| r.min_end())), 4),
+            fmt_opt(emin.is_finite().then_some(emin), 4),
+            format!("{below:.3}"),
+            fmt_opt(
+                mean(
+                    rs.iter()
+                        .filter(|r| !r.irregular)
+                        .flat_map(|r| r.segments.iter().filter_map(|g| g.waiting_s)),
+                ),
+                3,
+            ),
+            rs.iter()
+                .map(|r| r.segments.iter().filter(|g| g.waiting_s.is_none()).count())
+                .sum::<usize>()
+                .to_string(),
+            nf.to_string(),
+        ]);
+    }
+    o.table("modes", "Avoidance modes on the test trials", &mt, &format!("The test trials (regular and irregular) with the last snapshot at w = {w_cell}: the paper's predicted variance (soft cost), its constant-variance baseline, and beyond the paper: safe stop, a minimum-separation constraint of task.min_separation_m on the predicted mean (stiff hinge), and two extra potential points per link. Findings: intervals below {min_sep} m while the robot moves."))?;
 
     // Solver statistics.
     let mut sv = Table::new(&[

@@ -113,6 +113,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
                     safe_stop: false,
                     viz: false,
                     learn_online: false,
+                    separation_m: None,
                     force: true,
                 }
             };
@@ -154,6 +155,23 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         );
         ss.safe_stop = true;
         sims.push(ss);
+        // Beyond the paper: the separation constraint and link points, against the soft cost.
+        let mut sep = sim(
+            model(snap(last.index), None),
+            "separation".into(),
+            vec![AvoidanceArg::Predicted],
+            None,
+        );
+        sep.separation_m = Some(cell.params().task.min_separation_m);
+        sims.push(sep);
+        let mut lp = sim(
+            model(snap(last.index), None),
+            "link-points".into(),
+            vec![AvoidanceArg::Predicted],
+            None,
+        );
+        lp.link_points = 2;
+        sims.push(lp);
         if !sweep.is_empty() {
             sims.push(sim(
                 model(snap(last.index), None),

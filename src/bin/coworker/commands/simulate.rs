@@ -13,7 +13,7 @@ use coworker::io::table::{write_csv, write_parquet};
 use coworker::io::viz_mcap::write_viz;
 use coworker::plan::receding::Planner;
 use coworker::plan::solver::SolveOptions;
-use coworker::plan::Avoidance;
+use coworker::plan::{Avoidance, Separation};
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{GmrForecaster, Predictor};
 use coworker::sim::{simulate, SafeStopParams, SimRun, SimSettings};
@@ -43,6 +43,15 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             })
             .collect::<Result<_>>()?,
     };
+    if let Some(d) = a.separation_m {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--separation-m must be a distance > 0 m, got {d}");
+        }
+    }
+    let separation = a.separation_m.map(|distance_m| Separation {
+        distance_m,
+        weight: 1e5,
+    });
     let modes: Vec<Avoidance> = a.avoidance.iter().map(|&m| Avoidance::from(m)).collect();
     let mode = RolloutMode::from(a.mode);
     let settings = SimSettings {
@@ -109,6 +118,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         let mut planner = Planner::new(&inp.cell, *av, SolveOptions::default(), a.link_points);
         planner.set_w(*w);
         planner.set_basin_guard(!a.no_basin_guard);
+        planner.set_separation(separation);
         let mut f = GmrForecaster {
             compiled: predictor.gmr.compile(1e-9)?,
             mode,
@@ -129,7 +139,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "participant": t.participant, "trial": t.index, "label": t.label,
             "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
             "link_points": a.link_points, "basin_guard": !a.no_basin_guard,
-            "decimate": a.decimate, "safe_stop": a.safe_stop, "learn_online": a.learn_online,
+            "decimate": a.decimate, "safe_stop": a.safe_stop, "learn_online": a.learn_online, "separation_m": a.separation_m,
             "planner": inp.cell.params().planner,
             "arm": inp.cell.params().arm, "task": inp.cell.params().task,
         })
@@ -251,6 +261,8 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "joint_limit_steps": r.joint_limit_steps, "torque_limit_steps": r.torque_limit_steps,
             "segments": seg_json,
             "safe_stop": a.safe_stop,
+            "separation_m": a.separation_m,
+            "link_points": a.link_points,
             "safe_stops": r.safe_stops.iter().map(|e| serde_json::json!({
                 "reason": e.reason.name(), "start_s": e.start_s, "end_s": e.end_s,
                 "at_rest_s": e.at_rest_s, "max_score": e.max_score.is_finite().then_some(e.max_score),
