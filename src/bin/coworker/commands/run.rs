@@ -73,6 +73,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
     let participants = m.participants();
     let mut sims = Vec::new();
     let mut predicts = Vec::new();
+    let mut model_refs = Vec::new();
     for p in &participants {
         let mut learn: Vec<_> = m
             .trials
@@ -87,6 +88,12 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
             );
         };
         let snap = |i: u32| out.join(format!("models/{p}/model_trial_{i:02}.json"));
+        let last_ref = InputRef::of(&snap(last.index))?;
+        model_refs.push(serde_json::json!({
+            "participant": p,
+            "snapshot": InputRef { path: format!("models/{p}/model_trial_{:02}.json", last.index), ..last_ref },
+            "trials_learned": learn.iter().map(|t| t.path.clone()).collect::<Vec<_>>(),
+        }));
         let model = |path: PathBuf, trials: Option<String>| ModelRunArgs {
             model: path,
             dataset: a.dataset.clone(),
@@ -208,6 +215,8 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         "w": cell_w,
         "sweep": sweep,
         "participants": participants,
+        "models": model_refs,
+        "parameters": cell.params(),
         "stages": {"learn": "models", "predict": "predict", "simulate": "sim", "report": "report"},
     });
     coworker::io::atomic::write_file(
