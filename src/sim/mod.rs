@@ -948,4 +948,74 @@ mod tests {
             "gap rows carry no worker"
         );
     }
+
+    #[test]
+    fn a_worker_standing_at_a_task_is_served_and_one_who_never_arrives_is_unfinished() {
+        let (cell, tr, pred, _) = crate::predict::online::walk_fixture(40);
+        let sim = |tr: &Resampled| {
+            let mut f = crate::predict::model::GmrForecaster {
+                compiled: pred.gmr.compile(1e-9).expect("compile"),
+                mode: crate::predict::gmr::RolloutMode::MomentMatching,
+            };
+            let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+            simulate(
+                &pred,
+                &mut f,
+                tr,
+                &cell,
+                &mut planner,
+                &SimSettings::default(),
+            )
+            .expect("simulate")
+        };
+        let dt = tr.dt_s;
+        let at = |p: Vector2<f64>, n: usize| Resampled {
+            dt_s: dt,
+            segments: vec![crate::track::Segment {
+                t0_s: 0.0,
+                points: vec![[p.x, p.y]; n],
+            }],
+        };
+        // Standing at Task 1 from the first sample for 6 s: the delivery is
+        // due at once, the waiting time counts from the first detection.
+        let t1 = cell.positions()[1].position;
+        let run = sim(&at(t1, 200));
+        assert_eq!(run.segments.len(), 1, "{:?}", run.segments);
+        let s = run.segments[0];
+        assert_eq!(s.to, 1);
+        let w = s.waiting_s.expect("delivered");
+        assert!(
+            s.worker_arrived_s.is_some_and(|a| a < 0.5) && w > 0.0,
+            "{s:?}"
+        );
+        // Standing at Start all along: nothing is due, the arm never moves.
+        let run = sim(&at(cell.positions()[0].position, 200));
+        assert!(run.segments.is_empty());
+        assert!(run.table.state.iter().all(|s| s == "idle"));
+        // Leaving Start away from every working position and standing there
+        // for good: the delivery to Task 1 starts, never completes, and is
+        // reported unfinished. (Half way to Task 1 would be Task 3 here.)
+        let s0 = cell.positions()[0].position;
+        let away = s0 + Vector2::new(0.0, 0.6);
+        let mut pts = vec![[s0.x, s0.y]; 40];
+        for k in 1..=20 {
+            let q = s0 + (away - s0) * (k as f64 / 20.0);
+            pts.push([q.x, q.y]);
+        }
+        pts.extend(std::iter::repeat_n([away.x, away.y], 150));
+        let run = sim(&Resampled {
+            dt_s: dt,
+            segments: vec![crate::track::Segment {
+                t0_s: 0.0,
+                points: pts,
+            }],
+        });
+        assert_eq!(run.segments.len(), 1, "{:?}", run.segments);
+        let s = run.segments[0];
+        assert!(
+            s.worker_arrived_s.is_none() && s.waiting_s.is_none() && !s.missed,
+            "{s:?}"
+        );
+        assert!(run.table.end_x.iter().all(|v| v.is_finite()));
+    }
 }
