@@ -35,6 +35,9 @@ pub struct Planner {
     ws_cold: Workspace,
     /// Also solve from a cold start when warm-starting and keep the lower cost.
     basin_guard: bool,
+    /// Run the guard's extra starts every this many steps (1: every step).
+    guard_every: usize,
+    steps: usize,
     warm: bool,
     max_steps: usize,
     last_q0: State,
@@ -102,6 +105,8 @@ impl Planner {
             ws: Workspace::new(t_p),
             ws_cold: Workspace::new(t_p),
             basin_guard: true,
+            guard_every: 1,
+            steps: 0,
             warm: false,
             max_steps: t_p,
             last_q0: State::zeros(),
@@ -127,6 +132,12 @@ impl Planner {
     /// The avoidance mode.
     pub fn mode(&self) -> Avoidance {
         self.mode
+    }
+
+    /// Runs the basin guard's extra starts only every `n` steps (and on a new
+    /// target, a non-converged warm solve or an active joint-limit hinge).
+    pub fn set_guard_every(&mut self, n: usize) {
+        self.guard_every = n.max(1);
     }
 
     /// The minimum-separation constraint (beyond the paper; off by default).
@@ -211,6 +222,7 @@ impl Planner {
         if warm {
             self.ws.torques_from_accelerations(&p);
         }
+        let new_target = (self.last_target - *target).norm() > 1e-9;
         self.last_q0 = *q;
         self.last_target = *target;
         if let Some(g) = guess {
@@ -219,7 +231,15 @@ impl Planner {
         }
         let mut stats = solve(&p, &mut self.ws, &self.options, budget);
         let (mut cold_won, mut other_cost) = (false, None);
-        if warm && self.basin_guard && !budget.exhausted() {
+        self.steps += 1;
+        // The guard's extra starts every `guard_every` steps, and whenever
+        // the target changed, the warm solve did not converge or it leans on
+        // a joint limit (where a local method can stay stuck).
+        let guard_now = self.steps % self.guard_every.max(1) == 0
+            || new_target
+            || !stats.termination.converged()
+            || stats.cost.joint_limit > 0.0;
+        if warm && self.basin_guard && guard_now && !budget.exhausted() {
             self.ws_cold.resize(t_o);
             self.ws_cold
                 .u

@@ -327,6 +327,9 @@ pub struct SimulateArgs {
     /// Update the models after each trial (one cycle), as the paper's system does; trials of a mode then run in order.
     #[arg(long)]
     pub learn_online: bool,
+    /// Run the basin guard's extra starts every N sensor steps (and on a new target, a non-converged warm solve or an active joint limit).
+    #[arg(long, default_value_t = 5)]
+    pub guard_every: usize,
     /// Minimum-separation constraint, m (beyond the paper): every potential point kept this far from the predicted worker mean (stiff hinge, weight 1e5).
     #[arg(long)]
     pub separation_m: Option<f64>,

@@ -121,6 +121,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
                     viz: false,
                     learn_online: false,
                     separation_m: None,
+                    guard_every: 5,
                     force: true,
                 }
             };

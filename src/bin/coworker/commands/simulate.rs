@@ -119,6 +119,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         planner.set_w(*w);
         planner.set_basin_guard(!a.no_basin_guard);
         planner.set_separation(separation);
+        planner.set_guard_every(a.guard_every);
         let mut f = GmrForecaster {
             compiled: predictor.gmr.compile(1e-9)?,
             mode,
@@ -138,7 +139,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "recording": InputRef { path: t.path.clone(), ..InputRef::of(&inp.root.join(&t.path))? },
             "participant": t.participant, "trial": t.index, "label": t.label,
             "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
-            "link_points": a.link_points, "basin_guard": !a.no_basin_guard,
+            "link_points": a.link_points, "basin_guard": !a.no_basin_guard, "guard_every": a.guard_every,
             "decimate": a.decimate, "safe_stop": a.safe_stop, "learn_online": a.learn_online, "separation_m": a.separation_m,
             "planner": inp.cell.params().planner,
             "arm": inp.cell.params().arm, "task": inp.cell.params().task,
