@@ -445,3 +445,76 @@ fn chromium_renders(page: &Path) {
         .collect();
     assert!(errors.is_empty(), "console errors: {errors:?}");
 }
+
+/// The whole chain is deterministic: the same dataset and seed give
+/// byte-identical run directories (models, predictions, state files,
+/// replays, tables, plots, the page), also with a different thread count.
+#[test]
+fn run_is_byte_identical_across_thread_counts() {
+    let d = tempfile::tempdir().expect("tmp");
+    let data = d.path().join("tiny");
+    let s = |p: &Path| p.to_str().expect("utf-8").to_string();
+    let o = run(&[
+        "synth",
+        "--cell",
+        "datasets/paper-cell/cell.toml",
+        "--out",
+        &s(&data),
+        "--seed",
+        "5",
+        "--participants",
+        "1",
+        "--regular",
+        "4",
+        "--irregular",
+        "1",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let out = d.path().join("run");
+    let chain = |threads: &str| {
+        let o = Command::new(BIN)
+            .args(["run", &s(&data), "--out", &s(&out)])
+            .env("RAYON_NUM_THREADS", threads)
+            .current_dir(root())
+            .output()
+            .expect("spawn");
+        assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
+        let mut files = Vec::new();
+        collect(&out, &mut files);
+        files
+            .into_iter()
+            .map(|p| {
+                let bytes = std::fs::read(&p).expect("read");
+                (p.strip_prefix(&out).expect("inside").to_path_buf(), bytes)
+            })
+            .collect::<Vec<_>>()
+    };
+    fn collect(dir: &Path, out: &mut Vec<PathBuf>) {
+        let mut e: Vec<_> = std::fs::read_dir(dir)
+            .expect("dir")
+            .map(|e| e.expect("entry").path())
+            .collect();
+        e.sort();
+        for p in e {
+            if p.is_dir() {
+                collect(&p, out);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    let one = chain("1");
+    let two = chain("2");
+    assert!(one.len() > 40, "{} files", one.len());
+    assert_eq!(
+        one.iter().map(|f| &f.0).collect::<Vec<_>>(),
+        two.iter().map(|f| &f.0).collect::<Vec<_>>()
+    );
+    for (a, b) in one.iter().zip(&two) {
+        assert!(
+            a.1 == b.1,
+            "{} differs between 1 and 2 threads",
+            a.0.display()
+        );
+    }
+}
