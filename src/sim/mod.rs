@@ -246,6 +246,9 @@ pub struct SegmentMetrics {
     pub min_distance_end_m: f64,
     /// Minimum elbow distance to the worker during the delivery movement, m.
     pub min_distance_elbow_m: f64,
+    /// Minimum distance of points along the links (1/3 and 2/3 of each) to
+    /// the worker during the delivery movement, m.
+    pub min_distance_links_m: f64,
     /// Time the end point or elbow spent below the required separation, s.
     pub time_below_separation_s: f64,
     /// Entries of the end point or elbow into the worker's body radius.
@@ -268,6 +271,10 @@ pub struct SolverSummary {
     pub max_iterations: u32,
     /// Solves the basin guard's cold start won.
     pub cold_won: u64,
+    /// Wall time of all solves, s (machine-dependent: written only on request).
+    pub wall_total_s: f64,
+    /// Longest solve, s.
+    pub wall_max_s: f64,
 }
 
 /// What a simulation produced.
@@ -558,6 +565,7 @@ pub fn simulate(
                             started_s: t_s,
                             min_distance_end_m: f64::INFINITY,
                             min_distance_elbow_m: f64::INFINITY,
+                            min_distance_links_m: f64::INFINITY,
                             ..SegmentMetrics::default()
                         },
                         target,
@@ -685,6 +693,13 @@ pub fn simulate(
                     if l.moving {
                         l.m.min_distance_end_m = l.m.min_distance_end_m.min(de);
                         l.m.min_distance_elbow_m = l.m.min_distance_elbow_m.min(dl);
+                        let base = arm.base();
+                        for fr in [1.0 / 3.0, 2.0 / 3.0] {
+                            for pt in [base + (elbow - base) * fr, elbow + (end - elbow) * fr] {
+                                l.m.min_distance_links_m =
+                                    l.m.min_distance_links_m.min((pt - worker).norm());
+                            }
+                        }
                         if de.min(dl) < task_p.min_separation_m {
                             l.m.time_below_separation_s += h;
                         }
@@ -798,7 +813,11 @@ fn solve(
     rollout: &[crate::predict::gmr::Step],
     s: &mut SolverSummary,
 ) -> Result<(State, State), PlanError> {
+    let t0 = std::time::Instant::now();
     let rep = planner.step(q, target, t_o, rollout, &Unlimited)?;
+    let el = t0.elapsed().as_secs_f64();
+    s.wall_total_s += el;
+    s.wall_max_s = s.wall_max_s.max(el);
     s.solves += 1;
     s.converged += u64::from(rep.stats.termination.converged());
     s.iterations += rep.stats.iterations as u64;

@@ -330,6 +330,9 @@ pub struct SimulateArgs {
     /// Run the basin guard's extra starts every N sensor steps (and on a new target, a non-converged warm solve or an active joint limit).
     #[arg(long, default_value_t = 5)]
     pub guard_every: usize,
+    /// Record solve wall times in simulate-summary.json (output then differs run to run).
+    #[arg(long)]
+    pub timings: bool,
     /// Minimum-separation constraint, m (beyond the paper): every potential point kept this far from the predicted worker mean (stiff hinge, weight 1e5).
     #[arg(long)]
     pub separation_m: Option<f64>,

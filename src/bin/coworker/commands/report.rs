@@ -50,6 +50,7 @@ pub(super) struct Seg {
     pub(super) waiting_s: Option<f64>,
     pub(super) min_end: f64,
     pub(super) min_elbow: f64,
+    pub(super) min_links: f64,
     pub(super) below_s: f64,
     pub(super) contacts: u64,
     pub(super) missed: bool,
@@ -188,6 +189,7 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
                     waiting_s: f(g, "waiting_s"),
                     min_end: f(g, "min_distance_end_m").unwrap_or(f64::INFINITY),
                     min_elbow: f(g, "min_distance_elbow_m").unwrap_or(f64::INFINITY),
+                    min_links: f(g, "min_distance_links_m").unwrap_or(f64::INFINITY),
                     below_s: f(g, "time_below_separation_s").unwrap_or(0.0),
                     contacts: g["contacts"].as_u64().unwrap_or(0),
                     missed: g["missed"].as_bool().unwrap_or(false),
@@ -1323,6 +1325,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "segment",
         "min_distance_end_m",
         "min_distance_elbow_m",
+        "min_distance_links_m",
         "time_below_separation_s",
         "contacts",
     ]);
@@ -1337,12 +1340,13 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
                 format!("{} -> {}", g.from, g.to),
                 format!("{:.4}", g.min_end),
                 format!("{:.4}", g.min_elbow),
+                format!("{:.4}", g.min_links),
                 format!("{:.3}", g.below_s),
                 g.contacts.to_string(),
             ]);
         }
     }
-    o.table("separation", "Separation per delivery (test trials)", &ct, &format!("Minimum end-point and elbow distance to the worker during each delivery movement, time below {min_sep} m, contacts (entries into the worker's {} m body radius).", tp.body_radius_m))?;
+    o.table("separation", "Separation per delivery (test trials)", &ct, &format!("Minimum end-point, elbow and link-point (1/3 and 2/3 along each link) distance to the worker during each delivery movement, time below {min_sep} m (end point or elbow), contacts (entries into the worker's {} m body radius).", tp.body_radius_m))?;
 
     // index.html.
     let prov = serde_json::to_string_pretty(&run.doc)?;

@@ -122,6 +122,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
                     learn_online: false,
                     separation_m: None,
                     guard_every: 5,
+                    timings: false,
                     force: true,
                 }
             };
