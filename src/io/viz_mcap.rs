@@ -66,42 +66,27 @@ pub fn write_viz(
             .map_err(|x| e(x.to_string()))?;
         // Messages in log-time order: frames and events merged.
         let mut seq = 0u32;
+        let mut put = |channel_id: u16, t_s: f64, msg: serde_json::Value| {
+            let t = nanos(t_s);
+            let h = mcap::records::MessageHeader {
+                channel_id,
+                sequence: seq,
+                log_time: t,
+                publish_time: t,
+            };
+            seq += 1;
+            w.write_to_known_channel(&h, msg.to_string().as_bytes())
+                .map_err(|x| e(x.to_string()))
+        };
         let mut ev = events.iter().peekable();
         for f in frames {
             while let Some(x) = ev.next_if(|x| x.t_s <= f.t_s) {
-                let t = nanos(x.t_s);
-                let h = mcap::records::MessageHeader {
-                    channel_id: c2,
-                    sequence: seq,
-                    log_time: t,
-                    publish_time: t,
-                };
-                w.write_to_known_channel(&h, log(x).to_string().as_bytes())
-                    .map_err(|x| e(x.to_string()))?;
-                seq += 1;
+                put(c2, x.t_s, log(x))?;
             }
-            let t = nanos(f.t_s);
-            let h = mcap::records::MessageHeader {
-                channel_id: c1,
-                sequence: seq,
-                log_time: t,
-                publish_time: t,
-            };
-            w.write_to_known_channel(&h, scene_update(f, body_radius_m).to_string().as_bytes())
-                .map_err(|x| e(x.to_string()))?;
-            seq += 1;
+            put(c1, f.t_s, scene_update(f, body_radius_m))?;
         }
         for x in ev {
-            let t = nanos(x.t_s);
-            let h = mcap::records::MessageHeader {
-                channel_id: c2,
-                sequence: seq,
-                log_time: t,
-                publish_time: t,
-            };
-            w.write_to_known_channel(&h, log(x).to_string().as_bytes())
-                .map_err(|x| e(x.to_string()))?;
-            seq += 1;
+            put(c2, x.t_s, log(x))?;
         }
         w.finish().map_err(|x| e(x.to_string()))?;
     }

@@ -277,6 +277,51 @@ pub struct SolverSummary {
     pub wall_max_s: f64,
 }
 
+impl SimColumns {
+    /// Appends one row: the arm state and torque, [end point, elbow,
+    /// worker], (one-step prediction, largest predicted sigma), the robot
+    /// state, (end, elbow) distances to the worker, (safe stop, score).
+    #[allow(clippy::too_many_arguments)]
+    fn push_row(
+        &mut self,
+        t_s: f64,
+        q: &State,
+        tau: &Vector2<f64>,
+        points: [Vector2<f64>; 3],
+        pred: (Option<Vector2<f64>>, Option<f64>),
+        state: RobotState,
+        dist: (f64, f64),
+        stop: (bool, Option<f64>),
+    ) {
+        let [end, elbow, worker] = points;
+        self.t_s.push(t_s);
+        self.theta1.push(q[0]);
+        self.theta2.push(q[1]);
+        self.dtheta1.push(q[2]);
+        self.dtheta2.push(q[3]);
+        self.tau1.push(tau.x);
+        self.tau2.push(tau.y);
+        self.end_x.push(end.x);
+        self.end_y.push(end.y);
+        self.elbow_x.push(elbow.x);
+        self.elbow_y.push(elbow.y);
+        self.worker_x.push(worker.x);
+        self.worker_y.push(worker.y);
+        self.pred_x.push(pred.0.map(|v| v.x));
+        self.pred_y.push(pred.0.map(|v| v.y));
+        self.pred_sigma_max.push(pred.1);
+        self.state.push(state.name().to_string());
+        self.delivering_to.push(match state {
+            RobotState::Delivering { position, .. } => Some(position as u32),
+            _ => None,
+        });
+        self.dist_end_m.push(dist.0);
+        self.dist_elbow_m.push(dist.1);
+        self.safe_stop.push(stop.0);
+        self.abnormality_d2.push(stop.1);
+    }
+}
+
 /// What a simulation produced.
 #[derive(Debug, Clone, Default)]
 pub struct SimRun {
@@ -395,32 +440,17 @@ pub fn simulate(
                     if step_count % settings.decimate.max(1) == 0 {
                         let end = arm.end_point_at(&q);
                         let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
-                        let c = &mut run.table;
-                        c.t_s.push(ts);
-                        c.theta1.push(q[0]);
-                        c.theta2.push(q[1]);
-                        c.dtheta1.push(q[2]);
-                        c.dtheta2.push(q[3]);
-                        c.tau1.push(tau.x);
-                        c.tau2.push(tau.y);
-                        c.end_x.push(end.x);
-                        c.end_y.push(end.y);
-                        c.elbow_x.push(elbow.x);
-                        c.elbow_y.push(elbow.y);
-                        c.worker_x.push(f64::NAN);
-                        c.worker_y.push(f64::NAN);
-                        c.pred_x.push(None);
-                        c.pred_y.push(None);
-                        c.pred_sigma_max.push(None);
-                        c.state.push(state.name().to_string());
-                        c.delivering_to.push(match state {
-                            RobotState::Delivering { position, .. } => Some(position as u32),
-                            _ => None,
-                        });
-                        c.dist_end_m.push(f64::NAN);
-                        c.dist_elbow_m.push(f64::NAN);
-                        c.safe_stop.push(true);
-                        c.abnormality_d2.push(None);
+                        let nan = Vector2::new(f64::NAN, f64::NAN);
+                        run.table.push_row(
+                            ts,
+                            &q,
+                            &tau,
+                            [end, elbow, nan],
+                            (None, None),
+                            state,
+                            (f64::NAN, f64::NAN),
+                            (true, None),
+                        );
                     }
                 }
                 run.safe_stops.push(ev);
@@ -718,32 +748,16 @@ pub fn simulate(
                 }
                 step_count += 1;
                 if step_count % settings.decimate.max(1) == 0 {
-                    let c = &mut run.table;
-                    c.t_s.push(ts);
-                    c.theta1.push(q[0]);
-                    c.theta2.push(q[1]);
-                    c.dtheta1.push(q[2]);
-                    c.dtheta2.push(q[3]);
-                    c.tau1.push(tau.x);
-                    c.tau2.push(tau.y);
-                    c.end_x.push(end.x);
-                    c.end_y.push(end.y);
-                    c.elbow_x.push(elbow.x);
-                    c.elbow_y.push(elbow.y);
-                    c.worker_x.push(worker.x);
-                    c.worker_y.push(worker.y);
-                    c.pred_x.push(pred.map(|v| v.x));
-                    c.pred_y.push(pred.map(|v| v.y));
-                    c.pred_sigma_max.push(sigma);
-                    c.state.push(state.name().to_string());
-                    c.delivering_to.push(match state {
-                        RobotState::Delivering { position, .. } => Some(position as u32),
-                        _ => None,
-                    });
-                    c.dist_end_m.push(de);
-                    c.dist_elbow_m.push(dl);
-                    c.safe_stop.push(braking);
-                    c.abnormality_d2.push(score);
+                    run.table.push_row(
+                        ts,
+                        &q,
+                        &tau,
+                        [end, elbow, worker],
+                        (pred, sigma),
+                        state,
+                        (de, dl),
+                        (braking, score),
+                    );
                 }
             }
             // Delivery complete: the movement ended and the worker has dwelt.

@@ -436,20 +436,68 @@ fn abnormality_auc(run: &Run) -> Option<f64> {
     roc_auc(&v)
 }
 
+/// A numeric column of a table as f64 (nulls as NaN), errors naming the file.
+fn f64_column(df: &polars::prelude::DataFrame, name: &str, path: &Path) -> Result<Vec<f64>> {
+    let c = df
+        .column(name)
+        .with_context(|| format!("{}: no column {name}", path.display()))?
+        .cast(&DataType::Float64)
+        .with_context(|| format!("{}: column {name}", path.display()))?;
+    let ca = c.f64()?;
+    Ok((0..ca.len())
+        .map(|i| ca.get(i).unwrap_or(f64::NAN))
+        .collect())
+}
+
+/// One w of the sweep (predicted variance, test and sweep groups).
+pub(super) struct SweepPoint {
+    pub(super) w: f64,
+    /// Mean waiting time of the regular trials, s.
+    pub(super) mean_wait: Option<f64>,
+    /// Smallest and mean minimum end-point distance of the irregular trials, m.
+    pub(super) min_dist: Option<f64>,
+    pub(super) mean_dist: Option<f64>,
+    /// Deliveries without a waiting time.
+    pub(super) unfinished: usize,
+}
+
+/// The w trade-off of a run, by increasing w.
+pub(super) fn sweep(run: &Run) -> Vec<SweepPoint> {
+    let of = |r: &&SimRow| r.avoidance == "predicted" && r.group != "learning";
+    let mut ws: Vec<f64> = run.sims.iter().filter(of).map(|r| r.w).collect();
+    ws.sort_by(f64::total_cmp);
+    ws.dedup();
+    ws.into_iter()
+        .map(|w| {
+            let rs: Vec<&SimRow> = run.sims.iter().filter(of).filter(|r| r.w == w).collect();
+            let dist: Vec<f64> = rs
+                .iter()
+                .filter(|r| r.irregular)
+                .map(|r| r.min_end())
+                .collect();
+            let dmin = dist.iter().copied().fold(f64::INFINITY, f64::min);
+            SweepPoint {
+                w,
+                mean_wait: mean(
+                    rs.iter()
+                        .filter(|r| !r.irregular)
+                        .flat_map(|r| r.segments.iter().filter_map(|g| g.waiting_s)),
+                ),
+                min_dist: dmin.is_finite().then_some(dmin),
+                mean_dist: mean(dist.iter().copied()),
+                unfinished: rs
+                    .iter()
+                    .map(|r| r.segments.iter().filter(|g| g.waiting_s.is_none()).count())
+                    .sum(),
+            }
+        })
+        .collect()
+}
+
 /// Separation findings of one simulated trial from its state file.
 fn findings(r: &SimRow, min_sep: f64) -> Result<Vec<coworker::report::BelowInterval>> {
     let df = read_parquet(&r.sim_file, "coworker.sim", 1)?;
-    let col = |n: &str| -> Result<Vec<f64>> {
-        let c = df
-            .column(n)
-            .with_context(|| format!("{}: no column {n}", r.sim_file.display()))?
-            .cast(&DataType::Float64)
-            .with_context(|| format!("{}: column {n}", r.sim_file.display()))?;
-        let ca = c.f64()?;
-        Ok((0..ca.len())
-            .map(|i| ca.get(i).unwrap_or(f64::NAN))
-            .collect())
-    };
+    let col = |n: &str| f64_column(&df, n, &r.sim_file);
     let t = col("t_s")?;
     let de = col("dist_end_m")?;
     let dl = col("dist_elbow_m")?;
@@ -592,8 +640,12 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "replay",
     ]);
     let mut main_findings = 0usize;
+    // Read once per state file; the modes table reuses the counts.
+    let mut finding_count: BTreeMap<&Path, usize> = BTreeMap::new();
     for r in run.sims.iter().filter(|r| r.w == w_cell) {
-        for iv in findings(r, min_sep)? {
+        let ivs = findings(r, min_sep)?;
+        finding_count.insert(&r.sim_file, ivs.len());
+        for iv in ivs {
             if r.avoidance == "predicted" {
                 main_findings += 1;
             }
@@ -781,14 +833,6 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     }, "Each point an irregular trial; above the diagonal the predicted variance kept the worker farther away.")?;
 
     // The w trade-off (Fig. 10).
-    let mut ws: Vec<f64> = run
-        .sims
-        .iter()
-        .filter(|r| r.avoidance == "predicted" && r.group != "learning")
-        .map(|r| r.w)
-        .collect();
-    ws.sort_by(f64::total_cmp);
-    ws.dedup();
     let mut wtab = Table::new(&[
         "w",
         "mean_waiting_regular_s",
@@ -797,37 +841,16 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "unfinished_deliveries",
     ]);
     let (mut wpts, mut dpts) = (Vec::new(), Vec::new());
-    for &w in &ws {
-        let rs: Vec<&SimRow> = run
-            .sims
-            .iter()
-            .filter(|r| r.avoidance == "predicted" && r.group != "learning" && r.w == w)
-            .collect();
-        let wait = mean(
-            rs.iter()
-                .filter(|r| !r.irregular)
-                .flat_map(|r| r.segments.iter().filter_map(|g| g.waiting_s)),
-        );
-        let dist: Vec<f64> = rs
-            .iter()
-            .filter(|r| r.irregular)
-            .map(|r| r.min_end())
-            .collect();
-        let unf = rs
-            .iter()
-            .map(|r| r.segments.iter().filter(|g| g.waiting_s.is_none()).count())
-            .sum::<usize>();
-        let dmean = mean(dist.iter().copied());
-        let dmin = dist.iter().copied().fold(f64::INFINITY, f64::min);
+    for sp in sweep(&run) {
         wtab.push(vec![
-            format!("{w}"),
-            fmt_opt(wait, 3),
-            fmt_opt(dmean, 4),
-            fmt_opt(dmin.is_finite().then_some(dmin), 4),
-            unf.to_string(),
+            format!("{}", sp.w),
+            fmt_opt(sp.mean_wait, 3),
+            fmt_opt(sp.mean_dist, 4),
+            fmt_opt(sp.min_dist, 4),
+            sp.unfinished.to_string(),
         ]);
-        wpts.push((w, wait.unwrap_or(f64::NAN)));
-        dpts.push((w, dmean.unwrap_or(f64::NAN)));
+        wpts.push((sp.w, sp.mean_wait.unwrap_or(f64::NAN)));
+        dpts.push((sp.w, sp.mean_dist.unwrap_or(f64::NAN)));
     }
     o.table("w_tradeoff", "The w trade-off (Fig. 10)", &wtab, "Test trials with the last snapshot, predicted variance: waiting time of the regular trial against the minimum end-point distance of the irregular trials, per w.")?;
     o.plot(
@@ -903,13 +926,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         ] {
             let Some(r) = r else { continue };
             let df = read_parquet(&r.sim_file, "coworker.sim", 1)?;
-            let get = |n: &str| -> Result<Vec<f64>> {
-                let c = df.column(n)?.cast(&DataType::Float64)?;
-                let ca = c.f64()?;
-                Ok((0..ca.len())
-                    .map(|i| ca.get(i).unwrap_or(f64::NAN))
-                    .collect())
-            };
+            let get = |n: &str| f64_column(&df, n, &r.sim_file);
             let sc = df.column("state")?.str()?;
             let st: Vec<bool> = (0..sc.len())
                 .map(|i| sc.get(i) == Some("delivering"))
@@ -1103,16 +1120,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         files.sort();
         for f in files {
             let df = read_parquet(&f, "coworker.trajectory", 1)?;
-            let get = |n: &str| -> Result<Vec<f64>> {
-                let c = df
-                    .column(n)
-                    .with_context(|| format!("{}: no column {n}", f.display()))?
-                    .cast(&DataType::Float64)?;
-                let ca = c.f64()?;
-                Ok((0..ca.len())
-                    .map(|i| ca.get(i).unwrap_or(f64::NAN))
-                    .collect())
-            };
+            let get = |n: &str| f64_column(&df, n, &f);
             let (t, step, d2) = (get("t_s")?, get("step")?, get("abnormality_d2")?);
             let first = step.iter().copied().fold(f64::INFINITY, f64::min);
             let pts = t
@@ -1227,7 +1235,12 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
             .sum();
         let nf: usize = rs
             .iter()
-            .map(|r| findings(r, min_sep).map(|v| v.len()).unwrap_or(0))
+            .map(|r| {
+                finding_count
+                    .get(r.sim_file.as_path())
+                    .copied()
+                    .unwrap_or(0)
+            })
             .sum();
         mt.push(vec![
             m.clone(),

@@ -3,11 +3,10 @@
 //! required minimum end-point distance, the waiting time that costs, and a
 //! cell file with that w.
 
-use super::report::{load, SimRow};
+use super::report::{load, sweep};
 use crate::cli::TuneArgs;
 use crate::Outcome;
 use anyhow::{bail, Context, Result};
-use coworker::report::mean;
 
 pub fn run(a: TuneArgs) -> Result<Outcome> {
     let run = load(&a.run_dir)?;
@@ -23,39 +22,21 @@ pub fn run(a: TuneArgs) -> Result<Outcome> {
             a.out.display()
         );
     }
-    let mut ws: Vec<f64> = run
-        .sims
-        .iter()
-        .filter(|r| r.avoidance == "predicted" && r.group != "learning")
-        .map(|r| r.w)
-        .collect();
-    ws.sort_by(f64::total_cmp);
-    ws.dedup();
+    let points = sweep(&run);
+    let ws: Vec<f64> = points.iter().map(|p| p.w).collect();
     println!("w  min_distance_irregular_m  mean_waiting_regular_s");
     let mut chosen = None;
-    for &w in &ws {
-        let rs: Vec<&SimRow> = run
-            .sims
-            .iter()
-            .filter(|r| r.avoidance == "predicted" && r.group != "learning" && r.w == w)
-            .collect();
-        let dmin = rs
-            .iter()
-            .filter(|r| r.irregular)
-            .map(|r| r.min_end())
-            .fold(f64::INFINITY, f64::min);
-        let wait = mean(
-            rs.iter()
-                .filter(|r| !r.irregular)
-                .flat_map(|r| r.segments.iter().filter_map(|g| g.waiting_s)),
-        );
+    for p in &points {
+        let dmin = p.min_dist.unwrap_or(f64::INFINITY);
         println!(
-            "{w}  {dmin:.4}  {}",
-            wait.map(|v| format!("{v:.3}"))
+            "{}  {dmin:.4}  {}",
+            p.w,
+            p.mean_wait
+                .map(|v| format!("{v:.3}"))
                 .unwrap_or_else(|| "-".into())
         );
         if chosen.is_none() && dmin >= req {
-            chosen = Some((w, dmin, wait));
+            chosen = Some((p.w, dmin, p.mean_wait));
         }
     }
     let Some((w, dmin, wait)) = chosen else {
