@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod common;
+
 const BIN: &str = env!("CARGO_BIN_EXE_coworker");
 
 fn root() -> PathBuf {
@@ -231,6 +233,8 @@ fn readme_commands_work() {
     );
     assert!(!o.stdout.is_empty());
     check_run_report(&out);
+    // What this build writes has the schemas of the frozen goldens.
+    common::assert_run_matches_goldens(&out);
     // The test command is what CI runs.
     let ci = std::fs::read_to_string(root().join(".ci/run")).expect(".ci/run");
     assert!(

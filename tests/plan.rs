@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+mod common;
+
 const BIN: &str = env!("CARGO_BIN_EXE_coworker");
 
 fn root() -> PathBuf {
@@ -63,6 +65,13 @@ fn plan_writes_versioned_plan_and_solve_files() {
     );
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("D/11"), "{stdout}");
+    for (fresh, golden) in [
+        ("D/trial_11.plan.parquet", "plan-v1.parquet"),
+        ("D/trial_11.solves.parquet", "plan-solves-v1.parquet"),
+        ("plan-summary.json", "plan-summary-v1.json"),
+    ] {
+        common::assert_schema_matches_golden(&out.join(fresh), golden);
+    }
 
     let plan =
         coworker::io::table::read_parquet(&out.join("D/trial_11.plan.parquet"), "coworker.plan", 1)

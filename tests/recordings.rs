@@ -262,3 +262,152 @@ fn citr_csv_imports_and_resamples() {
     }
     assert!(n >= 20, "read {n} CITR tracks");
 }
+
+/// A plain MCAP file with one topic: `profile`, schema `(name, text)`,
+/// message encoding `enc`, the given payloads every 30 ms.
+fn mcap_file(
+    path: &Path,
+    profile: &str,
+    schema: (&str, &str),
+    enc: &str,
+    payloads: &[Vec<u8>],
+) -> PathBuf {
+    let f = std::fs::File::create(path).expect("create");
+    let mut w = mcap::WriteOptions::new()
+        .profile(profile)
+        .create(std::io::BufWriter::new(f))
+        .expect("writer");
+    let sid = w
+        .add_schema(schema.0, "ros2msg", schema.1.as_bytes())
+        .expect("schema");
+    let cid = w
+        .add_channel(sid, "/worker/position", enc, &Default::default())
+        .expect("channel");
+    for (i, p) in payloads.iter().enumerate() {
+        let t = 1_000_000_000 + i as u64 * 30_000_000;
+        let h = mcap::records::MessageHeader {
+            channel_id: cid,
+            sequence: i as u32,
+            log_time: t,
+            publish_time: t,
+        };
+        w.write_to_known_channel(&h, p).expect("message");
+    }
+    w.finish().expect("finish");
+    path.to_owned()
+}
+
+#[test]
+fn wrong_profile_type_schema_and_encoding_are_clear_errors() {
+    let d = tempfile::tempdir().expect("tmp");
+    let ps = "geometry_msgs/msg/PointStamped";
+    let good: Vec<Vec<u8>> = (0..20)
+        .map(|i| point(1_000_000_000 + i * 30_000_000, 0.1, 0.2))
+        .collect();
+    let check = |p: &Path, want: &[&str]| {
+        let e = read_worker(p, &opts()).expect_err("must fail").to_string();
+        let name = p.file_name().and_then(|n| n.to_str()).expect("name");
+        assert!(e.contains(name), "{e}");
+        for w in want {
+            assert!(e.contains(w), "{w:?} not in {e}");
+        }
+        // inspect refuses the same input with the same message.
+        let i = inspect(p, &opts(), 0.03, 5.0).expect_err("inspect must fail");
+        assert_eq!(i.to_string(), e);
+    };
+    // The control: the same writer with the right settings reads.
+    let ok = mcap_file(
+        &d.path().join("ok.mcap"),
+        "ros2",
+        (ps, cdr::schema::POINT_STAMPED),
+        "cdr",
+        &good,
+    );
+    assert_eq!(read_worker(&ok, &opts()).expect("reads").samples.len(), 20);
+    // Another profile (ROS 1).
+    let p = mcap_file(
+        &d.path().join("ros1.mcap"),
+        "ros1",
+        (ps, cdr::schema::POINT_STAMPED),
+        "cdr",
+        &good,
+    );
+    check(&p, &["profile", "\"ros1\""]);
+    // A topic of the wrong type.
+    let p = mcap_file(
+        &d.path().join("twist.mcap"),
+        "ros2",
+        (
+            "geometry_msgs/msg/TwistStamped",
+            "std_msgs/Header header\ngeometry_msgs/Twist twist\n",
+        ),
+        "cdr",
+        &good,
+    );
+    check(&p, &["TwistStamped", "/worker/position", "PointStamped"]);
+    // A schema whose definition does not match its name.
+    let p = mcap_file(
+        &d.path().join("mismatch.mcap"),
+        "ros2",
+        (
+            ps,
+            "# a point\nstd_msgs/Header header\ngeometry_msgs/Vector3 vector\n",
+        ),
+        "cdr",
+        &good,
+    );
+    check(
+        &p,
+        &[
+            "declares type",
+            "Vector3 vector",
+            "expected [Header header; Point point]",
+        ],
+    );
+    // JSON messages under the right type name.
+    let p = mcap_file(
+        &d.path().join("json.mcap"),
+        "ros2",
+        (ps, cdr::schema::POINT_STAMPED),
+        "json",
+        &good,
+    );
+    check(&p, &["encoding \"json\""]);
+    // XCDR2 payloads (encapsulation 0x0007, little-endian delimited CDR2).
+    let xcdr2: Vec<Vec<u8>> = good
+        .iter()
+        .map(|g| {
+            let mut b = g.clone();
+            b[1] = 0x07;
+            b
+        })
+        .collect();
+    let p = mcap_file(
+        &d.path().join("xcdr2.mcap"),
+        "ros2",
+        (ps, cdr::schema::POINT_STAMPED),
+        "cdr",
+        &xcdr2,
+    );
+    check(&p, &["XCDR2", "message 0"]);
+    // An empty recording: a valid MCAP file with no messages.
+    let p = mcap_file(
+        &d.path().join("nomsgs.mcap"),
+        "ros2",
+        (ps, cdr::schema::POINT_STAMPED),
+        "cdr",
+        &[],
+    );
+    let e = read_worker(&p, &opts())
+        .expect_err("no messages")
+        .to_string();
+    assert!(
+        e.contains("nomsgs.mcap") && e.contains("/worker/position"),
+        "{e}"
+    );
+    // A model snapshot (JSON) given where a recording is expected.
+    let m = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/model-v1.json");
+    let e = read_worker(&m, &opts()).expect_err("model");
+    assert!(matches!(e, RecordingError::NotMcap { .. }), "{e}");
+    assert!(e.to_string().contains("model-v1.json"), "{e}");
+}

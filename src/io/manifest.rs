@@ -50,6 +50,14 @@ pub enum ManifestError {
         /// The version found.
         found: u32,
     },
+    /// Older than any schema this build reads (v1 is the first; missing counts as 0).
+    #[error("{}: schema_version {found} (or none) predates schema 1, the oldest this coworker reads; add `schema_version = 1` if the file otherwise follows schema 1", path.display())]
+    TooOld {
+        /// The file.
+        path: PathBuf,
+        /// The version found.
+        found: u32,
+    },
     /// A trial entry is inconsistent.
     #[error("{}: trial {index}: {reason}", path.display())]
     BadEntry {
@@ -223,6 +231,10 @@ pub struct Selection {
     pub indices: Option<Vec<u32>>,
 }
 
+/// The most trial indices one selection may name (a typo such as
+/// `1-4000000000` is an error, not a 16 GB list).
+pub const MAX_SELECTED: u32 = 100_000;
+
 /// Parses `1-9`, `3`, `1,4,7-9`.
 pub fn parse_indices(s: &str) -> Result<Vec<u32>, String> {
     let mut out = Vec::new();
@@ -236,6 +248,9 @@ pub fn parse_indices(s: &str) -> Result<Vec<u32>, String> {
                 );
                 if a > b {
                     return Err(bad());
+                }
+                if b - a >= MAX_SELECTED || out.len() as u32 + (b - a) >= MAX_SELECTED {
+                    return Err(format!("{part:?} selects more than {MAX_SELECTED} trials"));
                 }
                 out.extend(a..=b);
             }
@@ -279,6 +294,12 @@ impl Manifest {
         let v = probe.schema_version.unwrap_or(0);
         if v > SCHEMA_VERSION {
             return Err(ManifestError::TooNew {
+                path: path.to_owned(),
+                found: v,
+            });
+        }
+        if v < 1 {
+            return Err(ManifestError::TooOld {
                 path: path.to_owned(),
                 found: v,
             });
@@ -449,5 +470,7 @@ mod tests {
         assert_eq!(parse_indices("1-3,7").expect("ok"), vec![1, 2, 3, 7]);
         assert!(parse_indices("3-1").is_err());
         assert!(parse_indices("x").is_err());
+        assert!(parse_indices("1-4000000000").is_err_and(|e| e.contains("more than")));
+        assert_eq!(parse_indices("1-100000").map(|v| v.len()), Ok(100_000));
     }
 }

@@ -25,6 +25,8 @@ pub struct ChannelInfo {
     pub schema_name: String,
     /// Schema encoding, e.g. `ros2msg`.
     pub schema_encoding: String,
+    /// Schema text (the `ros2msg` definition; lossy UTF-8, empty without a schema).
+    pub schema_text: String,
     /// Message encoding, e.g. `cdr`.
     pub message_encoding: String,
 }
@@ -74,7 +76,7 @@ pub fn scan<R: Read>(
 ) -> Result<ScanSummary, RecordingError> {
     let opts = LinearReaderOptions::default().with_record_length_limit(record_length_limit);
     let mut reader = LinearReader::new_with_options(opts);
-    let mut schemas: HashMap<u16, (String, String)> = HashMap::new();
+    let mut schemas: HashMap<u16, (String, String, String)> = HashMap::new();
     // Indexed by channel id: a message lookup is an array access, not a hash.
     let mut channels: Vec<Option<ChannelInfo>> = Vec::new();
     let mut pending_channels: Vec<(u16, u16, String, String)> = Vec::new();
@@ -177,8 +179,9 @@ pub fn scan<R: Read>(
                                 summary.profile = h.profile;
                                 summary.library = h.library;
                             }
-                            mcap::records::Record::Schema { header, .. } => {
-                                schemas.insert(header.id, (header.name, header.encoding));
+                            mcap::records::Record::Schema { header, data } => {
+                                let text = String::from_utf8_lossy(&data).into_owned();
+                                schemas.insert(header.id, (header.name, header.encoding, text));
                             }
                             mcap::records::Record::Channel(c) => {
                                 pending_channels.push((
@@ -193,12 +196,12 @@ pub fn scan<R: Read>(
                         // Resolve channels whose schema is known (schema 0 = none).
                         pending_channels.retain(|(id, sid, topic, enc)| {
                             let schema = if *sid == 0 {
-                                Some((String::new(), String::new()))
+                                Some((String::new(), String::new(), String::new()))
                             } else {
                                 schemas.get(sid).cloned()
                             };
                             match schema {
-                                Some((name, encoding)) => {
+                                Some((name, encoding, text)) => {
                                     let ix = *id as usize;
                                     if channels.len() <= ix {
                                         channels.resize(ix + 1, None);
@@ -209,6 +212,7 @@ pub fn scan<R: Read>(
                                             topic: topic.clone(),
                                             schema_name: name,
                                             schema_encoding: encoding,
+                                            schema_text: text,
                                             message_encoding: enc.clone(),
                                         });
                                     }

@@ -81,6 +81,18 @@ pub enum RecordingError {
         /// What was expected.
         expected: String,
     },
+    /// The schema's definition does not match the type name it declares.
+    #[error("{}: topic {topic:?} declares type {type_name:?} but its ros2msg schema {detail}", path.display())]
+    SchemaMismatch {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// The declared type name.
+        type_name: String,
+        /// Top-level fields found and expected.
+        detail: String,
+    },
     /// A message does not decode as its declared type.
     #[error("{}: message {index} on {topic:?} (log time {log_time_ns} ns): {source}", path.display())]
     BadMessage {

@@ -54,6 +54,14 @@ pub enum ModelFileError {
         /// Version found.
         found: u32,
     },
+    /// Older than any schema this build reads (v1 is the first; missing counts as 0).
+    #[error("{}: schema_version {found} (or none) predates schema 1, the oldest this coworker reads; no migration exists from it, so re-run `coworker learn`", path.display())]
+    TooOld {
+        /// The file.
+        path: PathBuf,
+        /// Version found.
+        found: u32,
+    },
     /// The model does not fit the cell.
     #[error("{}: {source}", path.display())]
     Cell {
@@ -61,6 +69,14 @@ pub enum ModelFileError {
         path: PathBuf,
         /// The mismatch.
         source: WorkingError,
+    },
+    /// The stored trajectory model is inconsistent.
+    #[error("{}: trajectory model (gmr): {source}", path.display())]
+    Model {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        source: crate::predict::gmr::GmrError,
     },
     /// Refusing to overwrite.
     #[error("{} already exists; pass --force to replace it", path.display())]
@@ -211,7 +227,31 @@ impl ModelFile {
                 found: v,
             });
         }
-        serde_json::from_str(text).map_err(parse)
+        if v < 1 {
+            return Err(ModelFileError::TooOld {
+                path: path.to_owned(),
+                found: v,
+            });
+        }
+        let m: Self = serde_json::from_str(text).map_err(parse)?;
+        m.gmr.validate().map_err(|source| ModelFileError::Model {
+            path: path.to_owned(),
+            source,
+        })?;
+        for (i, w) in m.working_positions.iter().enumerate() {
+            if !(w.pi.is_finite() && w.pi >= 0.0)
+                || w.mean.iter().chain(&w.cov).any(|v| !v.is_finite())
+            {
+                return Err(ModelFileError::Parse {
+                    path: path.to_owned(),
+                    message: format!(
+                        "working_positions[{i}] ({:?}) has a weight, mean or covariance that is not finite",
+                        w.name
+                    ),
+                });
+            }
+        }
+        Ok(m)
     }
 
     /// Reads a model file.

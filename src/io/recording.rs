@@ -204,7 +204,39 @@ fn end_issues(scans: &[(PathBuf, ScanSummary)], warnings: Vec<String>) -> Vec<Is
 fn check_worker_channel(path: &Path, ch: &ChannelInfo) -> Result<PositionType, RecordingError> {
     let found = PositionType::from_ros_name(&ch.schema_name);
     match found {
-        Some(t) if ch.message_encoding == "cdr" => Ok(t),
+        Some(t) if ch.message_encoding == "cdr" => {
+            if ch.schema_encoding == "ros2msg" && !ch.schema_text.trim().is_empty() {
+                let fields = ros2msg_fields(&ch.schema_text);
+                let want: &[(&str, &str)] = match t {
+                    PositionType::PointStamped => &[("Header", "header"), ("Point", "point")],
+                    PositionType::PoseStamped => &[("Header", "header"), ("Pose", "pose")],
+                };
+                let same = fields.len() == want.len()
+                    && fields.iter().zip(want).all(|((ft, fname), (wt, wname))| {
+                        ft.rsplit('/').next() == Some(*wt) && fname == wname
+                    });
+                if !same {
+                    return Err(RecordingError::SchemaMismatch {
+                        path: path.to_owned(),
+                        topic: ch.topic.clone(),
+                        type_name: ch.schema_name.clone(),
+                        detail: format!(
+                            "has fields [{}], expected [{}]",
+                            fields
+                                .iter()
+                                .map(|(a, b)| format!("{a} {b}"))
+                                .collect::<Vec<_>>()
+                                .join("; "),
+                            want.iter()
+                                .map(|(a, b)| format!("{a} {b}"))
+                                .collect::<Vec<_>>()
+                                .join("; ")
+                        ),
+                    });
+                }
+            }
+            Ok(t)
+        }
         _ => Err(RecordingError::WrongType {
             path: path.to_owned(),
             topic: ch.topic.clone(),
@@ -217,6 +249,22 @@ fn check_worker_channel(path: &Path, ch: &ChannelInfo) -> Result<PositionType, R
             ),
         }),
     }
+}
+
+/// The top-level fields (type, name) of a `ros2msg` definition: the text
+/// before the first `===` separator, without comments, blank lines and
+/// constants (`TYPE NAME=VALUE`).
+fn ros2msg_fields(text: &str) -> Vec<(String, String)> {
+    text.lines()
+        .take_while(|l| !l.trim_start().starts_with("==="))
+        .filter_map(|l| {
+            let l = l.split('#').next().unwrap_or("").trim();
+            let mut it = l.split_whitespace();
+            let (ty, name) = (it.next()?, it.next()?);
+            (!name.contains('=') && !l.contains('=')).then(|| (ty.to_owned(), name.to_owned()))
+        })
+        .take(16)
+        .collect()
 }
 
 /// Decodes a worker message's (stamp ns, x, y, z); errors name the file, topic and message.
@@ -234,6 +282,20 @@ fn decode_worker(
         log_time_ns: log_ns,
         source,
     })
+}
+
+/// Only ROS 2 recordings (or files without a profile) hold CDR messages.
+fn check_profile(scans: &[(PathBuf, ScanSummary)]) -> Result<(), RecordingError> {
+    match scans
+        .iter()
+        .find(|(_, s)| !(s.profile == "ros2" || s.profile.is_empty()))
+    {
+        Some((f, s)) => Err(RecordingError::Profile {
+            path: f.clone(),
+            profile: s.profile.clone(),
+        }),
+        None => Ok(()),
+    }
 }
 
 /// Reads the worker's position samples (header stamp; the log time where the
@@ -277,15 +339,7 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
             raw.push((t, x, y));
             Ok(())
         })?;
-    if let Some((f, s)) = scans
-        .iter()
-        .find(|(_, s)| !(s.profile == "ros2" || s.profile.is_empty()))
-    {
-        return Err(RecordingError::Profile {
-            path: f.clone(),
-            profile: s.profile.clone(),
-        });
-    }
+    check_profile(&scans)?;
     if !found_topic {
         let available = if topics.is_empty() {
             "(none)".to_string()
@@ -397,6 +451,7 @@ pub fn inspect(
             }
             Ok(())
         })?;
+    check_profile(&scans)?;
     if let Some(e) = bad_worker {
         return Err(e);
     }

@@ -120,6 +120,12 @@ pub fn read_parquet(
             reason: format!("schema_version {v} is newer than this coworker reads ({max_schema_version}); upgrade coworker"),
         });
     }
+    if v < 1 {
+        return Err(TableError::Version {
+            path: path.to_owned(),
+            reason: format!("{KEY_SCHEMA_VERSION} is missing or 0: written before schema 1, the oldest this coworker reads, and no migration exists from it"),
+        });
+    }
     reader.finish().map_err(pe)
 }
 

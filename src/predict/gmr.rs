@@ -595,6 +595,66 @@ impl Gmr {
         Ok((mean, cov))
     }
 
+    /// Checks a model read from a file before it is used: a supported d, at
+    /// least one component, sizes that fit d (mean 2d, covariance (2d)^2),
+    /// finite non-negative weights with a positive sum, finite means, and
+    /// symmetric positive-definite covariances.
+    pub fn validate(&self) -> Result<(), GmrError> {
+        if !(2..=6).contains(&self.d) {
+            return Err(GmrError::UnsupportedOrder { d: self.d });
+        }
+        if self.components.is_empty() {
+            return Err(GmrError::Shape {
+                what: "the model has no components".into(),
+            });
+        }
+        let j = 2 * self.d;
+        let mut sum = 0.0;
+        for (index, c) in self.components.iter().enumerate() {
+            if c.mean.len() != j || c.cov.len() != j * j {
+                return Err(GmrError::Shape {
+                    what: format!(
+                        "component {index}: mean has {} values and covariance {}, expected {j} and {} for d = {}",
+                        c.mean.len(),
+                        c.cov.len(),
+                        j * j,
+                        self.d
+                    ),
+                });
+            }
+            if !(c.pi.is_finite() && c.pi >= 0.0) {
+                return Err(GmrError::Shape {
+                    what: format!(
+                        "component {index}: weight {} is not a finite non-negative number",
+                        c.pi
+                    ),
+                });
+            }
+            if c.mean.iter().any(|v| !v.is_finite()) {
+                return Err(GmrError::Gauss {
+                    index,
+                    source: GaussError::NonFinite,
+                });
+            }
+            let cov = c.cov_m(j);
+            let asym = (&cov - cov.transpose()).abs().max();
+            let scale = cov.abs().max().max(1e-300);
+            if asym > 1e-9 * scale {
+                return Err(GmrError::Shape {
+                    what: format!("component {index}: covariance is not symmetric"),
+                });
+            }
+            chol(&cov).map_err(|source| GmrError::Gauss { index, source })?;
+            sum += c.pi;
+        }
+        if !(sum > 0.0 && sum.is_finite()) {
+            return Err(GmrError::Shape {
+                what: format!("weights sum to {sum}"),
+            });
+        }
+        Ok(())
+    }
+
     /// Precomputes the regression of every component (see the module header).
     pub fn compile(&self, ridge: f64) -> Result<Compiled, GmrError> {
         Ok(match self.d {

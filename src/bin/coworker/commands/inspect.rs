@@ -70,10 +70,10 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
                 failed += 1;
                 if a.json {
                     infos.push(serde_json::json!({"path": path, "error": e.to_string()}));
-                } else {
-                    bar.finish();
-                    eprintln!("error: {e}");
                 }
+                // Also on stderr with --json, so a piped run still shows what failed.
+                bar.finish();
+                eprintln!("error: {e}");
             }
         }
         bar.progress(

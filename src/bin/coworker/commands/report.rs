@@ -33,6 +33,12 @@ fn read_doc(path: &Path, format: &str, max_schema: u64) -> Result<Value> {
         );
     }
     let sv = v.get("schema_version").and_then(Value::as_u64).unwrap_or(0);
+    if sv < 1 {
+        bail!(
+            "{}: schema_version is missing or 0: written before schema 1, the oldest this coworker reads",
+            path.display()
+        );
+    }
     if sv > max_schema {
         bail!(
             "{}: schema_version {sv} is newer than this coworker reads ({max_schema}); upgrade coworker",

@@ -1,0 +1,161 @@
+//! Shared by the integration tests: the schema of a versioned file (Parquet
+//! columns and types, JSON key paths), compared against its golden under
+//! `tests/fixtures/golden/` (see `tests/golden.rs`).
+
+#![allow(dead_code)]
+
+use polars::prelude::*;
+use serde_json::Value;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+/// The golden directory.
+pub fn golden_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/golden")
+}
+
+/// (column, dtype) of a Parquet file, and its coworker format and version.
+pub fn parquet_schema(p: &Path) -> (Vec<(String, String)>, String, String) {
+    let mut r = ParquetReader::new(std::fs::File::open(p).expect("open"));
+    let md = r.get_metadata().expect("metadata").clone();
+    let kv = |k: &str| {
+        md.key_value_metadata()
+            .as_ref()
+            .and_then(|v| v.iter().find(|e| e.key == k))
+            .and_then(|e| e.value.clone())
+            .unwrap_or_default()
+    };
+    let (f, v) = (
+        kv(coworker::io::table::KEY_FORMAT),
+        kv(coworker::io::table::KEY_SCHEMA_VERSION),
+    );
+    let df = r.finish().expect("read");
+    let cols = df
+        .columns()
+        .iter()
+        .map(|c| (c.name().to_string(), c.dtype().to_string()))
+        .collect();
+    (cols, f, v)
+}
+
+/// Every key path of a JSON document (array elements merged as `[]`).
+pub fn json_paths(v: &Value) -> BTreeSet<String> {
+    fn walk(v: &Value, at: &str, out: &mut BTreeSet<String>) {
+        match v {
+            Value::Object(m) => {
+                for (k, x) in m {
+                    let p = format!("{at}.{k}");
+                    out.insert(p.clone());
+                    walk(x, &p, out);
+                }
+            }
+            Value::Array(a) => {
+                for x in a {
+                    walk(x, &format!("{at}[]"), out);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut out = BTreeSet::new();
+    walk(v, "", &mut out);
+    out
+}
+
+/// Asserts that a file the current build wrote has its golden's schema:
+/// same format and version and the same columns and types (Parquet) or key
+/// paths (JSON). A schema change must bump the version and add a golden.
+pub fn assert_schema_matches_golden(fresh: &Path, golden_name: &str) {
+    let g = golden_dir().join(golden_name);
+    let hint = "a schema changed without a version bump: bump schema_version and add a new golden beside the old one (tests/golden.rs)";
+    if golden_name.ends_with(".parquet") {
+        let (a, fa, va) = parquet_schema(&g);
+        let (b, fb, vb) = parquet_schema(fresh);
+        assert_eq!(
+            (fa, va),
+            (fb, vb),
+            "{}: format/version vs {golden_name}",
+            fresh.display()
+        );
+        assert_eq!(
+            a,
+            b,
+            "{}: columns differ from {golden_name}; {hint}",
+            fresh.display()
+        );
+    } else {
+        let read = |p: &Path| -> Value {
+            serde_json::from_str(&std::fs::read_to_string(p).expect("read")).expect("json")
+        };
+        let (a, b) = (read(&g), read(fresh));
+        assert_eq!(
+            (&a["format"], &a["schema_version"]),
+            (&b["format"], &b["schema_version"]),
+            "{}",
+            fresh.display()
+        );
+        let (pa, pb) = (json_paths(&a), json_paths(&b));
+        let missing: Vec<_> = pa.difference(&pb).collect();
+        let added: Vec<_> = pb.difference(&pa).collect();
+        assert!(
+            missing.is_empty() && added.is_empty(),
+            "{}: vs {golden_name}: missing {missing:?}, added {added:?}; {hint}",
+            fresh.display()
+        );
+    }
+}
+
+/// The first file (in path order) under `dir` whose path ends with `suffix`.
+pub fn find_first(dir: &Path, suffix: &str) -> PathBuf {
+    let mut stack = vec![dir.to_owned()];
+    let mut found = Vec::new();
+    while let Some(p) = stack.pop() {
+        for e in std::fs::read_dir(&p).expect("dir").flatten() {
+            let q = e.path();
+            if q.is_dir() {
+                stack.push(q);
+            } else if q.to_string_lossy().ends_with(suffix) {
+                found.push(q);
+            }
+        }
+    }
+    found.sort();
+    found
+        .into_iter()
+        .next()
+        .unwrap_or_else(|| panic!("no {suffix} under {}", dir.display()))
+}
+
+/// Every golden whose file a run directory holds, checked against it.
+pub fn assert_run_matches_goldens(out: &Path) {
+    for (fresh, golden) in [
+        (
+            find_first(&out.join("predict"), ".trajectory.parquet"),
+            "trajectory-v1.parquet",
+        ),
+        (
+            find_first(&out.join("sim/B/test"), ".sim.parquet"),
+            "sim-v1.parquet",
+        ),
+        (
+            out.join("report/tables/waiting_time.parquet"),
+            "report-waiting_time-v1.parquet",
+        ),
+        (out.join("models/B/model_trial_02.json"), "model-v1.json"),
+        (
+            out.join("models/B/learning_curve.json"),
+            "learning-curve-v1.json",
+        ),
+        (
+            find_first(&out.join("predict/B"), "metrics.json"),
+            "predict-metrics-v1.json",
+        ),
+        (
+            out.join("sim/B/test/simulate-summary.json"),
+            "simulate-summary-v1.json",
+        ),
+        (out.join("run.json"), "run-v1.json"),
+    ] {
+        assert_schema_matches_golden(&fresh, golden);
+    }
+}
