@@ -245,6 +245,7 @@ def main() -> int:
     ap.add_argument("--learn-min", type=int, default=200)
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--keep", type=Path, help="copy every failing file here")
     a = ap.parse_args()
     rng = random.Random(a.seed)
     tmp = Path(tempfile.mkdtemp(prefix="coworker-battery-"))
@@ -325,6 +326,9 @@ def main() -> int:
                         failures.append(f"{where}: learn on a salvageable truncation exit {code}: {err.strip()[:300]}")
                     else:
                         s["learned"] += 1
+                if a.keep and failures and failures[-1].startswith(where + ":"):
+                    a.keep.mkdir(parents=True, exist_ok=True)
+                    shutil.copy(f, a.keep / f.name)
                 f.unlink()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

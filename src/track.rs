@@ -8,6 +8,10 @@
 //! - drops samples whose stamp equals the previous kept stamp (duplicate, warning);
 //! - drops samples whose stamp is earlier than the previous kept stamp
 //!   (non-monotonic, warning) - the recording order is kept, never re-sorted;
+//! - drops isolated spikes (warning): a sample that is more than
+//!   [`SPIKE_SPEED_M_S`] away, as a speed, from both its kept neighbours
+//!   while they are consistent with each other (a tracker glitch or a flipped
+//!   bit in a coordinate; at the ends, a sample inconsistent with the next two);
 //! - marks every interval between kept samples longer than `max_gap_periods`
 //!   times the median source period as a tracking loss (warning).
 //!
@@ -41,6 +45,8 @@ pub enum IssueKind {
     DuplicateStamp,
     /// The stamp goes backwards; the sample was dropped.
     NonMonotonic,
+    /// An isolated jump no person can make; the sample was dropped.
+    Spike,
     /// No sample for longer than the gap threshold; marked as tracking loss.
     Gap,
     /// The recording ended mid-record; complete messages before the cut were kept.
@@ -120,6 +126,41 @@ fn median(v: &[f64]) -> f64 {
     }
 }
 
+/// The speed no tracked person reaches (a sprinter peaks near 12 m/s):
+/// an isolated sample that would need more to reach and leave is a glitch.
+pub const SPIKE_SPEED_M_S: f64 = 15.0;
+
+fn speed(a: &Sample, b: &Sample) -> f64 {
+    ((b.x - a.x).hypot(b.y - a.y)) / (b.t_s - a.t_s).abs().max(1e-9)
+}
+
+/// Indices of isolated spikes in finite, strictly increasing samples.
+fn spikes(s: &[Sample]) -> Vec<usize> {
+    let v = SPIKE_SPEED_M_S;
+    let n = s.len();
+    let mut out = Vec::new();
+    if n < 3 {
+        return out;
+    }
+    for i in 0..n {
+        let spike = if i == 0 {
+            speed(&s[0], &s[1]) > v && speed(&s[0], &s[2]) > v && speed(&s[1], &s[2]) <= v
+        } else if i == n - 1 {
+            speed(&s[n - 1], &s[n - 2]) > v
+                && speed(&s[n - 1], &s[n - 3]) > v
+                && speed(&s[n - 3], &s[n - 2]) <= v
+        } else {
+            speed(&s[i - 1], &s[i]) > v
+                && speed(&s[i], &s[i + 1]) > v
+                && speed(&s[i - 1], &s[i + 1]) <= v
+        };
+        if spike {
+            out.push(i);
+        }
+    }
+    out
+}
+
 /// Cleans raw samples as documented in the module header.
 pub fn clean(raw: &[Sample], max_gap_periods: f64) -> Cleaned {
     let (mut nonfinite, mut dup, mut back) = (Tally::default(), Tally::default(), Tally::default());
@@ -140,6 +181,23 @@ pub fn clean(raw: &[Sample], max_gap_periods: f64) -> Cleaned {
             }
         }
         samples.push(*s);
+    }
+    let mut spike = Tally::default();
+    let drop = spikes(&samples);
+    if !drop.is_empty() {
+        for &i in &drop {
+            spike.hit(samples[i].t_s);
+        }
+        let mut k = 0;
+        let mut i = 0;
+        samples.retain(|_| {
+            let keep = drop.get(k) != Some(&i);
+            if !keep {
+                k += 1;
+            }
+            i += 1;
+            keep
+        });
     }
     let mut issues = Vec::new();
     let mut push = |kind, t: Tally, what: &str| {
@@ -166,6 +224,11 @@ pub fn clean(raw: &[Sample], max_gap_periods: f64) -> Cleaned {
         IssueKind::NonMonotonic,
         back,
         "sample(s) with a stamp earlier than the previous one dropped",
+    );
+    push(
+        IssueKind::Spike,
+        spike,
+        &format!("isolated spike(s) faster than {SPIKE_SPEED_M_S} m/s to reach and leave dropped"),
     );
 
     let periods: Vec<f64> = samples.windows(2).map(|w| w[1].t_s - w[0].t_s).collect();
@@ -359,6 +422,36 @@ mod tests {
                 to_s: 1.0
             }]
         );
+    }
+
+    #[test]
+    fn isolated_spikes_are_dropped_and_real_motion_kept() {
+        // A walk at 1.5 m/s with a flipped-exponent glitch mid-track and a
+        // 0.5 m tracker jump at the start.
+        let mut raw: Vec<Sample> = (0..50)
+            .map(|i| s(i as f64 * 0.03, i as f64 * 0.045))
+            .collect();
+        raw[20].x = 2.5e288;
+        raw[0].y += 1.0;
+        let c = clean(&raw, 5.0);
+        assert_eq!(c.samples.len(), 48);
+        assert!(c.samples.iter().all(|p| p.x.abs() < 3.0));
+        let spike = c
+            .issues
+            .iter()
+            .find(|i| i.kind == IssueKind::Spike)
+            .expect("spike issue");
+        assert_eq!((spike.count, spike.first_t_s), (2, Some(0.0)));
+        // A sprint at 9 m/s and a step change (a real move, consistent after) stay.
+        let mut fast: Vec<Sample> = (0..50)
+            .map(|i| s(i as f64 * 0.03, i as f64 * 0.27))
+            .collect();
+        for p in fast.iter_mut().skip(25) {
+            p.x += 1.0;
+        }
+        let c = clean(&fast, 5.0);
+        assert_eq!(c.samples.len(), 50);
+        assert!(c.issues.iter().all(|i| i.kind != IssueKind::Spike));
     }
 
     #[test]

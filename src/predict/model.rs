@@ -40,6 +40,14 @@ pub enum ModelError {
     /// The working-position model.
     #[error("working-position model: {0}")]
     Working(#[from] WorkingError),
+    /// Learning the `index`-th track of a sequence (0-based) failed.
+    #[error("track {index}: {source}")]
+    Track {
+        /// Position of the track in the sequence.
+        index: usize,
+        /// The cause.
+        source: Box<ModelError>,
+    },
 }
 
 /// Learning settings beyond the cell (seed and first-trial initialisation).
@@ -219,6 +227,28 @@ pub fn learn_sequence(
     let mut out: Vec<LearnStep> = Vec::with_capacity(tracks.len());
     for (i, tr) in tracks.iter().enumerate() {
         let prev = out.last().map(|st| st.model.clone());
+        let at = |e: ModelError| ModelError::Track {
+            index: i,
+            source: Box::new(e),
+        };
+        let step = learn_one(prev, tr, cell, s, mode, stride, t_p).map_err(at)?;
+        out.push(step);
+        observer.progress(i as u64 + 1, tracks.len() as u64, "trial");
+    }
+    Ok(out)
+}
+
+/// One step of [`learn_sequence`].
+fn learn_one(
+    prev: Option<Predictor>,
+    tr: &Resampled,
+    cell: &Cell,
+    s: &LearnSettings,
+    mode: RolloutMode,
+    stride: usize,
+    t_p: usize,
+) -> Result<LearnStep, ModelError> {
+    {
         let prequential = match &prev {
             Some(m) => {
                 let mut f = GmrForecaster {
@@ -238,14 +268,12 @@ pub fn learn_sequence(
             None => None,
         };
         let (model, stats) = Predictor::learn(prev, tr, cell, s)?;
-        out.push(LearnStep {
+        Ok(LearnStep {
             model,
             stats,
             prequential,
-        });
-        observer.progress(i as u64 + 1, tracks.len() as u64, "trial");
+        })
     }
-    Ok(out)
 }
 
 /// 2-D chi-square quantiles for the 50, 90 and 95 % ellipses.

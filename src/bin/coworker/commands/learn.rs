@@ -68,7 +68,18 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
             RolloutMode::MomentMatching,
             5,
             &bar,
-        )?;
+        )
+        .map_err(|e| match e {
+            coworker::predict::model::ModelError::Track { index, source } => {
+                let t = trials[index];
+                anyhow::anyhow!(
+                    "{}: learning trial {} of participant {p}: {source}",
+                    root.join(&t.path).display(),
+                    t.index
+                )
+            }
+            e => e.into(),
+        })?;
         bar.finish();
         let dir = a.out.join(&p);
         let mut csv = String::from("participant,trial,k,components,added,deleted,eta,joint_samples,prequential_joint_ll,prequential_ade_1s_m,prequential_ade_2s_m,prequential_median_nll,prequential_coverage95_1s\n");
