@@ -66,6 +66,34 @@ fn corrupt(path: &Path, offset: u64, reason: impl Into<String>) -> RecordingErro
     }
 }
 
+/// A bounds-checked reader of MCAP record fields (little-endian; strings and
+/// byte arrays with a u32 length prefix).
+struct Fields<'a> {
+    data: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let end = self.at.checked_add(n)?;
+        let b = self.data.get(self.at..end)?;
+        self.at = end;
+        Some(b)
+    }
+    fn u16(&mut self) -> Option<u16> {
+        self.take(2).map(|b| u16::from_le_bytes([b[0], b[1]]))
+    }
+    fn bytes(&mut self) -> Option<&'a [u8]> {
+        let n = self
+            .take(4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))?;
+        self.take(n as usize)
+    }
+    fn string(&mut self) -> Option<String> {
+        std::str::from_utf8(self.bytes()?).ok().map(str::to_owned)
+    }
+}
+
 /// Reads every message of an MCAP stream in file order and calls
 /// `visit(channel, log_time_ns, payload)`. `visit` may stop the scan with an error.
 pub fn scan<R: Read>(
@@ -167,31 +195,39 @@ pub fn scan<R: Read>(
                     mcap::records::op::HEADER
                     | mcap::records::op::SCHEMA
                     | mcap::records::op::CHANNEL => {
-                        let rec = mcap::parse_record(opcode, data).map_err(|e| {
+                        // Parsed here with bounds checks: the mcap crate's
+                        // record parser reserves whatever a corrupt length
+                        // prefix says (gigabytes) before reading.
+                        let bad = |what: &str| {
                             corrupt(
                                 path,
                                 summary.bytes,
-                                format!("bad record {opcode:#04x}: {e}"),
+                                format!("bad record {opcode:#04x}: {what}"),
                             )
-                        })?;
-                        match rec {
-                            mcap::records::Record::Header(h) => {
-                                summary.profile = h.profile;
-                                summary.library = h.library;
+                        };
+                        let mut f = Fields { data, at: 0 };
+                        match opcode {
+                            mcap::records::op::HEADER => {
+                                summary.profile = f.string().ok_or_else(|| bad("profile"))?;
+                                summary.library = f.string().ok_or_else(|| bad("library"))?;
                             }
-                            mcap::records::Record::Schema { header, data } => {
-                                let text = String::from_utf8_lossy(&data).into_owned();
-                                schemas.insert(header.id, (header.name, header.encoding, text));
+                            mcap::records::op::SCHEMA => {
+                                let id = f.u16().ok_or_else(|| bad("schema id"))?;
+                                let name = f.string().ok_or_else(|| bad("schema name"))?;
+                                let encoding = f.string().ok_or_else(|| bad("schema encoding"))?;
+                                let text = String::from_utf8_lossy(
+                                    f.bytes().ok_or_else(|| bad("schema data"))?,
+                                )
+                                .into_owned();
+                                schemas.insert(id, (name, encoding, text));
                             }
-                            mcap::records::Record::Channel(c) => {
-                                pending_channels.push((
-                                    c.id,
-                                    c.schema_id,
-                                    c.topic,
-                                    c.message_encoding,
-                                ));
+                            _ => {
+                                let id = f.u16().ok_or_else(|| bad("channel id"))?;
+                                let schema_id = f.u16().ok_or_else(|| bad("channel schema id"))?;
+                                let topic = f.string().ok_or_else(|| bad("channel topic"))?;
+                                let enc = f.string().ok_or_else(|| bad("message encoding"))?;
+                                pending_channels.push((id, schema_id, topic, enc));
                             }
-                            _ => {}
                         }
                         // Resolve channels whose schema is known (schema 0 = none).
                         pending_channels.retain(|(id, sid, topic, enc)| {

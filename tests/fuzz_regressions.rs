@@ -1,0 +1,69 @@
+//! Every input a fuzz target (fuzz/, scripts/fuzz.sh) crashed on, kept under
+//! tests/fixtures/fuzz/TARGET/ and run through the same code as the target:
+//! each must now give an error that names the file, or a sound result.
+
+use coworker::cell::CellParams;
+use coworker::io::recording::{inspect, read_worker, ReadOptions};
+use coworker::io::{cdr, cell_file, manifest::Manifest, model_file::ModelFile, table};
+use std::path::{Path, PathBuf};
+
+fn inputs(target: &str) -> Vec<PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz")
+        .join(target);
+    let mut v: Vec<PathBuf> = std::fs::read_dir(&d)
+        .map(|r| r.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+fn name(p: &Path) -> &str {
+    p.file_name().and_then(|n| n.to_str()).expect("name")
+}
+
+#[test]
+fn recording_crashes_are_errors_naming_the_file() {
+    let opts = ReadOptions::from_cell(&CellParams::default().check().expect("cell"));
+    let found = inputs("recording");
+    assert!(!found.is_empty());
+    for p in found {
+        match read_worker(&p, &opts) {
+            Ok(w) => assert_eq!(w.messages, w.samples.len()),
+            Err(e) => assert!(e.to_string().contains(name(&p)), "{e}"),
+        }
+        if let Err(e) = inspect(&p, &opts, 0.03, 5.0) {
+            assert!(e.to_string().contains(name(&p)), "{e}");
+        }
+    }
+}
+
+#[test]
+fn other_targets_crashes_are_errors() {
+    for p in inputs("cdr") {
+        let b = std::fs::read(&p).expect("read");
+        let _ = cdr::decode_point_stamped(&b);
+        let _ = cdr::decode_pose_stamped(&b);
+        let _ = cdr::decode_joint_state(&b);
+    }
+    for p in inputs("model_file") {
+        if let Err(e) = ModelFile::read(&p) {
+            assert!(e.to_string().contains(name(&p)), "{e}");
+        }
+    }
+    for p in inputs("parquet_table") {
+        if let Err(e) = table::read_parquet(&p, "coworker.trajectory", 1) {
+            assert!(e.to_string().contains(name(&p)), "{e}");
+        }
+    }
+    for p in inputs("cell_file") {
+        if let Err(e) = cell_file::load(&p) {
+            assert!(e.to_string().contains(name(&p)), "{e}");
+        }
+    }
+    for p in inputs("manifest") {
+        if let Err(e) = Manifest::load(&p) {
+            assert!(e.to_string().contains(name(&p)), "{e}");
+        }
+    }
+}
