@@ -362,6 +362,26 @@ fn check_run_report(out: &Path) {
         "{}",
         stderr(&o)
     );
+    // An output never replaces an input, even with --force: the run's cell
+    // copy (through a `..` path) and the dataset's cell it was run with.
+    let before = std::fs::read(out.join("cell.toml")).expect("cell copy");
+    for target in [
+        out.join("models/../cell.toml"),
+        root().join("datasets/paper-cell/cell.toml"),
+    ] {
+        let o = run(&[
+            "tune",
+            out.to_str().expect("utf-8"),
+            "--require-min-distance",
+            "0.05",
+            "--force",
+            "--out",
+            target.to_str().expect("utf-8"),
+        ]);
+        assert_eq!(code(&o), 1, "{}", stderr(&o));
+        assert!(stderr(&o).contains("is an input"), "{}", stderr(&o));
+    }
+    assert_eq!(std::fs::read(out.join("cell.toml")).expect("cell"), before);
     // A run.json of another kind, then of a newer schema, is refused by name.
     let runj = out.join("run.json");
     let text = std::fs::read_to_string(&runj).expect("run.json");

@@ -43,6 +43,42 @@ pub fn write_file(dest: &Path, bytes: &[u8]) -> io::Result<()> {
     result
 }
 
+/// Whether `dest` and `input` name the same file (through links and `..`);
+/// a destination that does not exist yet is compared by its parent.
+pub fn same_file(dest: &Path, input: &Path) -> bool {
+    let canon = |p: &Path| -> Option<PathBuf> {
+        std::fs::canonicalize(p).ok().or_else(|| {
+            let parent = match p.parent() {
+                Some(q) if !q.as_os_str().is_empty() => q,
+                _ => Path::new("."),
+            };
+            Some(std::fs::canonicalize(parent).ok()?.join(p.file_name()?))
+        })
+    };
+    matches!((canon(dest), canon(input)), (Some(a), Some(b)) if a == b)
+}
+
+/// Refuses a destination that is one of the command's inputs, whatever
+/// `--force` says: an output never replaces what it was computed from.
+pub fn refuse_inputs<'a>(
+    dest: &Path,
+    inputs: impl IntoIterator<Item = &'a Path>,
+) -> io::Result<()> {
+    for i in inputs {
+        if same_file(dest, i) {
+            return Err(io::Error::new(
+                io::ErrorKind::AlreadyExists,
+                format!(
+                    "{} is an input of this command ({}); choose another output",
+                    dest.display(),
+                    i.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// A temporary directory beside its destination, removed on drop unless persisted.
 #[derive(Debug)]
 pub struct TempDir {
@@ -101,6 +137,26 @@ impl Drop for TempDir {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inputs_are_recognised_through_dots_and_links() {
+        let d = tempfile::tempdir().expect("tmp");
+        let a = d.path().join("cell.toml");
+        write_file(&a, b"x").expect("write");
+        let sub = d.path().join("sub");
+        std::fs::create_dir(&sub).expect("mkdir");
+        assert!(same_file(&sub.join("../cell.toml"), &a));
+        #[cfg(unix)]
+        {
+            let l = d.path().join("link.toml");
+            std::os::unix::fs::symlink(&a, &l).expect("symlink");
+            assert!(same_file(&l, &a));
+        }
+        assert!(!same_file(&d.path().join("other.toml"), &a));
+        let e = refuse_inputs(&sub.join("../cell.toml"), [a.as_path()]).expect_err("input");
+        assert!(e.to_string().contains("is an input"), "{e}");
+        assert!(refuse_inputs(&d.path().join("new.toml"), [a.as_path()]).is_ok());
+    }
 
     #[test]
     fn write_file_replaces_and_leaves_no_temporaries() {

@@ -154,10 +154,20 @@ impl InputRef {
         }
         let mut h = Sha256::new();
         let mut bytes = 0;
+        // Streamed through a fixed buffer: recordings can be gigabytes.
+        let mut buf = vec![0u8; 1 << 20];
         for f in files {
-            let b = std::fs::read(&f)?;
-            bytes += b.len() as u64;
-            h.update(&b);
+            let mut r = std::fs::File::open(&f)?;
+            loop {
+                let n = match std::io::Read::read(&mut r, &mut buf) {
+                    Ok(0) => break,
+                    Ok(n) => n,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                    Err(e) => return Err(e),
+                };
+                bytes += n as u64;
+                h.update(&buf[..n]);
+            }
         }
         Ok(Self {
             path: path.display().to_string(),

@@ -7,6 +7,7 @@ use super::report::{load, sweep};
 use crate::cli::TuneArgs;
 use crate::Outcome;
 use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
 
 pub fn run(a: TuneArgs) -> Result<Outcome> {
     let run = load(&a.run_dir)?;
@@ -16,6 +17,19 @@ pub fn run(a: TuneArgs) -> Result<Outcome> {
     if !(req.is_finite() && req > 0.0) {
         bail!("--require-min-distance must be a distance > 0 m, got {req}");
     }
+    // The run's own files and the cell it was run with are inputs.
+    let source_cell = run
+        .doc
+        .get("cell")
+        .and_then(|c| c.get("path"))
+        .and_then(serde_json::Value::as_str)
+        .map(PathBuf::from);
+    let (run_cell, run_json) = (a.run_dir.join("cell.toml"), a.run_dir.join("run.json"));
+    let mut inputs: Vec<&Path> = vec![&run_cell, &run_json];
+    if let Some(c) = source_cell.as_deref() {
+        inputs.push(c);
+    }
+    coworker::io::atomic::refuse_inputs(&a.out, inputs)?;
     if a.out.exists() && !a.force {
         bail!(
             "{} already exists; pass --force to replace it",
