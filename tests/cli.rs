@@ -232,9 +232,10 @@ fn readme_commands_work() {
         stderr(&o)
     );
     assert!(!o.stdout.is_empty());
-    check_run_report(&out);
-    // What this build writes has the schemas of the frozen goldens.
+    // What this build writes has the schemas of the frozen goldens (before
+    // check_run_report edits run.json to test refusals).
     common::assert_run_matches_goldens(&out);
+    check_run_report(&out);
     // The test command is what CI runs.
     let ci = std::fs::read_to_string(root().join(".ci/run")).expect(".ci/run");
     assert!(

@@ -8,9 +8,10 @@
 //! build writes still has each golden's columns and keys, so a schema change
 //! without a version bump fails there.
 //!
-//! Regenerate (only when adding a schema version):
-//! `cargo test --release --test golden -- --ignored regenerate`.
+//! Add the goldens of a new schema version (existing goldens are never
+//! rewritten): `cargo test --release --test golden -- --ignored regenerate`.
 
+use coworker::cell::CellParams;
 use coworker::io::cell_file;
 use coworker::io::manifest::Manifest;
 use coworker::io::model_file::ModelFile;
@@ -44,14 +45,15 @@ pub const PARQUET: &[(&str, &str)] = &[
     ),
 ];
 
-/// (golden file, format) for every JSON schema.
-pub const JSON: &[(&str, &str)] = &[
-    ("model-v1.json", "coworker.model"),
-    ("learning-curve-v1.json", "coworker.learning-curve"),
-    ("predict-metrics-v1.json", "coworker.predict-metrics"),
-    ("simulate-summary-v1.json", "coworker.simulate-summary"),
-    ("plan-summary-v1.json", "coworker.plan-summary"),
-    ("run-v1.json", "coworker.run"),
+/// (golden file, format, version) for every JSON schema version.
+pub const JSON: &[(&str, &str, u64)] = &[
+    ("model-v1.json", "coworker.model", 1),
+    ("model-v2.json", "coworker.model", 2),
+    ("learning-curve-v1.json", "coworker.learning-curve", 1),
+    ("predict-metrics-v1.json", "coworker.predict-metrics", 1),
+    ("simulate-summary-v1.json", "coworker.simulate-summary", 1),
+    ("plan-summary-v1.json", "coworker.plan-summary", 1),
+    ("run-v1.json", "coworker.run", 1),
 ];
 
 #[test]
@@ -85,12 +87,12 @@ fn every_parquet_golden_keeps_loading_with_its_schema() {
 
 #[test]
 fn every_json_golden_keeps_loading_with_its_format_and_version() {
-    for (file, format) in JSON {
+    for (file, format, version) in JSON {
         let p = golden().join(file);
         let v: Value = serde_json::from_str(&std::fs::read_to_string(&p).expect("read"))
             .unwrap_or_else(|e| panic!("{file}: {e}"));
         assert_eq!(v["format"], *format, "{file}");
-        assert_eq!(v["schema_version"], 1, "{file}");
+        assert_eq!(v["schema_version"], *version, "{file}");
         assert!(
             v["written_by"]
                 .as_str()
@@ -98,11 +100,17 @@ fn every_json_golden_keeps_loading_with_its_format_and_version() {
             "{file}"
         );
     }
-    // The model golden loads through the model reader and round-trips exactly.
-    let p = golden().join("model-v1.json");
-    let m = ModelFile::read(&p).expect("model golden");
-    let text = serde_json::to_string_pretty(&m).expect("ser");
-    assert_eq!(ModelFile::parse(&text, &p).expect("again"), m);
+    // Both model goldens load through the model reader and round-trip
+    // exactly; v1 migrates (no calibration), v2 carries its calibration.
+    for (file, calibrated) in [("model-v1.json", false), ("model-v2.json", true)] {
+        let p = golden().join(file);
+        let m = ModelFile::read(&p).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(m.calibration.is_some(), calibrated, "{file}");
+        let text = serde_json::to_string_pretty(&m).expect("ser");
+        assert_eq!(ModelFile::parse(&text, &p).expect("again"), m);
+        let cell = CellParams::default().check().expect("cell");
+        m.predictor(&cell, &p).expect("predictor");
+    }
 }
 
 #[test]
@@ -124,7 +132,7 @@ fn wrong_kind_too_new_and_too_old_are_clear_errors() {
     let model = std::fs::read_to_string(golden().join("model-v1.json")).expect("read");
     let v: Value = serde_json::from_str(&model).expect("json");
     for (version, want) in [
-        (Value::from(2), "newer than this coworker reads"),
+        (Value::from(3), "newer than this coworker reads"),
         (Value::from(0), "predates schema 1"),
         (Value::Null, "predates schema 1"),
     ] {
@@ -154,6 +162,9 @@ fn wrong_kind_too_new_and_too_old_are_clear_errors() {
 /// First `n` rows of a table, with its coworker metadata, through the
 /// writer coworker uses.
 fn trim_parquet(src: &Path, dst: &Path, format: &str, n: usize) {
+    if dst.exists() {
+        return; // frozen
+    }
     let df = read_parquet(src, format, 1).unwrap_or_else(|e| panic!("{e}"));
     let file = std::fs::File::open(src).expect("open");
     let mut r = ParquetReader::new(file);
@@ -236,9 +247,13 @@ fn regenerate() {
         40,
     );
     let copy = |src: PathBuf, name: &str| {
+        if g.join(name).exists() {
+            return; // frozen
+        }
         std::fs::copy(&src, g.join(name)).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
     };
-    copy(out.join("models/B/model_trial_02.json"), "model-v1.json");
+    // model-v1.json is frozen (written by schema 1); the current one is v2.
+    copy(out.join("models/B/model_trial_02.json"), "model-v2.json");
     copy(
         out.join("models/B/learning_curve.json"),
         "learning-curve-v1.json",
@@ -259,7 +274,9 @@ fn regenerate() {
     let (mut m, _) = Manifest::load(&ds.join("manifest.toml")).expect("manifest");
     m.trials.retain(|t| t.participant == "B" && t.index <= 3);
     assert!(text.contains("coworker.manifest"));
-    std::fs::write(g.join("manifest-v1.toml"), m.to_toml()).expect("write");
+    if !g.join("manifest-v1.toml").exists() {
+        std::fs::write(g.join("manifest-v1.toml"), m.to_toml()).expect("write");
+    }
 }
 
 #[test]

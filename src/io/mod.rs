@@ -8,6 +8,7 @@ pub mod csv_track;
 pub mod manifest;
 pub mod mcap_scan;
 pub mod model_file;
+pub mod panic_guard;
 pub mod recording;
 pub mod rosbag2;
 pub mod table;

@@ -7,7 +7,7 @@ use super::atomic;
 use super::manifest::Provenance;
 use crate::cell::{Cell, PredictorParams};
 use crate::predict::gmr::Gmr;
-use crate::predict::model::{LearnSettings, LearnStats, Predictor};
+use crate::predict::model::{Calibration, LearnSettings, LearnStats, Predictor};
 use crate::predict::working::{WorkingError, WorkingPositionModel};
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -16,7 +16,13 @@ use std::path::{Path, PathBuf};
 /// The model file's `format`.
 pub const FORMAT: &str = "coworker.model";
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
+
+/// The oldest schema this build reads. Migrations on read:
+/// - v1 -> v2: v2 added `calibration` (per-horizon covariance scales fitted
+///   on prequential rollouts); a v1 file has none and loads with none, so
+///   its calibrated rollouts equal the moment-matching ones.
+pub const OLDEST_SCHEMA_VERSION: u32 = 1;
 
 /// Why a model file could not be used.
 #[derive(Debug, thiserror::Error)]
@@ -128,6 +134,10 @@ pub struct ModelFile {
     pub working_updates: u64,
     /// Trajectory GMR.
     pub gmr: Gmr,
+    /// Covariance calibration of the moment-matching rollout (schema 2;
+    /// absent in schema-1 files and before the second learned trial).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Calibration>,
 }
 
 #[derive(Deserialize)]
@@ -147,6 +157,7 @@ impl ModelFile {
         provenance: Provenance,
         learn: LearnSettings,
         last_update: LearnStats,
+        calibration: Option<Calibration>,
     ) -> Self {
         let working_positions = p
             .working
@@ -178,6 +189,7 @@ impl ModelFile {
             working_positions,
             working_updates: p.working.updates(),
             gmr: p.gmr.clone(),
+            calibration,
         }
     }
 
@@ -227,13 +239,27 @@ impl ModelFile {
                 found: v,
             });
         }
-        if v < 1 {
+        if v < OLDEST_SCHEMA_VERSION {
             return Err(ModelFileError::TooOld {
                 path: path.to_owned(),
                 found: v,
             });
         }
-        let m: Self = serde_json::from_str(text).map_err(parse)?;
+        let mut m: Self = serde_json::from_str(text).map_err(parse)?;
+        // Migrations (see OLDEST_SCHEMA_VERSION): v1 has no calibration.
+        if m.schema_version < 2 {
+            m.calibration = None;
+        }
+        // A migrated model is a current one (and is written as such).
+        m.schema_version = SCHEMA_VERSION;
+        if let Some(c) = &m.calibration {
+            if c.scale.is_empty() || c.scale.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(ModelFileError::Parse {
+                    path: path.to_owned(),
+                    message: "calibration.scale must be positive finite numbers".into(),
+                });
+            }
+        }
         m.gmr.validate().map_err(|source| ModelFileError::Model {
             path: path.to_owned(),
             source,

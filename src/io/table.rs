@@ -78,8 +78,24 @@ pub fn write_parquet(
     })
 }
 
-/// Reads a Parquet table written by coworker, refusing another format or a newer schema.
+/// Reads a Parquet table written by coworker, refusing another format or a
+/// newer schema. polars' reader panics on some corrupt metadata; that panic
+/// is caught and reported as a corrupt file.
 pub fn read_parquet(
+    path: &Path,
+    format: &str,
+    max_schema_version: u32,
+) -> Result<DataFrame, TableError> {
+    super::panic_guard::catch(|| read_parquet_unguarded(path, format, max_schema_version))
+        .unwrap_or_else(|panic| {
+            Err(TableError::Polars {
+                path: path.to_owned(),
+                message: format!("corrupt Parquet file (the reader failed: {panic})"),
+            })
+        })
+}
+
+fn read_parquet_unguarded(
     path: &Path,
     format: &str,
     max_schema_version: u32,
@@ -92,7 +108,8 @@ pub fn read_parquet(
         path: path.to_owned(),
         source,
     })?;
-    let mut reader = ParquetReader::new(file);
+    // One thread: a panic (caught above) stays on the caller's thread.
+    let mut reader = ParquetReader::new(file).read_parallel(ParallelStrategy::None);
     let md = reader.get_metadata().map_err(pe)?;
     let kv: Vec<(String, String)> = md
         .key_value_metadata()

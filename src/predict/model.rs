@@ -211,7 +211,16 @@ pub struct LearnStep {
     pub stats: LearnStats,
     /// Score of the trial under the model before it.
     pub prequential: Option<Prequential>,
+    /// Covariance calibration from the prequential rollouts of the last
+    /// [`CALIBRATION_WINDOW`] trials (None before the second trial).
+    pub calibration: Option<Calibration>,
 }
+
+/// Trials whose prequential rollouts a snapshot's calibration is fitted on.
+pub const CALIBRATION_WINDOW: usize = 4;
+
+/// Coverage level the calibration is fitted at.
+pub const CALIBRATION_QUANTILE: f64 = 0.9;
 
 /// Learns `tracks` in order, scoring each (from the second on) under the
 /// model before its update, with rollouts every `stride` steps in `mode`.
@@ -225,13 +234,22 @@ pub fn learn_sequence(
 ) -> Result<Vec<LearnStep>, ModelError> {
     let t_p = cell.params().predictor.t_p_steps;
     let mut out: Vec<LearnStep> = Vec::with_capacity(tracks.len());
+    let mut window: Vec<Accuracy> = Vec::new();
     for (i, tr) in tracks.iter().enumerate() {
         let prev = out.last().map(|st| st.model.clone());
         let at = |e: ModelError| ModelError::Track {
             index: i,
             source: Box::new(e),
         };
-        let step = learn_one(prev, tr, cell, s, mode, stride, t_p).map_err(at)?;
+        let (mut step, acc) = learn_one(prev, tr, cell, s, mode, stride, t_p).map_err(at)?;
+        if let Some(a) = acc {
+            window.push(a);
+            if window.len() > CALIBRATION_WINDOW {
+                window.remove(0);
+            }
+        }
+        step.calibration =
+            Calibration::fit(&window.iter().collect::<Vec<_>>(), CALIBRATION_QUANTILE);
         out.push(step);
         observer.progress(i as u64 + 1, tracks.len() as u64, "trial");
     }
@@ -247,8 +265,9 @@ fn learn_one(
     mode: RolloutMode,
     stride: usize,
     t_p: usize,
-) -> Result<LearnStep, ModelError> {
+) -> Result<(LearnStep, Option<Accuracy>), ModelError> {
     {
+        let mut acc = None;
         let prequential = match &prev {
             Some(m) => {
                 let mut f = GmrForecaster {
@@ -257,22 +276,28 @@ fn learn_one(
                 };
                 let a = evaluate(&mut f, tr, t_p, stride);
                 let data = joint_matrix(tr, m.gmr.d);
-                Some(Prequential {
+                let p = Prequential {
                     joint_log_likelihood: m.gmr.mean_log_likelihood(&data)?,
                     ade_1s: a.ade(1.0),
                     ade_2s: a.ade(2.0),
                     median_nll: a.median_nll(),
                     coverage95_1s: a.coverage(2, 1.0),
-                })
+                };
+                acc = Some(a);
+                Some(p)
             }
             None => None,
         };
         let (model, stats) = Predictor::learn(prev, tr, cell, s)?;
-        Ok(LearnStep {
-            model,
-            stats,
-            prequential,
-        })
+        Ok((
+            LearnStep {
+                model,
+                stats,
+                prequential,
+                calibration: None,
+            },
+            acc,
+        ))
     }
 }
 
@@ -296,8 +321,11 @@ pub struct Accuracy {
     pub nll_sum: Vec<f64>,
     /// Hits inside the 50/90/95 % ellipses per horizon.
     pub inside: Vec<[u64; 3]>,
-    /// Every NLL at h = T_p/2 and T_p, for medians.
+    /// Every NLL, for medians.
     pub nll_all: Vec<f64>,
+    /// Every squared Mahalanobis distance of the truth, per horizon (index
+    /// h-1), for quantiles (calibration).
+    pub d2: Vec<Vec<f64>>,
 }
 
 impl Accuracy {
@@ -310,6 +338,7 @@ impl Accuracy {
             nll_sum: vec![0.0; t_p],
             inside: vec![[0; 3]; t_p],
             nll_all: Vec::new(),
+            d2: vec![Vec::new(); t_p],
         }
     }
 
@@ -332,6 +361,7 @@ impl Accuracy {
             }
         }
         self.nll_all.push(nll);
+        self.d2[h - 1].push(m2);
     }
 
     /// Merges another accumulator.
@@ -345,6 +375,9 @@ impl Accuracy {
             }
         }
         self.nll_all.extend_from_slice(&o.nll_all);
+        for (a, b) in self.d2.iter_mut().zip(&o.d2) {
+            a.extend_from_slice(b);
+        }
     }
 
     fn steps(&self, horizon_s: f64) -> usize {
@@ -454,6 +487,86 @@ pub trait Forecaster {
     fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]);
     /// Positions of history it needs.
     fn history_len(&self) -> usize;
+}
+
+/// Per-horizon covariance scales that make a forecaster's ellipses hold
+/// their nominal coverage on data it did not learn from (post-hoc
+/// calibration, beyond the paper). Fitted on prequential rollouts: each
+/// learning trial predicted by the model learned before it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The coverage the scales were fitted at (the quantile of D_M^2).
+    pub quantile: f64,
+    /// Scale of the covariance at horizon step h (index h-1).
+    pub scale: Vec<f64>,
+    /// Prequential predictions per horizon the fit used (fewest over h).
+    pub samples: usize,
+}
+
+/// Fewest predictions per horizon step to fit a scale from.
+pub const CALIBRATION_MIN_SAMPLES: usize = 30;
+
+impl Calibration {
+    /// Scales s_h = q_quantile(D_M^2 at h) / chi2_2(quantile): the ellipse of
+    /// level `quantile` scaled by s_h holds exactly that fraction of the
+    /// fitting predictions. A horizon with fewer than
+    /// [`CALIBRATION_MIN_SAMPLES`] predictions takes the previous scale.
+    /// None when even the first horizon has too few. Scales are clamped to
+    /// [1e-2, 1e6] and made non-decreasing in h (uncertainty does not shrink
+    /// with the horizon).
+    pub fn fit(accs: &[&Accuracy], quantile: f64) -> Option<Self> {
+        let t_p = accs.iter().map(|a| a.d2.len()).max()?;
+        let q2 = -2.0 * (1.0 - quantile).ln(); // 2-D chi-square quantile
+        let mut scale = Vec::with_capacity(t_p);
+        let mut samples = usize::MAX;
+        let mut prev: Option<f64> = None;
+        for h in 0..t_p {
+            let mut v: Vec<f64> = accs
+                .iter()
+                .filter_map(|a| a.d2.get(h))
+                .flatten()
+                .copied()
+                .filter(|x| x.is_finite())
+                .collect();
+            let s = if v.len() >= CALIBRATION_MIN_SAMPLES {
+                samples = samples.min(v.len());
+                v.sort_by(f64::total_cmp);
+                let k = ((quantile * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+                (v[k] / q2).clamp(1e-2, 1e6)
+            } else {
+                prev?
+            };
+            let s = prev.map_or(s, |p| s.max(p));
+            scale.push(s);
+            prev = Some(s);
+        }
+        Some(Self {
+            quantile,
+            scale,
+            samples,
+        })
+    }
+}
+
+/// A forecaster whose covariances are scaled by a [`Calibration`].
+pub struct Calibrated<F> {
+    /// The forecaster.
+    pub inner: F,
+    /// Scale per horizon step (the last one holds beyond).
+    pub scale: Vec<f64>,
+}
+
+impl<F: Forecaster> Forecaster for Calibrated<F> {
+    fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
+        self.inner.forecast(recent, out);
+        let last = self.scale.last().copied().unwrap_or(1.0);
+        for (h, s) in out.iter_mut().enumerate() {
+            s.cov *= self.scale.get(h).copied().unwrap_or(last);
+        }
+    }
+    fn history_len(&self) -> usize {
+        self.inner.history_len()
+    }
 }
 
 /// The compiled GMR in a rollout mode.
@@ -632,6 +745,7 @@ pub fn abnormality(
 mod tests {
     use super::*;
     use crate::track::Segment;
+    use nalgebra::Matrix2;
 
     fn line(v: f64, n: usize) -> Resampled {
         Resampled {
@@ -672,5 +786,75 @@ mod tests {
         assert!((a.fde(1.0) - 2.0).abs() < 1e-12);
         let nll1 = (2.0 * std::f64::consts::PI).ln() + 0.5;
         assert!((a.nll_sum[0] - nll1).abs() < 1e-12);
+    }
+
+    /// D_M^2 of a 2-D Gaussian scaled by `s` is s times a chi-square(2)
+    /// draw, -2 ln U: the fitted scale recovers s, and the fitted ellipse
+    /// holds exactly the quantile of the fitting data.
+    #[test]
+    fn calibration_recovers_a_known_scale_and_is_exact_on_its_data() {
+        let t_p = 5;
+        let mut a = Accuracy::new(t_p, 0.03);
+        let truth = [0.5, 2.0, 2.0, 8.0, 30.0];
+        let n = 4000;
+        for (h, s) in truth.iter().enumerate() {
+            a.d2[h] = (0..n)
+                .map(|i| -2.0 * ((i as f64 + 0.5) / n as f64).ln() * s)
+                .collect();
+        }
+        let c = Calibration::fit(&[&a], 0.9).expect("fit");
+        for (h, s) in truth.iter().enumerate() {
+            assert!(
+                (c.scale[h] / s - 1.0).abs() < 0.01,
+                "h {h}: {} vs {s}",
+                c.scale[h]
+            );
+            let q2 = -2.0 * (0.1f64).ln();
+            let inside = a.d2[h]
+                .iter()
+                .filter(|&&d| d / c.scale[h] <= q2 * (1.0 + 1e-12))
+                .count();
+            assert!(inside as f64 / n as f64 >= 0.9, "h {h}: {inside}");
+        }
+        assert_eq!(c.samples, n);
+        // Scales never fall with the horizon.
+        a.d2[2] = a.d2[0].clone();
+        let c = Calibration::fit(&[&a], 0.9).expect("fit");
+        assert!(c.scale.windows(2).all(|w| w[1] >= w[0]), "{:?}", c.scale);
+        // Too few predictions at a long horizon: the previous scale holds;
+        // too few at the first: no calibration.
+        a.d2[4].truncate(CALIBRATION_MIN_SAMPLES - 1);
+        let c = Calibration::fit(&[&a], 0.9).expect("fit");
+        assert_eq!(c.scale[4], c.scale[3]);
+        a.d2[0].clear();
+        assert!(Calibration::fit(&[&a], 0.9).is_none());
+    }
+
+    #[test]
+    fn calibrated_forecaster_scales_each_horizon() {
+        struct Unit;
+        impl Forecaster for Unit {
+            fn forecast(&mut self, _: &[Vector2<f64>], out: &mut [Step]) {
+                for s in out.iter_mut() {
+                    *s = Step {
+                        mean: Vector2::new(1.0, 2.0),
+                        cov: Matrix2::identity(),
+                    };
+                }
+            }
+            fn history_len(&self) -> usize {
+                1
+            }
+        }
+        let mut f = Calibrated {
+            inner: Unit,
+            scale: vec![2.0, 3.0],
+        };
+        let mut out = [Step::default(); 3];
+        f.forecast(&[Vector2::zeros()], &mut out);
+        assert_eq!(out[0].cov, Matrix2::identity() * 2.0);
+        assert_eq!(out[1].cov, Matrix2::identity() * 3.0);
+        assert_eq!(out[2].cov, Matrix2::identity() * 3.0, "last scale holds");
+        assert_eq!(out[2].mean, Vector2::new(1.0, 2.0));
     }
 }

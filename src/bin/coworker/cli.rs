@@ -205,8 +205,13 @@ pub struct LearnArgs {
 pub enum ModeArg {
     /// Alg. 1 as printed (mean fed back).
     Paper,
-    /// Covariance propagated through the rollout (default).
+    /// Covariance propagated through the rollout (the default of simulate and plan).
     MomentMatching,
+    /// Moment matching with the model's per-horizon covariance calibration
+    /// (schema-2 models; fitted on prequential rollouts of the learning
+    /// trials). The default of predict: its ellipses are the closest to their
+    /// nominal coverage on held-out trials.
+    Calibrated,
 }
 
 /// Avoidance mode flag.
@@ -350,7 +355,7 @@ pub struct PredictArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Rollout mode of the written trajectories.
-    #[arg(long, value_enum, default_value = "moment-matching")]
+    #[arg(long, value_enum, default_value = "calibrated")]
     pub mode: ModeArg,
     /// Write every N-th anchor's rollout to the trajectory file (metrics use every anchor).
     #[arg(long, default_value_t = 1)]

@@ -17,6 +17,14 @@ pub enum Outcome {
 }
 
 fn main() -> ExitCode {
+    // A panic caught by the library's guard (a third-party decoder failing
+    // on corrupt input) becomes an error naming the file; stay quiet for it.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !coworker::io::panic_guard::is_quiet() {
+            default_hook(info);
+        }
+    }));
     let cli = cli::Cli::parse();
     match commands::run(cli) {
         Ok(Outcome::Ok) => ExitCode::SUCCESS,

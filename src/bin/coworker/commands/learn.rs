@@ -99,7 +99,16 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
                 inputs: inputs.clone(),
                 parameters: toml::Table::new(),
             };
-            let file = ModelFile::new(&cell, &st.model, &p, seen.clone(), prov, settings, st.stats);
+            let file = ModelFile::new(
+                &cell,
+                &st.model,
+                &p,
+                seen.clone(),
+                prov,
+                settings,
+                st.stats,
+                st.calibration.clone(),
+            );
             file.write(
                 &dir.join(format!("model_trial_{:02}.json", t.index)),
                 a.force,

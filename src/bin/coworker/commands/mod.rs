@@ -122,9 +122,30 @@ impl From<ModeArg> for RolloutMode {
     fn from(m: ModeArg) -> Self {
         match m {
             ModeArg::Paper => RolloutMode::Paper,
-            ModeArg::MomentMatching => RolloutMode::MomentMatching,
+            ModeArg::MomentMatching | ModeArg::Calibrated => RolloutMode::MomentMatching,
         }
     }
+}
+
+/// The forecaster of a rollout mode: the compiled GMR, and for
+/// `calibrated` its covariances scaled by the model's calibration (scale 1
+/// where the model has none: a schema-1 file or a one-trial model).
+pub fn forecaster(
+    p: &coworker::predict::model::Predictor,
+    calibration: Option<&coworker::predict::model::Calibration>,
+    mode: ModeArg,
+) -> Result<Box<dyn coworker::predict::model::Forecaster>> {
+    let g = coworker::predict::model::GmrForecaster {
+        compiled: p.gmr.compile(1e-9)?,
+        mode: RolloutMode::from(mode),
+    };
+    Ok(match mode {
+        ModeArg::Calibrated => Box::new(coworker::predict::model::Calibrated {
+            inner: g,
+            scale: calibration.map_or_else(|| vec![1.0], |c| c.scale.clone()),
+        }),
+        _ => Box::new(g),
+    })
 }
 
 /// Loads a cell file, or the built-in defaults when `path` is None.

@@ -12,8 +12,6 @@ use coworker::plan::receding::Planner;
 use coworker::plan::replay::{replay, ReplayRun, ReplaySettings};
 use coworker::plan::solver::{Clock, Method, SolveOptions};
 use coworker::plan::Avoidance;
-use coworker::predict::gmr::RolloutMode;
-use coworker::predict::model::GmrForecaster;
 use coworker::Observe;
 use polars::prelude::Column;
 use std::time::Instant;
@@ -45,7 +43,7 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
             bail!("--w must be finite and >= 0, got {w}");
         }
     }
-    let mode = RolloutMode::from(a.mode);
+    let mode = a.mode;
     let settings = ReplaySettings {
         table_stride: a.table_stride,
         budget_s: a.budget_ms.map(|ms| ms / 1e3),
@@ -72,13 +70,10 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
             planner.set_w(w);
         }
         planner.set_basin_guard(!a.no_basin_guard);
-        let mut f = GmrForecaster {
-            compiled: inp.predictor.gmr.compile(1e-9)?,
-            mode,
-        };
+        let mut f = super::forecaster(&inp.predictor, inp.model.calibration.as_ref(), mode)?;
         let r = replay(
             &inp.predictor,
-            &mut f,
+            f.as_mut(),
             &track,
             &inp.cell,
             &mut planner,

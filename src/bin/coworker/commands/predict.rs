@@ -3,13 +3,13 @@
 //! constant-velocity baseline.
 
 use super::ModelInputs;
+use crate::cli::ModeArg;
 use crate::cli::PredictArgs;
 use crate::Outcome;
 use anyhow::Result;
 use coworker::io::manifest::InputRef;
 use coworker::io::table::{write_csv, write_parquet};
-use coworker::predict::gmr::RolloutMode;
-use coworker::predict::model::{evaluate, Accuracy, ConstantVelocity, GmrForecaster, Metrics};
+use coworker::predict::model::{evaluate, Accuracy, ConstantVelocity, Metrics};
 use coworker::predict::online;
 use coworker::track::Resampled;
 use polars::prelude::Column;
@@ -35,20 +35,16 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         .map(|t| load(t).map(|x| x.0))
         .collect::<Result<_>>()?;
     let mut cv = ConstantVelocity::fit(&training.iter().collect::<Vec<_>>(), t_p);
-    let mode = RolloutMode::from(a.mode);
-    let other = if mode == RolloutMode::Paper {
-        RolloutMode::MomentMatching
-    } else {
-        RolloutMode::Paper
-    };
-    let mut f = GmrForecaster {
-        compiled: predictor.gmr.compile(1e-9)?,
-        mode,
-    };
-    let mut g = GmrForecaster {
-        compiled: predictor.gmr.compile(1e-9)?,
-        mode: other,
-    };
+    // The chosen mode runs causally (trajectory file, detection,
+    // abnormality); the other two are scored on the same anchors.
+    let mode = a.mode;
+    let calibration = model.calibration.as_ref();
+    let mut f = super::forecaster(predictor, calibration, mode)?;
+    let mut others = [ModeArg::Paper, ModeArg::MomentMatching, ModeArg::Calibrated]
+        .into_iter()
+        .filter(|&m| m != mode)
+        .map(|m| Ok((m, super::forecaster(predictor, calibration, m)?)))
+        .collect::<Result<Vec<_>>>()?;
     let names: Vec<String> = cell.positions().iter().map(|p| p.name.clone()).collect();
     let (mut rows, mut json) = (Vec::new(), Vec::new());
     let mut totals: Vec<(String, Accuracy)> = Vec::new();
@@ -65,7 +61,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         let has_truth = !t.segments.is_empty();
         let r = online::run(
             predictor,
-            &mut f,
+            f.as_mut(),
             &track,
             cell,
             has_truth.then_some(&truth as &dyn Fn(f64) -> Option<usize>),
@@ -104,14 +100,14 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
             .filter(|&&d| d > predictor.working.threshold())
             .count() as f64
             / abn.len().max(1) as f64;
-        let per = [
-            (format!("gmr_{mode:?}"), r.accuracy.clone()),
-            (format!("gmr_{other:?}"), evaluate(&mut g, &track, t_p, 1)),
-            (
-                "constant_velocity".to_string(),
-                evaluate(&mut cv, &track, t_p, 1),
-            ),
-        ];
+        let mut per = vec![(format!("gmr_{mode:?}"), r.accuracy.clone())];
+        for (m, g) in others.iter_mut() {
+            per.push((format!("gmr_{m:?}"), evaluate(g.as_mut(), &track, t_p, 1)));
+        }
+        per.push((
+            "constant_velocity".to_string(),
+            evaluate(&mut cv, &track, t_p, 1),
+        ));
         let abn_summary = Some((
             abn.iter().copied().fold(0.0, f64::max),
             abn.iter().sum::<f64>() / abn.len().max(1) as f64,

@@ -385,6 +385,14 @@ fn headline(run: &Run) -> Headline {
                 "95 % coverage at 1 s, GMR".into(),
                 method("gmr_MomentMatching", "cov95_1s"),
             ),
+            (
+                "95 % coverage at 1 s, GMR calibrated".into(),
+                method("gmr_Calibrated", "cov95_1s"),
+            ),
+            (
+                "95 % coverage at 2 s, GMR calibrated".into(),
+                method("gmr_Calibrated", "cov95_2s"),
+            ),
             ("safe stops, regular test trials".into(), Some(stops(false))),
             (
                 "safe stops, irregular test trials".into(),
@@ -1076,7 +1084,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
             }
         }
     }
-    o.table("prediction_accuracy", "Prediction accuracy and calibration on the held-out trials", &acc, "The last snapshot of each participant run causally over its test trials: ADE/FDE, median NLL and ellipse coverage, the GMR (both rollout modes) against the constant-velocity baseline.")?;
+    o.table("prediction_accuracy", "Prediction accuracy and calibration on the held-out trials", &acc, "The last snapshot of each participant run causally over its test trials: ADE/FDE, median NLL and ellipse coverage, the GMR (three rollout modes: the paper's, moment matching, and moment matching with the model's calibration) against the constant-velocity baseline.")?;
     o.plot("calibration", &cal, "Empirical against nominal coverage of the predicted ellipses at 1 s (GMR, moment matching); the diagonal is perfect calibration.")?;
 
     // Abnormality score.

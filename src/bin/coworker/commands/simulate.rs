@@ -14,8 +14,7 @@ use coworker::io::viz_mcap::write_viz;
 use coworker::plan::receding::Planner;
 use coworker::plan::solver::SolveOptions;
 use coworker::plan::{Avoidance, Separation};
-use coworker::predict::gmr::RolloutMode;
-use coworker::predict::model::{GmrForecaster, Predictor};
+use coworker::predict::model::Predictor;
 use coworker::sim::{simulate, SafeStopParams, SimRun, SimSettings};
 use coworker::track::Resampled;
 use coworker::Observe;
@@ -53,7 +52,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         weight: 1e5,
     });
     let modes: Vec<Avoidance> = a.avoidance.iter().map(|&m| Avoidance::from(m)).collect();
-    let mode = RolloutMode::from(a.mode);
+    let mode = a.mode;
     let settings = SimSettings {
         decimate: a.decimate,
         safe_stop: a
@@ -120,13 +119,10 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         planner.set_basin_guard(!a.no_basin_guard);
         planner.set_separation(separation);
         planner.set_guard_every(a.guard_every);
-        let mut f = GmrForecaster {
-            compiled: predictor.gmr.compile(1e-9)?,
-            mode,
-        };
+        let mut f = super::forecaster(predictor, inp.model.calibration.as_ref(), mode)?;
         let r = simulate(
             predictor,
-            &mut f,
+            f.as_mut(),
             &track,
             &inp.cell,
             &mut planner,
