@@ -13,7 +13,8 @@
 //!   while they are consistent with each other (a tracker glitch or a flipped
 //!   bit in a coordinate; at the ends, a sample inconsistent with the next two);
 //! - marks every interval between kept samples longer than `max_gap_periods`
-//!   times the median source period as a tracking loss (warning).
+//!   times the median source period, or than [`MAX_INTERVAL_S`], as a
+//!   tracking loss (warning).
 //!
 //! [`resample`] then interpolates linearly onto a uniform grid of period `dt_s`
 //! anchored at the first kept sample, independently inside each run of samples
@@ -126,6 +127,11 @@ fn median(v: &[f64]) -> f64 {
     }
 }
 
+/// The longest interval between samples that is still tracking, whatever
+/// the source rate: a longer one is always a tracking loss (also bounds the
+/// grid a track is resampled onto, e.g. after a corrupt stamp).
+pub const MAX_INTERVAL_S: f64 = 10.0;
+
 /// The speed no tracked person reaches (a sprinter peaks near 12 m/s):
 /// an isolated sample that would need more to reach and leave is a glitch.
 pub const SPIKE_SPEED_M_S: f64 = 15.0;
@@ -235,7 +241,7 @@ pub fn clean(raw: &[Sample], max_gap_periods: f64) -> Cleaned {
     let median_period_s = (!periods.is_empty()).then(|| median(&periods));
     let mut gaps = Vec::new();
     if let Some(p) = median_period_s {
-        let limit = max_gap_periods * p;
+        let limit = (max_gap_periods * p).min(MAX_INTERVAL_S);
         for w in samples.windows(2) {
             if w[1].t_s - w[0].t_s > limit {
                 gaps.push(Gap {
@@ -452,6 +458,19 @@ mod tests {
         let c = clean(&fast, 5.0);
         assert_eq!(c.samples.len(), 50);
         assert!(c.issues.iter().all(|i| i.kind != IssueKind::Spike));
+    }
+
+    #[test]
+    fn sparse_stamps_are_tracking_losses_not_a_huge_grid() {
+        // Three samples a million seconds apart (a corrupt stamp field): the
+        // median period is huge, but every interval is a loss, not 6.7e7
+        // grid points.
+        let raw = [s(0.0, 0.0), s(1e6, 0.1), s(2e6, 0.2)];
+        let (r, issues) = prepare(&raw, 0.03, 5.0);
+        assert!(r.len() <= 3, "{} grid points", r.len());
+        assert!(issues
+            .iter()
+            .any(|i| i.kind == IssueKind::Gap && i.count == 2));
     }
 
     #[test]

@@ -10,7 +10,8 @@ use coworker::cell::{ArmParams, Cell, CellParams, PredictorParams, WorkingPositi
 use coworker::io::recording::{read_worker, ReadOptions};
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{
-    evaluate, Accuracy, ConstantVelocity, GmrForecaster, LearnSettings, Metrics, Predictor,
+    evaluate, learn_sequence, Accuracy, Calibrated, ConstantVelocity, GmrForecaster, LearnSettings,
+    Metrics,
 };
 use coworker::track::{prepare, Resampled};
 use std::path::{Path, PathBuf};
@@ -67,23 +68,21 @@ fn run(root: &Path, deletion: bool) -> Vec<(&'static str, Metrics)> {
         .map(|(c, p)| load(c, p))
         .collect();
     let tests: Vec<Resampled> = (1..=8).map(|p| load(4, p)).collect();
-    let mut model = None;
-    for tr in &learn {
-        model = Some(
-            Predictor::learn(
-                model.take(),
-                tr,
-                &cell,
-                &LearnSettings {
-                    init_components: 6,
-                    ..LearnSettings::default()
-                },
-            )
-            .expect("learn")
-            .0,
-        );
-    }
-    let mdl = model.expect("model");
+    let steps = learn_sequence(
+        &learn,
+        &cell,
+        &LearnSettings {
+            init_components: 6,
+            ..LearnSettings::default()
+        },
+        RolloutMode::MomentMatching,
+        5,
+        &coworker::Quiet,
+    )
+    .expect("learn");
+    let last = steps.last().expect("learned");
+    let mdl = last.model.clone();
+    let scale = last.calibration.as_ref().expect("calibrated").scale.clone();
     let mut cv = ConstantVelocity::fit(&learn.iter().collect::<Vec<_>>(), t_p);
     let mut mm = GmrForecaster {
         compiled: mdl.gmr.compile(1e-9).expect("compile"),
@@ -93,15 +92,27 @@ fn run(root: &Path, deletion: bool) -> Vec<(&'static str, Metrics)> {
         compiled: mdl.gmr.compile(1e-9).expect("compile"),
         mode: RolloutMode::Paper,
     };
-    let mut tot: Vec<(&'static str, Accuracy)> =
-        ["gmr_moment_matching", "gmr_paper", "constant_velocity"]
-            .iter()
-            .map(|n| (*n, Accuracy::new(t_p, s.dt_s)))
-            .collect();
+    let mut cal = Calibrated {
+        inner: GmrForecaster {
+            compiled: mdl.gmr.compile(1e-9).expect("compile"),
+            mode: RolloutMode::MomentMatching,
+        },
+        scale,
+    };
+    let mut tot: Vec<(&'static str, Accuracy)> = [
+        "gmr_moment_matching",
+        "gmr_paper",
+        "constant_velocity",
+        "gmr_calibrated",
+    ]
+    .iter()
+    .map(|n| (*n, Accuracy::new(t_p, s.dt_s)))
+    .collect();
     for test in &tests {
         tot[0].1.merge(&evaluate(&mut mm, test, t_p, 1));
         tot[1].1.merge(&evaluate(&mut paper, test, t_p, 1));
         tot[2].1.merge(&evaluate(&mut cv, test, t_p, 1));
+        tot[3].1.merge(&evaluate(&mut cal, test, t_p, 1));
     }
     eprintln!(
         "CITR, unit deletion {deletion}: {} GMR units after {} learning tracks; 8 test tracks",

@@ -202,10 +202,11 @@ fn predict_writes_trajectories_and_metrics_with_the_baseline() {
     assert!(
         ade(&g, "ade_1s_m") < ade(&cv, "ade_1s_m") && ade(&g, "ade_2s_m") < ade(&cv, "ade_2s_m")
     );
-    // Task detection against the ground-truth segments of the regular test trial.
+    // Task detection (on the causal run: the default mode, calibrated)
+    // against the ground-truth segments of the regular test trial.
     let t10 = rows
         .iter()
-        .find(|r| r[0] == "C/10" && r[2] == "gmr_MomentMatching")
+        .find(|r| r[0] == "C/10" && r[2] == "gmr_Calibrated")
         .expect("trial 10");
     let (p, r) = (
         t10[col("task_precision")].parse::<f64>().expect("p"),
