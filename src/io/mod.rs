@@ -12,6 +12,7 @@ pub mod panic_guard;
 pub mod recording;
 pub mod rosbag2;
 pub mod table;
+pub mod thrift_check;
 pub mod viz_mcap;
 
 use std::path::PathBuf;
