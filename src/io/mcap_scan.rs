@@ -97,7 +97,7 @@ impl<'a> Fields<'a> {
 /// Reads every message of an MCAP stream in file order and calls
 /// `visit(channel, log_time_ns, payload)`. `visit` may stop the scan with an error.
 pub fn scan<R: Read>(
-    mut src: R,
+    src: R,
     path: &Path,
     record_length_limit: usize,
     mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
@@ -117,6 +117,7 @@ pub fn scan<R: Read>(
     let mut at_eof = false;
     let mut first_record = true;
     const READ_CHUNK: usize = 1024 * 1024;
+    let mut src = std::io::BufReader::with_capacity(READ_CHUNK, src);
     while let Some(event) = reader.next_event() {
         let event = match event {
             Ok(e) => e,
@@ -143,7 +144,10 @@ pub fn scan<R: Read>(
         };
         match event {
             LinearReadEvent::ReadRequest(need) => {
-                let buf = reader.insert(need.max(READ_CHUNK));
+                // Exactly what the reader asks for (from a buffered source), so
+                // the bytes fed so far end at the record being read: errors
+                // name its offset, not the end of a 1 MiB read.
+                let buf = reader.insert(need.max(1));
                 let n = loop {
                     match src.read(buf) {
                         Ok(n) => break n,

@@ -42,7 +42,7 @@ pub enum RecordingError {
         path: PathBuf,
     },
     /// The MCAP structure is broken before its end.
-    #[error("{}: corrupt MCAP near byte {offset}: {reason}", path.display())]
+    #[error("{}: corrupt MCAP in the record read up to byte {offset}: {reason}", path.display())]
     Corrupt {
         /// The file.
         path: PathBuf,
