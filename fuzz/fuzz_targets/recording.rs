@@ -3,9 +3,9 @@
 //! aborts and unbounded allocations are not.
 #![no_main]
 
-use coworker::io::recording::{inspect, read_worker, ReadOptions};
-use coworker::io::csv_track::CsvSpec;
 use coworker::cell::PositionType;
+use coworker::io::csv_track::CsvSpec;
+use coworker::io::recording::{inspect, read_worker, ReadOptions};
 use libfuzzer_sys::fuzz_target;
 use std::path::PathBuf;
 use std::sync::OnceLock;
