@@ -32,13 +32,8 @@ cargo +nightly fuzz build -O || exit 1
 failed=0
 for t in "${targets[@]}"; do
   echo "== $t for ${secs}s"
-  extra=()
-  # polars' Parquet footer reader reserves whatever a corrupt thrift list
-  # length says (16 GB seen) before reading; coworker cannot bound that, so
-  # for this target only resident memory counts, not the size of one malloc.
-  [ "$t" = parquet_table ] && extra=(-malloc_limit_mb=65536)
   if ! cargo +nightly fuzz run -O "$t" "fuzz/corpus/$t" -- \
-      -max_total_time="$secs" -max_len=131072 -rss_limit_mb=2048 -timeout=20 "${extra[@]}" \
+      -max_total_time="$secs" -max_len=131072 -rss_limit_mb=2048 -timeout=20 \
       -print_final_stats=1 2>&1 | tee "fuzz/$t.log" | grep -E "^(#[0-9]+ +DONE|==|SUMMARY|stat::number_of_executed_units|stat::peak_rss_mb|Done )|panicked|ERROR"; then
     :
   fi
