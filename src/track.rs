@@ -194,15 +194,10 @@ pub fn clean(raw: &[Sample], max_gap_periods: f64) -> Cleaned {
         for &i in &drop {
             spike.hit(samples[i].t_s);
         }
-        let mut k = 0;
         let mut i = 0;
         samples.retain(|_| {
-            let keep = drop.get(k) != Some(&i);
-            if !keep {
-                k += 1;
-            }
             i += 1;
-            keep
+            drop.binary_search(&(i - 1)).is_err()
         });
     }
     let mut issues = Vec::new();

@@ -51,7 +51,9 @@ fn other_targets_crashes_are_errors() {
             assert!(e.to_string().contains(name(&p)), "{e}");
         }
     }
-    for p in inputs("parquet_table") {
+    let parquet = inputs("parquet_table");
+    assert!(!parquet.is_empty(), "the Parquet crashes are kept");
+    for p in parquet {
         if let Err(e) = table::read_parquet(&p, "coworker.trajectory", 1) {
             assert!(e.to_string().contains(name(&p)), "{e}");
         }

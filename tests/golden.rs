@@ -29,9 +29,7 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn golden() -> PathBuf {
-    root().join("tests/fixtures/golden")
-}
+use common::golden_dir as golden;
 
 /// (golden file, format) for every Parquet schema.
 pub const PARQUET: &[(&str, &str)] = &[

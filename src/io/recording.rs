@@ -222,15 +222,8 @@ fn check_worker_channel(path: &Path, ch: &ChannelInfo) -> Result<PositionType, R
                         type_name: ch.schema_name.clone(),
                         detail: format!(
                             "has fields [{}], expected [{}]",
-                            fields
-                                .iter()
-                                .map(|(a, b)| format!("{a} {b}"))
-                                .collect::<Vec<_>>()
-                                .join("; "),
-                            want.iter()
-                                .map(|(a, b)| format!("{a} {b}"))
-                                .collect::<Vec<_>>()
-                                .join("; ")
+                            join_fields(fields.iter().map(|(a, b)| (a.as_str(), b.as_str()))),
+                            join_fields(want.iter().copied())
                         ),
                     });
                 }
@@ -251,6 +244,13 @@ fn check_worker_channel(path: &Path, ch: &ChannelInfo) -> Result<PositionType, R
     }
 }
 
+/// `type name; type name` for an error message.
+fn join_fields<'a>(f: impl Iterator<Item = (&'a str, &'a str)>) -> String {
+    f.map(|(a, b)| format!("{a} {b}"))
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 /// The top-level fields (type, name) of a `ros2msg` definition: the text
 /// before the first `===` separator, without comments, blank lines and
 /// constants (`TYPE NAME=VALUE`).
@@ -261,7 +261,7 @@ fn ros2msg_fields(text: &str) -> Vec<(String, String)> {
             let l = l.split('#').next().unwrap_or("").trim();
             let mut it = l.split_whitespace();
             let (ty, name) = (it.next()?, it.next()?);
-            (!name.contains('=') && !l.contains('=')).then(|| (ty.to_owned(), name.to_owned()))
+            (!l.contains('=')).then(|| (ty.to_owned(), name.to_owned()))
         })
         .take(16)
         .collect()

@@ -105,7 +105,7 @@ fn read_parquet_unguarded(
         message: e.to_string(),
     };
     // Bounds-check the footer before polars reads it (see thrift_check).
-    {
+    let file = {
         use std::io::{Read, Seek, SeekFrom};
         let io = |source| TableError::Io {
             path: path.to_owned(),
@@ -117,29 +117,19 @@ fn read_parquet_unguarded(
             path: path.to_owned(),
             message,
         };
-        if n < 12 {
-            return Err(corrupt(
-                "not a Parquet file (shorter than its magic and footer)".into(),
-            ));
-        }
         let mut tail = [0u8; 8];
-        f.seek(SeekFrom::End(-8)).map_err(io)?;
-        f.read_exact(&mut tail).map_err(io)?;
-        let len = u64::from(u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]));
-        if &tail[4..] != b"PAR1" || len > n - 12 {
-            return Err(corrupt(format!(
-                "not a Parquet file or a corrupt one (footer length {len}, file {n} bytes)"
-            )));
+        if n >= 8 {
+            f.seek(SeekFrom::End(-8)).map_err(io)?;
+            f.read_exact(&mut tail).map_err(io)?;
         }
+        let len = super::thrift_check::footer_len(n, &tail).map_err(corrupt)?;
         let mut meta = vec![0u8; len as usize];
         f.seek(SeekFrom::End(-8 - len as i64)).map_err(io)?;
         f.read_exact(&mut meta).map_err(io)?;
         super::thrift_check::check_footer(&meta).map_err(corrupt)?;
-    }
-    let file = std::fs::File::open(path).map_err(|source| TableError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
+        f.seek(SeekFrom::Start(0)).map_err(io)?;
+        f
+    };
     // One thread: a panic (caught above) stays on the caller's thread.
     let mut reader = ParquetReader::new(file).read_parallel(ParallelStrategy::None);
     let md = reader.get_metadata().map_err(pe)?;

@@ -136,16 +136,33 @@ pub fn check_footer(meta: &[u8]) -> Result<(), FooterError> {
     Ok(())
 }
 
-/// The footer of a whole Parquet file: its metadata bytes, after checking
-/// the trailing length and magic.
+/// The footer length of a Parquet file of `file_len` bytes from its last 8
+/// bytes (u32 little-endian length, then the `PAR1` magic).
+pub fn footer_len(file_len: u64, tail: &[u8; 8]) -> Result<u64, FooterError> {
+    if file_len < 12 || &tail[4..] != b"PAR1" {
+        return Err(format!(
+            "not a Parquet file (no PAR1 magic at its end, {file_len} bytes)"
+        ));
+    }
+    let len = u64::from(u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]));
+    if len > file_len - 12 {
+        return Err(format!(
+            "corrupt Parquet file: footer length {len} exceeds the file ({file_len} bytes)"
+        ));
+    }
+    Ok(len)
+}
+
+/// The footer of a whole Parquet file held in memory (the metadata bytes).
 pub fn footer(file: &[u8]) -> Result<&[u8], FooterError> {
     let n = file.len();
-    if n < 12 || &file[..4] != b"PAR1" || &file[n - 4..] != b"PAR1" {
-        return Err("not a Parquet file (no PAR1 magic at both ends)".into());
-    }
-    let len = u32::from_le_bytes([file[n - 8], file[n - 7], file[n - 6], file[n - 5]]) as usize;
-    if len > n - 12 {
-        return Err(format!("footer length {len} exceeds the file ({n} bytes)"));
+    let tail: &[u8; 8] = file
+        .get(n.saturating_sub(8)..)
+        .and_then(|t| t.try_into().ok())
+        .ok_or_else(|| format!("not a Parquet file ({n} bytes)"))?;
+    let len = footer_len(n as u64, tail)? as usize;
+    if &file[..4] != b"PAR1" {
+        return Err("not a Parquet file (no PAR1 magic at its start)".into());
     }
     Ok(&file[n - 8 - len..n - 8])
 }
