@@ -245,6 +245,63 @@ fn readme_commands_work() {
     );
 }
 
+/// Rows of a report CSV table by column name.
+fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(path).expect("table");
+    let mut lines = text.lines();
+    let head: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(String::from)
+        .collect();
+    lines
+        .map(|l| {
+            head.iter()
+                .cloned()
+                .zip(l.split(',').map(String::from))
+                .collect()
+        })
+        .collect()
+}
+
+/// The paper's findings that hold on the shipped dataset, as assertions
+/// (the one that does not - predicted variance keeping the larger distance
+/// on most irregular trials - is measured and reported in the README).
+fn check_paper_findings(rep: &Path) {
+    let num = |r: &std::collections::BTreeMap<String, String>, k: &str| -> f64 {
+        r[k].parse().unwrap_or_else(|_| panic!("{k}: {:?}", r[k]))
+    };
+    // Fig. 10: a larger w keeps the worker farther away (mean over the
+    // irregular test trials of the minimum end-point distance).
+    let w = csv_rows(&rep.join("tables/w_tradeoff.csv"));
+    assert!(w.len() >= 3, "{w:?}");
+    for pair in w.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        assert!(num(a, "w") < num(b, "w"));
+        assert!(
+            num(b, "mean_min_distance_irregular_m") > num(a, "mean_min_distance_irregular_m"),
+            "w {} -> {}: distance does not grow",
+            a["w"],
+            b["w"]
+        );
+    }
+    // The predicted variance lets the arm deliver where the constant
+    // Sigma_const = (0.1 m)^2 I holds it off: fewer unfinished deliveries and
+    // shorter regular waiting.
+    let modes = csv_rows(&rep.join("tables/modes.csv"));
+    let m = |name: &str| modes.iter().find(|r| r["mode"] == name).expect(name);
+    let (pv, cv) = (m("predicted"), m("constant-variance"));
+    assert!(
+        num(pv, "unfinished_deliveries") < num(cv, "unfinished_deliveries"),
+        "{pv:?} {cv:?}"
+    );
+    assert!(num(pv, "mean_waiting_regular_s") < num(cv, "mean_waiting_regular_s"));
+    // With the adaptive rollout (the default) no predicted-variance delivery
+    // comes within the cell's separation on the test trials.
+    assert_eq!(num(pv, "findings"), 0.0, "{pv:?}");
+}
+
 /// The report of a run carries the run's numbers; report refuses other
 /// kinds and newer schemas; --compare and tune work on it.
 fn check_run_report(out: &Path) {
@@ -289,6 +346,7 @@ fn check_run_report(out: &Path) {
         let d: f64 = c[8].parse().expect("min distance");
         assert!((0.0..0.3).contains(&d), "{line}");
     }
+    check_paper_findings(&rep);
     let html = std::fs::read_to_string(rep.join("index.html")).expect("html");
     assert!(html.starts_with("<!DOCTYPE html>") && html.trim_end().ends_with("</html>"));
     assert_eq!(

@@ -119,6 +119,13 @@ impl Planner {
         self.cost.w = if self.mode == Avoidance::None { 0.0 } else { w };
     }
 
+    /// Sets Sigma_const's std per axis, m (the constant-variance baseline;
+    /// the cell's `planner.sigma_const_m` until set). The caller checks it
+    /// is finite and > 0.
+    pub fn set_sigma_const(&mut self, sigma_m: f64) {
+        self.sigma_const = sigma_m;
+    }
+
     /// The arm.
     pub fn arm(&self) -> &Arm {
         &self.arm

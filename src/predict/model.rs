@@ -487,6 +487,13 @@ pub trait Forecaster {
     fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]);
     /// Positions of history it needs.
     fn history_len(&self) -> usize;
+    /// The factor by which the last forecast's covariances were inflated
+    /// beyond the forecaster's own (1 but for [`Adaptive`]). Abnormality
+    /// scores multiply it back out, so a score measures the motion against
+    /// the learned model, not against an inflation that has absorbed it.
+    fn inflation(&self) -> f64 {
+        1.0
+    }
 }
 
 /// Per-horizon covariance scales that make a forecaster's ellipses hold
@@ -566,6 +573,85 @@ impl<F: Forecaster> Forecaster for Calibrated<F> {
     }
     fn history_len(&self) -> usize {
         self.inner.history_len()
+    }
+    fn inflation(&self) -> f64 {
+        self.inner.inflation()
+    }
+}
+
+/// Time constant of [`Adaptive`]'s innovation average, grid steps (0.3 s at
+/// the paper's 33 Hz).
+pub const ADAPTIVE_TAU_STEPS: f64 = 10.0;
+/// Largest covariance inflation of [`Adaptive`] (std x 10).
+pub const ADAPTIVE_MAX_INFLATION: f64 = 100.0;
+
+/// Innovation-adaptive covariance (beyond the paper; covariance matching as
+/// in adaptive Kalman filtering). Sec. VI-B of the paper rests on the
+/// predicted variance *growing* when the worker moves irregularly, but a GMR
+/// conditional does not grow off its training data: the nearest component
+/// takes all the responsibility and lends its own, regular, covariance
+/// (measured on the shipped dataset: the median one-step std is 0.024 m on
+/// regular and irregular trials alike). The innovations do notice: the
+/// squared Mahalanobis distance of each new observation under the previous
+/// step's one-step prediction averages 0.7 on regular held-out trials and
+/// 5-34 during the irregular walks.
+///
+/// So every rollout's covariances are scaled by
+/// lambda = clamp(e / 2, 1, [`ADAPTIVE_MAX_INFLATION`]), where e is an
+/// exponential average (time constant [`ADAPTIVE_TAU_STEPS`]) of those
+/// innovations D_M^2 and 2 is their expectation (chi-square, 2 dof) when the
+/// forecaster is right. The innovation uses the *uninflated* one-step
+/// covariance, so the inflation does not feed back on itself. A call is
+/// taken as the next grid step when its `recent[1]` is the previous call's
+/// `recent[0]`; otherwise (a new segment, a jump) the average restarts at 2.
+/// lambda >= 1: the inflation never makes a forecast more confident.
+pub struct Adaptive<F> {
+    /// The forecaster.
+    pub inner: F,
+    level: f64,
+    last: Option<(Vector2<f64>, Step)>,
+}
+
+impl<F> Adaptive<F> {
+    /// Wraps `inner` with no innovation seen yet (lambda = 1).
+    pub fn new(inner: F) -> Self {
+        Self {
+            inner,
+            level: 2.0,
+            last: None,
+        }
+    }
+}
+
+impl<F: Forecaster> Forecaster for Adaptive<F> {
+    fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
+        let next = match (self.last, recent.get(1)) {
+            (Some((x0, s0)), Some(x1)) if *x1 == x0 => {
+                let d = recent[0] - s0.mean;
+                s0.cov.try_inverse().map(|ci| d.dot(&(ci * d)))
+            }
+            _ => None,
+        };
+        match next {
+            Some(d2) if d2.is_finite() => {
+                let a = 1.0 - (-1.0 / ADAPTIVE_TAU_STEPS).exp();
+                self.level += a * (d2.min(1e6) - self.level);
+            }
+            _ => self.level = 2.0,
+        }
+        self.inner.forecast(recent, out);
+        self.last = out.first().map(|s| (recent[0], *s));
+        let lambda = self.inflation();
+        for s in out.iter_mut() {
+            s.cov *= lambda;
+        }
+    }
+    fn history_len(&self) -> usize {
+        self.inner.history_len()
+    }
+    /// lambda of the last forecast.
+    fn inflation(&self) -> f64 {
+        (self.level / 2.0).clamp(1.0, ADAPTIVE_MAX_INFLATION)
     }
 }
 
@@ -856,5 +942,101 @@ mod tests {
         assert_eq!(out[1].cov, Matrix2::identity() * 3.0);
         assert_eq!(out[2].cov, Matrix2::identity() * 3.0, "last scale holds");
         assert_eq!(out[2].mean, Vector2::new(1.0, 2.0));
+    }
+
+    /// Constant velocity along x at 1 cm per step with a 1 cm std per axis:
+    /// right for a walk that keeps its pace.
+    struct Pace;
+    impl Forecaster for Pace {
+        fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
+            let v = recent[0] - recent[1];
+            for (h, s) in out.iter_mut().enumerate() {
+                *s = Step {
+                    mean: recent[0] + v * (h + 1) as f64,
+                    cov: Matrix2::identity() * 1e-4,
+                };
+            }
+        }
+        fn history_len(&self) -> usize {
+            2
+        }
+    }
+
+    /// Runs `f` over consecutive windows of `xs`; the inflation after each.
+    fn inflations(f: &mut Adaptive<Pace>, xs: &[Vector2<f64>]) -> Vec<f64> {
+        let mut out = [Step::default(); 3];
+        (1..xs.len())
+            .map(|t| {
+                f.forecast(&[xs[t], xs[t - 1]], &mut out);
+                let l = f.inflation();
+                assert!(
+                    (out[2].cov - Matrix2::identity() * 1e-4 * l).norm() < 1e-18,
+                    "every step scaled by lambda"
+                );
+                l
+            })
+            .collect()
+    }
+
+    #[test]
+    fn adaptive_inflation_is_one_while_right_and_grows_on_a_swerve() {
+        let straight: Vec<_> = (0..120)
+            .map(|k| Vector2::new(0.01 * k as f64, 0.0))
+            .collect();
+        let mut f = Adaptive::new(Pace);
+        let l = inflations(&mut f, &straight);
+        assert!(l.iter().all(|&x| x == 1.0), "{l:?}");
+        // A swerve: 5 cm sideways in one step and on, i.e. D_M^2 = 25 once,
+        // then the pace is right again. The average (tau = 10 steps) jumps
+        // by a * (25 - e) and decays back.
+        let mut swerve = straight.clone();
+        for p in swerve.iter_mut().skip(30) {
+            p.y += 0.05;
+        }
+        let mut f = Adaptive::new(Pace);
+        let l = inflations(&mut f, &swerve);
+        let a = 1.0 - (-1.0 / ADAPTIVE_TAU_STEPS).exp();
+        // The first innovation is seen at the call with recent[0] = swerve[30]
+        // (index 29 of l). The next call's forecast extrapolated the jump
+        // (10 cm predicted, 5 cm observed): a second D_M^2 of 25.
+        assert_eq!(l[28], 1.0);
+        // The average restarted at 2 on the first call and decayed over 28
+        // exact predictions (D_M^2 = 0) before the swerve.
+        let before = 2.0 * (1.0 - a).powi(28);
+        let expect = (before + a * (25.0 - before)) / 2.0;
+        assert!((l[29] - expect).abs() < 1e-9, "{} vs {expect}", l[29]);
+        assert!(l[30] > l[29], "the next innovation (25 again) raises it");
+        assert!(*l.last().expect("last") < 1.05, "decays back: {l:?}");
+        // Bounded: a jump of 10 m saturates at the cap.
+        let mut jump = straight.clone();
+        for p in jump.iter_mut().skip(30) {
+            p.y += 10.0;
+        }
+        let mut f = Adaptive::new(Pace);
+        let l = inflations(&mut f, &jump);
+        assert!(l
+            .iter()
+            .all(|&x| (1.0..=ADAPTIVE_MAX_INFLATION).contains(&x)));
+        assert_eq!(
+            l.iter().copied().fold(0.0, f64::max),
+            ADAPTIVE_MAX_INFLATION
+        );
+    }
+
+    #[test]
+    fn adaptive_inflation_restarts_when_calls_are_not_consecutive() {
+        let mut f = Adaptive::new(Pace);
+        let mut out = [Step::default(); 2];
+        let x = |k: f64, y: f64| Vector2::new(0.01 * k, y);
+        f.forecast(&[x(1.0, 0.0), x(0.0, 0.0)], &mut out);
+        // Not the next step (recent[1] is not the last recent[0]): a far
+        // observation is no innovation, lambda stays 1.
+        f.forecast(&[x(9.0, 3.0), x(8.0, 3.0)], &mut out);
+        assert_eq!(f.inflation(), 1.0);
+        assert_eq!(out[0].cov, Matrix2::identity() * 1e-4);
+        // Consecutive and 0.5 m off: inflated.
+        f.forecast(&[x(10.0, 3.5), x(9.0, 3.0)], &mut out);
+        assert!(f.inflation() > 1.0);
+        assert!(out[1].cov[(0, 0)] > 1e-4);
     }
 }

@@ -201,7 +201,7 @@ pub fn run(
     let mut det = Detection::default();
     for seg in &track.segments {
         let p = &seg.points;
-        let mut prev_pred: Option<Step> = None;
+        let mut prev_pred: Option<(Step, f64)> = None;
         for t in 0..p.len() {
             let t_s = seg.t0_s + t as f64 * track.dt_s;
             let x = Vector2::from(p[t]);
@@ -218,9 +218,13 @@ pub fn run(
                     (None, None) => {}
                 }
             }
-            let abn = prev_pred.and_then(|s| {
+            // Under the forecaster's own covariance, without an adaptive
+            // inflation (which would absorb the very motion it scores).
+            let abn = prev_pred.and_then(|(s, lambda): (Step, f64)| {
                 let e = x - s.mean;
-                s.cov.try_inverse().map(|inv| (e.transpose() * inv * e)[0])
+                s.cov
+                    .try_inverse()
+                    .map(|inv| (e.transpose() * inv * e)[0] * lambda)
             });
             if let Some(a) = abn {
                 abnormality.push(a);
@@ -230,7 +234,7 @@ pub fn run(
                 continue;
             }
             let out = op.rollout();
-            prev_pred = Some(out[0]);
+            prev_pred = Some((out[0], f.inflation()));
             let horizon = t_p.min(p.len() - 1 - t);
             for h in 1..=horizon {
                 acc.add(h, &out[h - 1], &Vector2::from(p[t + h]));

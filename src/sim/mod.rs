@@ -467,9 +467,10 @@ pub fn simulate(
                 .then(|| {
                     let s0 = op.rollout()[0];
                     let d = Vector2::from(p[t]) - s0.mean;
+                    // Without an adaptive inflation (Forecaster::inflation).
                     s0.cov
                         .try_inverse()
-                        .map(|ci| (d.transpose() * ci * d)[(0, 0)])
+                        .map(|ci| (d.transpose() * ci * d)[(0, 0)] * f.inflation())
                 })
                 .flatten();
             if let Some(ss) = ss {

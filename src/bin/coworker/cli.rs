@@ -212,6 +212,10 @@ pub enum ModeArg {
     /// trials). The default of predict: its ellipses are the closest to their
     /// nominal coverage on held-out trials.
     Calibrated,
+    /// Moment matching with the covariances inflated by the recent one-step
+    /// innovations (beyond the paper): the predicted variance grows while
+    /// the worker moves unlike the learned motions.
+    Adaptive,
 }
 
 /// Avoidance mode flag.
@@ -275,7 +279,7 @@ pub struct PlanArgs {
     #[arg(long)]
     pub budget_ms: Option<f64>,
     /// Rollout mode of the worker prediction.
-    #[arg(long, value_enum, default_value = "moment-matching")]
+    #[arg(long, value_enum, default_value = "adaptive")]
     pub mode: ModeArg,
     /// Interior potential points per link besides the elbow and end point.
     #[arg(long, default_value_t = 0)]
@@ -312,7 +316,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub w: Option<String>,
     /// Rollout mode of the worker prediction.
-    #[arg(long, value_enum, default_value = "moment-matching")]
+    #[arg(long, value_enum, default_value = "adaptive")]
     pub mode: ModeArg,
     /// Interior potential points per link besides the elbow and end point.
     #[arg(long, default_value_t = 0)]
@@ -341,6 +345,9 @@ pub struct SimulateArgs {
     /// Minimum-separation constraint, m (beyond the paper): every potential point kept this far from the predicted worker mean (stiff hinge, weight 1e5).
     #[arg(long)]
     pub separation_m: Option<f64>,
+    /// Sigma_const of the constant-variance baseline, std per axis, m (default: the cell's planner.sigma_const_m).
+    #[arg(long)]
+    pub sigma_const_m: Option<f64>,
     /// Replace existing state files.
     #[arg(long)]
     pub force: bool,

@@ -122,7 +122,9 @@ impl From<ModeArg> for RolloutMode {
     fn from(m: ModeArg) -> Self {
         match m {
             ModeArg::Paper => RolloutMode::Paper,
-            ModeArg::MomentMatching | ModeArg::Calibrated => RolloutMode::MomentMatching,
+            ModeArg::MomentMatching | ModeArg::Calibrated | ModeArg::Adaptive => {
+                RolloutMode::MomentMatching
+            }
         }
     }
 }
@@ -144,6 +146,7 @@ pub fn forecaster(
             inner: g,
             scale: calibration.map_or_else(|| vec![1.0], |c| c.scale.clone()),
         }),
+        ModeArg::Adaptive => Box::new(coworker::predict::model::Adaptive::new(g)),
         _ => Box::new(g),
     })
 }

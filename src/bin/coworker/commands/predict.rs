@@ -40,11 +40,16 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
     let mode = a.mode;
     let calibration = model.calibration.as_ref();
     let mut f = super::forecaster(predictor, calibration, mode)?;
-    let mut others = [ModeArg::Paper, ModeArg::MomentMatching, ModeArg::Calibrated]
-        .into_iter()
-        .filter(|&m| m != mode)
-        .map(|m| Ok((m, super::forecaster(predictor, calibration, m)?)))
-        .collect::<Result<Vec<_>>>()?;
+    let mut others = [
+        ModeArg::Paper,
+        ModeArg::MomentMatching,
+        ModeArg::Calibrated,
+        ModeArg::Adaptive,
+    ]
+    .into_iter()
+    .filter(|&m| m != mode)
+    .map(|m| Ok((m, super::forecaster(predictor, calibration, m)?)))
+    .collect::<Result<Vec<_>>>()?;
     let names: Vec<String> = cell.positions().iter().map(|p| p.name.clone()).collect();
     let (mut rows, mut json) = (Vec::new(), Vec::new());
     let mut totals: Vec<(String, Accuracy)> = Vec::new();

@@ -319,7 +319,7 @@ fn headline(run: &Run) -> Headline {
             .fold(f64::INFINITY, f64::min)
     };
     let pairs = irregular_pairs(run);
-    let larger = pairs.iter().filter(|p| p.2 > p.3).count();
+    let larger = pairs.iter().filter(|p| p.predicted > p.constant).count();
     let method = |name: &str, k: &str| {
         mean(run.metrics.values().flat_map(|rows| {
             rows.iter()
@@ -404,8 +404,22 @@ fn headline(run: &Run) -> Headline {
 }
 
 /// (participant, trial, predicted min, constant min) of irregular test trials.
-fn irregular_pairs(run: &Run) -> Vec<(String, u64, f64, f64)> {
+/// One irregular test trial simulated in both avoidance modes at the cell's w.
+struct Pair {
+    participant: String,
+    trial: u64,
+    /// Minimum end-point distance while delivering, predicted variance, m.
+    predicted: f64,
+    /// The same with constant variance, m.
+    constant: f64,
+    /// Deliveries finished (predicted, constant) of `deliveries`.
+    finished: (usize, usize),
+    deliveries: usize,
+}
+
+fn irregular_pairs(run: &Run) -> Vec<Pair> {
     let w = run.cell.params().planner.w;
+    let done = |r: &SimRow| r.segments.iter().filter(|s| s.waiting_s.is_some()).count();
     let mut out = Vec::new();
     for r in run
         .sims
@@ -418,7 +432,14 @@ fn irregular_pairs(run: &Run) -> Vec<(String, u64, f64, f64)> {
                 && c.participant == r.participant
                 && c.trial == r.trial
         }) {
-            out.push((r.participant.clone(), r.trial, r.min_end(), c.min_end()));
+            out.push(Pair {
+                participant: r.participant.clone(),
+                trial: r.trial,
+                predicted: r.min_end(),
+                constant: c.min_end(),
+                finished: (done(r), done(c)),
+                deliveries: r.segments.len(),
+            });
         }
     }
     out
@@ -825,23 +846,27 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "constant_variance_m",
         "difference_m",
         "predicted_larger",
+        "predicted_finished",
+        "constant_finished",
     ]);
-    for (p, t, a1, b1) in &pairs {
+    for p in &pairs {
         md.push(vec![
-            p.clone(),
-            t.to_string(),
-            format!("{a1:.4}"),
-            format!("{b1:.4}"),
-            format!("{:.4}", a1 - b1),
-            (a1 > b1).to_string(),
+            p.participant.clone(),
+            p.trial.to_string(),
+            format!("{:.4}", p.predicted),
+            format!("{:.4}", p.constant),
+            format!("{:.4}", p.predicted - p.constant),
+            (p.predicted > p.constant).to_string(),
+            format!("{}/{}", p.finished.0, p.deliveries),
+            format!("{}/{}", p.finished.1, p.deliveries),
         ]);
     }
-    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11).", run.cell.params().planner.sigma_const_m))?;
+    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11). The finished columns count deliveries that reached the target: an arm that keeps away by never delivering also keeps a large distance.", run.cell.params().planner.sigma_const_m))?;
     o.plot("min_distance_irregular", &Chart {
         title: "Minimum distance, irregular trials (Fig. 18)".into(),
         x_label: "constant variance (m)".into(),
         y_label: "predicted variance (m)".into(),
-        series: vec![Series { name: "irregular trial".into(), points: pairs.iter().map(|p| (p.3, p.2)).collect(), style: Style::Points }],
+        series: vec![Series { name: "irregular trial".into(), points: pairs.iter().map(|p| (p.constant, p.predicted)).collect(), style: Style::Points }],
         references: vec![Reference::Diagonal],
         y_from_zero: false,
     }, "Each point an irregular trial; above the diagonal the predicted variance kept the worker farther away.")?;
@@ -901,7 +926,11 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     )?;
 
     // Fig. 16/17 equivalents on the most critical irregular trial.
-    if let Some((p, t, _, _)) = pairs.iter().min_by(|a, b| a.2.total_cmp(&b.2)).cloned() {
+    if let Some((p, t)) = pairs
+        .iter()
+        .min_by(|a, b| a.predicted.total_cmp(&b.predicted))
+        .map(|x| (x.participant.clone(), x.trial))
+    {
         let pick = |av: &str| {
             run.sims.iter().find(|r| {
                 r.group == "test"

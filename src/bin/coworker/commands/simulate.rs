@@ -47,6 +47,17 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             bail!("--separation-m must be a distance > 0 m, got {d}");
         }
     }
+    if let Some(s) = a.sigma_const_m {
+        if !(s.is_finite() && s > 0.0) {
+            bail!("--sigma-const-m must be a std > 0 m, got {s}");
+        }
+    }
+    let sigma_const = a
+        .sigma_const_m
+        .unwrap_or(inp.cell.params().planner.sigma_const_m);
+    // The provenance records the planner parameters as run (with the override).
+    let mut planner_params = inp.cell.params().planner.clone();
+    planner_params.sigma_const_m = sigma_const;
     let separation = a.separation_m.map(|distance_m| Separation {
         distance_m,
         weight: 1e5,
@@ -119,6 +130,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         planner.set_basin_guard(!a.no_basin_guard);
         planner.set_separation(separation);
         planner.set_guard_every(a.guard_every);
+        planner.set_sigma_const(sigma_const);
         let mut f = super::forecaster(predictor, inp.model.calibration.as_ref(), mode)?;
         let r = simulate(
             predictor,
@@ -137,7 +149,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "avoidance": av.name(), "w": w, "rollout_mode": format!("{mode:?}"),
             "link_points": a.link_points, "basin_guard": !a.no_basin_guard, "guard_every": a.guard_every,
             "decimate": a.decimate, "safe_stop": a.safe_stop, "learn_online": a.learn_online, "separation_m": a.separation_m,
-            "planner": inp.cell.params().planner,
+            "planner": &planner_params,
             "arm": inp.cell.params().arm, "task": inp.cell.params().task,
         })
         .to_string();
@@ -241,9 +253,14 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             .iter()
             .map(|s| s.min_distance_end_m)
             .fold(f64::INFINITY, f64::min);
-        let wait: f64 = r.segments.iter().filter_map(|s| s.waiting_s).sum();
+        // A fold from +0: an empty f64 sum is -0 and would print as "-0.00".
+        let wait = r
+            .segments
+            .iter()
+            .filter_map(|s| s.waiting_s)
+            .fold(0.0, |a, b| a + b);
         println!(
-            "{} w={w} {}/{:02} {:?}: {} deliveries ({} unfinished), waiting {:.2} s in all, end point >= {:.3} m from the worker while delivering, {} solves ({} converged){}",
+            "{} w={w} {}/{:02} {:?}: {} deliveries ({} unfinished), waiting {:.2} s over the finished ones, end point >= {:.3} m from the worker while delivering, {} solves ({} converged){}",
             av.name(), t.participant, t.index, t.label, r.segments.len(), unfinished, wait, min_d,
             r.solver.solves, r.solver.converged,
             if a.safe_stop { format!(", {} safe stops", r.safe_stops.len()) } else { String::new() }
