@@ -4,14 +4,15 @@
 //! model and every clip-04 track is predicted causally. Clips alternate
 //! direction (01, 03 walk -y; 02, 04 walk +y). GMR against the
 //! constant-velocity baseline fitted on the same learning clips, with Alg. 2's
-//! unit deletion on (the paper) and off.
+//! unit deletion on (the paper) and off, and against the same GMR fitted in
+//! one batch (k-means++ and batch EM over all learning tracks).
 
 use coworker::cell::{ArmParams, Cell, CellParams, PredictorParams, WorkingPositionParams};
 use coworker::io::recording::{read_worker, ReadOptions};
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{
-    evaluate, learn_sequence, Accuracy, Calibrated, ConstantVelocity, GmrForecaster, LearnSettings,
-    Metrics,
+    evaluate, learn_sequence, Accuracy, Calibrated, Calibration, ConstantVelocity, GmrForecaster,
+    LearnSettings, Metrics, Predictor,
 };
 use coworker::track::{prepare, Resampled};
 use std::path::{Path, PathBuf};
@@ -134,6 +135,117 @@ fn run(root: &Path, deletion: bool) -> Vec<(&'static str, Metrics)> {
         .collect()
 }
 
+/// All tracks as one recording of separate runs (joint samples never bridge
+/// two tracks).
+fn merged(tracks: &[Resampled]) -> Resampled {
+    Resampled {
+        dt_s: tracks[0].dt_s,
+        segments: tracks.iter().flat_map(|t| t.segments.clone()).collect(),
+    }
+}
+
+/// The same GMR machinery fitted in one batch (k-means++ and batch EM over
+/// every learning track at once) instead of trial by trial with Alg. 2;
+/// calibrated on held-out learning tracks (cross-validation).
+fn run_batch(root: &Path, components: usize) -> Vec<(&'static str, Metrics)> {
+    let clip = |c: usize, p: usize| -> PathBuf {
+        root.join(format!("unidirection_no_vehicle_{c:02}/p{p}.csv"))
+    };
+    let opts = ReadOptions::from_cell(&CellParams::default().check().expect("cell"));
+    let first = read_worker(&clip(1, 1), &opts).expect("clip").samples;
+    let (a, b) = (first[0], first[first.len() - 1]);
+    let cell = citr_cell([a.x, a.y], [b.x, b.y], false);
+    let s = &cell.params().sensor;
+    let t_p = cell.params().predictor.t_p_steps;
+    let load = |c: usize, p: usize| -> Resampled {
+        let w = read_worker(&clip(c, p), &opts).expect("clip");
+        prepare(&w.samples, s.dt_s, s.max_gap_periods).0
+    };
+    let clips = |cs: &[usize]| -> Vec<Resampled> {
+        cs.iter()
+            .flat_map(|&c| (1..=8).map(move |p| (c, p)))
+            .map(|(c, p)| load(c, p))
+            .collect()
+    };
+    let settings = LearnSettings {
+        init_components: components,
+        ..LearnSettings::default()
+    };
+    let fit = |tracks: &[Resampled]| {
+        Predictor::learn(None, &merged(tracks), &cell, &settings)
+            .expect("batch fit")
+            .0
+    };
+    let mm = |p: &Predictor| GmrForecaster {
+        compiled: p.gmr.compile(1e-9).expect("compile"),
+        mode: RolloutMode::MomentMatching,
+    };
+    // Calibration by 4-fold cross-validation over the learning tracks: the
+    // tracks of persons 2f-1 and 2f of every clip predicted by the batch
+    // model of the other six persons' tracks (a fold by clip would hold out
+    // clip 02, the only +y clip, and with it a whole direction).
+    let learn = clips(&[1, 2, 3]);
+    let mut held: Vec<Accuracy> = Vec::new();
+    for fold in 0..4 {
+        let out = |i: usize| i % 8 / 2 == fold;
+        let rest: Vec<Resampled> = learn
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| !out(*i))
+            .map(|(_, t)| t.clone())
+            .collect();
+        let mut f = mm(&fit(&rest));
+        held.extend(
+            learn
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| out(*i))
+                .map(|(_, t)| evaluate(&mut f, t, t_p, 1)),
+        );
+    }
+    let scale = Calibration::fit(&held.iter().collect::<Vec<_>>(), 0.9)
+        .expect("calibration")
+        .scale;
+    let model = fit(&learn);
+    let tests = clips(&[4]);
+    let mut cv = ConstantVelocity::fit(&learn.iter().collect::<Vec<_>>(), t_p);
+    let mut g = mm(&model);
+    let mut cal = Calibrated {
+        inner: mm(&model),
+        scale,
+    };
+    let mut tot: Vec<(&'static str, Accuracy)> = [
+        "gmr_batch_moment_matching",
+        "gmr_batch_calibrated",
+        "constant_velocity",
+    ]
+    .iter()
+    .map(|n| (*n, Accuracy::new(t_p, s.dt_s)))
+    .collect();
+    for test in &tests {
+        tot[0].1.merge(&evaluate(&mut g, test, t_p, 1));
+        tot[1].1.merge(&evaluate(&mut cal, test, t_p, 1));
+        tot[2].1.merge(&evaluate(&mut cv, test, t_p, 1));
+    }
+    eprintln!(
+        "CITR, batch EM with {components} units over {} learning tracks; 8 test tracks",
+        learn.len()
+    );
+    eprintln!(
+        "| method | ADE@1s | ADE@2s | FDE@2s | median NLL | cov50@1s | cov95@1s | cov95@2s |"
+    );
+    tot.iter()
+        .map(|(n, a)| {
+            let m = a.metrics();
+            eprintln!(
+                "| {n} | {:.3} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                m.ade_1s, m.ade_2s, m.fde_2s, m.median_nll, m.cov50_1s, m.cov95_1s, m.cov95_2s
+            );
+            (*n, m)
+        })
+        .collect()
+}
+
 #[test]
 fn citr_gmr_against_constant_velocity() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/citr-p2p-uni");
@@ -143,6 +255,8 @@ fn citr_gmr_against_constant_velocity() {
     }
     let with = run(&root, true);
     let without = run(&root, false);
+    let batch6 = run_batch(&root, 6);
+    let batch12 = run_batch(&root, 12);
     // Measured facts this test keeps (see the closing note): with the paper's
     // deletion the +y walks of clip 02 are forgotten while learning clip 03, so
     // clip 04 (+y) is predicted far worse than without deletion.
@@ -157,4 +271,24 @@ fn citr_gmr_against_constant_velocity() {
         "the baseline is sane: {:?}",
         without[2].1
     );
+    // Learned trial by trial (Alg. 2, one track per trial), the GMR loses to
+    // constant velocity: unit addition fires on nearly every sample of a new
+    // person's path (1986 units without deletion).
+    assert!(
+        without[0].1.ade_1s > without[2].1.ade_1s,
+        "{:?}",
+        without[0].1
+    );
+    // Fitted in one batch with 6 units it beats constant velocity at 1 s and
+    // 2 s, in error and in likelihood, and its cross-validated calibrated
+    // 95 % ellipses do not under-cover.
+    let (g, cal, cv) = (&batch6[0].1, &batch6[1].1, &batch6[2].1);
+    assert!(
+        g.ade_1s < cv.ade_1s && g.ade_2s < cv.ade_2s,
+        "{g:?} vs {cv:?}"
+    );
+    assert!(cal.median_nll < cv.median_nll, "{cal:?} vs {cv:?}");
+    assert!(cal.cov95_1s >= 0.9 && cal.cov95_2s >= 0.9, "{cal:?}");
+    // More units fit the learning paths closer and generalise worse.
+    assert!(batch12[0].1.ade_1s > g.ade_1s);
 }
