@@ -272,8 +272,8 @@ fn citr_gmr_against_constant_velocity() {
         without[2].1
     );
     // Learned trial by trial (Alg. 2, one track per trial), the GMR loses to
-    // constant velocity: unit addition fires on nearly every sample of a new
-    // person's path (1986 units without deletion).
+    // constant velocity: unit addition fires on a large share of the samples
+    // of each new person's path (1986 units without deletion).
     assert!(
         without[0].1.ade_1s > without[2].1.ade_1s,
         "{:?}",
