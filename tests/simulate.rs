@@ -218,3 +218,82 @@ fn learn_online_updates_the_model_between_trials() {
         "the second trial runs on the model updated with the first"
     );
 }
+
+/// `--sigma-const-m` overrides the cell's Sigma_const for the
+/// constant-variance mode: a wider constant potential keeps the arm farther
+/// off (here: from finishing its deliveries), the value used is in the state
+/// file's provenance, and a value that is no std is refused before anything
+/// is written.
+#[test]
+fn sigma_const_override_is_checked_used_and_recorded() {
+    let d = tempfile::tempdir().expect("tmp");
+    let models = d.path().join("m");
+    let o = run(&[
+        "learn",
+        "datasets/paper-cell",
+        "--participant",
+        "A",
+        "--trials",
+        "1-3",
+        "--out",
+        models.to_str().expect("utf8"),
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let model = models.join("A/model_trial_03.json");
+    let sim = |sigma: &str, out: &str| {
+        let out = d.path().join(out);
+        let flag = format!("--sigma-const-m={sigma}");
+        let o = run(&[
+            "simulate",
+            "--model",
+            model.to_str().expect("utf8"),
+            "--dataset",
+            "datasets/paper-cell",
+            "--trials",
+            "4",
+            "--avoidance",
+            "constant-variance",
+            &flag,
+            "--out",
+            out.to_str().expect("utf8"),
+        ]);
+        (o, out)
+    };
+    for bad in ["0", "-0.1", "NaN", "inf"] {
+        let (o, out) = sim(bad, &format!("bad{bad}"));
+        assert_eq!(o.status.code(), Some(1), "{bad}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains("--sigma-const-m"), "{bad}: {e}");
+        assert!(!out.exists(), "nothing written for {bad}");
+    }
+    let finished = |out: &std::path::Path| {
+        let csv = std::fs::read_to_string(out.join("segments.csv")).expect("segments");
+        csv.lines()
+            .skip(1)
+            .filter(|l| l.split(',').nth(9) != Some(""))
+            .count()
+    };
+    let (o, narrow) = sim("0.02", "narrow");
+    assert!(matches!(o.status.code(), Some(0) | Some(3)));
+    let (o, wide) = sim("0.3", "wide");
+    assert!(matches!(o.status.code(), Some(0) | Some(3)));
+    assert!(
+        finished(&narrow) > finished(&wide),
+        "a 0.3 m constant potential holds the arm off the targets: {} vs {}",
+        finished(&narrow),
+        finished(&wide)
+    );
+    // The provenance (JSON in the Parquet footer's key-value metadata, stored
+    // as plain text) carries the planner parameters as run.
+    let state = |out: &std::path::Path| {
+        let f = out.join("constant-variance_w100/A/trial_04.sim.parquet");
+        String::from_utf8_lossy(&std::fs::read(&f).expect("state file")).into_owned()
+    };
+    assert!(state(&wide).contains("\"sigma_const_m\":0.3"));
+    assert!(state(&narrow).contains("\"sigma_const_m\":0.02"));
+}

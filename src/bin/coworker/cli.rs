@@ -205,7 +205,7 @@ pub struct LearnArgs {
 pub enum ModeArg {
     /// Alg. 1 as printed (mean fed back).
     Paper,
-    /// Covariance propagated through the rollout (the default of simulate and plan).
+    /// Covariance propagated through the rollout.
     MomentMatching,
     /// Moment matching with the model's per-horizon covariance calibration
     /// (schema-2 models; fitted on prequential rollouts of the learning
@@ -214,7 +214,8 @@ pub enum ModeArg {
     Calibrated,
     /// Moment matching with the covariances inflated by the recent one-step
     /// innovations (beyond the paper): the predicted variance grows while
-    /// the worker moves unlike the learned motions.
+    /// the worker moves unlike the learned motions. The default of simulate
+    /// and plan: in the closed loop it keeps the widest berth.
     Adaptive,
 }
 
