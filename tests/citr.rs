@@ -11,8 +11,8 @@ use coworker::cell::{ArmParams, Cell, CellParams, PredictorParams, WorkingPositi
 use coworker::io::recording::{read_worker, ReadOptions};
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{
-    evaluate, learn_sequence, Accuracy, Calibrated, Calibration, ConstantVelocity, GmrForecaster,
-    LearnSettings, Metrics, Predictor,
+    evaluate, learn_batch, learn_sequence, Accuracy, Calibrated, ConstantVelocity, GmrForecaster,
+    LearnSettings, Metrics, Predictor, BATCH_FOLDS,
 };
 use coworker::track::{prepare, Resampled};
 use std::path::{Path, PathBuf};
@@ -135,15 +135,6 @@ fn run(root: &Path, deletion: bool) -> Vec<(&'static str, Metrics)> {
         .collect()
 }
 
-/// All tracks as one recording of separate runs (joint samples never bridge
-/// two tracks).
-fn merged(tracks: &[Resampled]) -> Resampled {
-    Resampled {
-        dt_s: tracks[0].dt_s,
-        segments: tracks.iter().flat_map(|t| t.segments.clone()).collect(),
-    }
-}
-
 /// The same GMR machinery fitted in one batch (k-means++ and batch EM over
 /// every learning track at once) instead of trial by trial with Alg. 2;
 /// calibrated on held-out learning tracks (cross-validation).
@@ -171,42 +162,25 @@ fn run_batch(root: &Path, components: usize) -> Vec<(&'static str, Metrics)> {
         init_components: components,
         ..LearnSettings::default()
     };
-    let fit = |tracks: &[Resampled]| {
-        Predictor::learn(None, &merged(tracks), &cell, &settings)
-            .expect("batch fit")
-            .0
-    };
     let mm = |p: &Predictor| GmrForecaster {
         compiled: p.gmr.compile(1e-9).expect("compile"),
         mode: RolloutMode::MomentMatching,
     };
-    // Calibration by 4-fold cross-validation over the learning tracks: the
-    // tracks of persons 2f-1 and 2f of every clip predicted by the batch
-    // model of the other six persons' tracks (a fold by clip would hold out
-    // clip 02, the only +y clip, and with it a whole direction).
+    // Calibration by 4-fold cross-validation over the learning tracks
+    // (learn_batch: track i held out in fold i mod 4, i.e. persons p and
+    // p + 4 of every clip; a fold by clip would hold out clip 02, the only
+    // +y clip, and with it a whole direction).
     let learn = clips(&[1, 2, 3]);
-    let mut held: Vec<Accuracy> = Vec::new();
-    for fold in 0..4 {
-        let out = |i: usize| i % 8 / 2 == fold;
-        let rest: Vec<Resampled> = learn
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| !out(*i))
-            .map(|(_, t)| t.clone())
-            .collect();
-        let mut f = mm(&fit(&rest));
-        held.extend(
-            learn
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| out(*i))
-                .map(|(_, t)| evaluate(&mut f, t, t_p, 1)),
-        );
-    }
-    let scale = Calibration::fit(&held.iter().collect::<Vec<_>>(), 0.9)
-        .expect("calibration")
-        .scale;
-    let model = fit(&learn);
+    let fit = learn_batch(
+        &learn,
+        &cell,
+        &settings,
+        RolloutMode::MomentMatching,
+        BATCH_FOLDS,
+    )
+    .expect("batch fit");
+    let scale = fit.calibration.expect("calibration").scale;
+    let model = fit.model;
     let tests = clips(&[4]);
     let mut cv = ConstantVelocity::fit(&learn.iter().collect::<Vec<_>>(), t_p);
     let mut g = mm(&model);

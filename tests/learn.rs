@@ -214,3 +214,89 @@ fn predict_writes_trajectories_and_metrics_with_the_baseline() {
     );
     assert!(p > 0.8 && r > 0.7, "precision {p} recall {r}");
 }
+
+/// `learn --batch`: one model of all selected trials, calibrated by 4-fold
+/// cross-validation, with the trials in its provenance; usable by predict;
+/// refused over an existing file without --force; fewer trials than folds
+/// learn but warn (exit 3) that there is no calibration.
+#[test]
+fn batch_learning_writes_one_calibrated_model() {
+    let d = tempfile::tempdir().expect("tmp");
+    let out = d.path().join("m");
+    let run = |args: &[&str]| {
+        Command::new(BIN)
+            .args(args)
+            .current_dir(root())
+            .output()
+            .expect("spawn")
+    };
+    let learn = |trials: &str, force: bool| {
+        let mut a = vec![
+            "learn",
+            "datasets/paper-cell",
+            "--participant",
+            "D",
+            "--trials",
+            trials,
+            "--batch",
+            "--out",
+            out.to_str().expect("utf8"),
+        ];
+        if force {
+            a.push("--force");
+        }
+        run(&a)
+    };
+    let o = learn("1-6", false);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let path = out.join("D/model_batch.json");
+    let m = ModelFile::read(&path).expect("batch model");
+    assert_eq!(m.trials_seen.len(), 6);
+    assert_eq!(m.k, 1, "one batch fit, no online update");
+    assert_eq!(m.provenance.command, "coworker learn --batch");
+    assert_eq!(m.provenance.inputs.len(), 6);
+    let cal = m.calibration.as_ref().expect("cross-validated calibration");
+    assert_eq!(cal.scale.len(), 70);
+    // The file is what predict takes.
+    let pred = d.path().join("p");
+    let o = run(&[
+        "predict",
+        "--model",
+        path.to_str().expect("utf8"),
+        "--dataset",
+        "datasets/paper-cell",
+        "--trials",
+        "10",
+        "--out",
+        pred.to_str().expect("utf8"),
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(pred.join("D/trial_10.trajectory.parquet").is_file());
+    // No silent overwrite.
+    let before = std::fs::read(&path).expect("model");
+    let o = learn("1-2", false);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    assert_eq!(std::fs::read(&path).expect("model"), before, "untouched");
+    // Two trials: learned, uncalibrated, a warning.
+    let o = learn("1-2", true);
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no calibration"));
+    let m = ModelFile::read(&path).expect("batch model");
+    assert!(m.calibration.is_none() && m.trials_seen.len() == 2);
+}

@@ -256,6 +256,70 @@ pub fn learn_sequence(
     Ok(out)
 }
 
+/// Folds of [`learn_batch`]'s cross-validated calibration.
+pub const BATCH_FOLDS: usize = 4;
+
+/// What [`learn_batch`] fitted.
+#[derive(Debug, Clone)]
+pub struct BatchFit {
+    /// The model of all tracks.
+    pub model: Predictor,
+    /// What the fit did.
+    pub stats: LearnStats,
+    /// Cross-validated covariance calibration (None with fewer tracks than
+    /// folds, or too few held-out predictions).
+    pub calibration: Option<Calibration>,
+}
+
+/// Learns one model from all `tracks` at once (beyond the paper): the first
+/// trial's initialisation of [`Predictor::learn`] - k-means++ and batch EM -
+/// over every track's joint samples (runs of different tracks are never
+/// bridged), and the working positions from all stationary samples. For a
+/// pool of different people's paths, where Alg. 2 track by track adds a unit
+/// for a large share of every new path's samples (measured on CITR).
+///
+/// Calibration by `folds`-fold cross-validation: track i is held out in fold
+/// i mod `folds`, predicted in `mode` by the batch model of the other folds'
+/// tracks, and the scales are fitted on all held-out predictions.
+pub fn learn_batch(
+    tracks: &[Resampled],
+    cell: &Cell,
+    s: &LearnSettings,
+    mode: RolloutMode,
+    folds: usize,
+) -> Result<BatchFit, ModelError> {
+    let merged = |keep: &dyn Fn(usize) -> bool| Resampled {
+        dt_s: tracks.first().map_or(cell.dt_s(), |t| t.dt_s),
+        segments: tracks
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| keep(*i))
+            .flat_map(|(_, t)| t.segments.iter().cloned())
+            .collect(),
+    };
+    let (model, stats) = Predictor::learn(None, &merged(&|_| true), cell, s)?;
+    let t_p = cell.params().predictor.t_p_steps;
+    let mut held = Vec::new();
+    if folds >= 2 && tracks.len() >= folds {
+        for f in 0..folds {
+            let (m, _) = Predictor::learn(None, &merged(&|i| i % folds != f), cell, s)?;
+            let mut g = GmrForecaster {
+                compiled: m.gmr.compile(1e-9)?,
+                mode,
+            };
+            for (_, t) in tracks.iter().enumerate().filter(|(i, _)| i % folds == f) {
+                held.push(evaluate(&mut g, t, t_p, 1));
+            }
+        }
+    }
+    let calibration = Calibration::fit(&held.iter().collect::<Vec<_>>(), CALIBRATION_QUANTILE);
+    Ok(BatchFit {
+        model,
+        stats,
+        calibration,
+    })
+}
+
 /// One step of [`learn_sequence`].
 fn learn_one(
     prev: Option<Predictor>,
@@ -1038,5 +1102,50 @@ mod tests {
         f.forecast(&[x(10.0, 3.5), x(9.0, 3.0)], &mut out);
         assert!(f.inflation() > 1.0);
         assert!(out[1].cov[(0, 0)] > 1e-4);
+    }
+
+    #[test]
+    fn batch_of_one_track_is_the_first_trial_fit_and_folds_calibrate() {
+        let (cell, tr, pred, _) = crate::predict::online::walk_fixture(40);
+        let settings = LearnSettings {
+            init_components: 4,
+            ..LearnSettings::default()
+        };
+        // One track: exactly Predictor::learn's first trial; no folds.
+        let one = learn_batch(
+            std::slice::from_ref(&tr),
+            &cell,
+            &settings,
+            RolloutMode::MomentMatching,
+            BATCH_FOLDS,
+        )
+        .expect("batch");
+        assert_eq!(one.model, pred);
+        assert!(one.calibration.is_none());
+        // Four tracks (the walk shifted by a few cm each): one model of all
+        // their samples, never bridging two tracks, calibrated on folds.
+        let tracks: Vec<Resampled> = (0..4)
+            .map(|k| {
+                let mut t = tr.clone();
+                for s in &mut t.segments {
+                    for p in &mut s.points {
+                        p[0] += 0.02 * k as f64;
+                    }
+                }
+                t
+            })
+            .collect();
+        let fit =
+            learn_batch(&tracks, &cell, &settings, RolloutMode::MomentMatching, 4).expect("batch");
+        let per_track = tr.len() - tr.segments.len() * (cell.params().predictor.d - 1);
+        assert_eq!(
+            fit.stats.joint_samples,
+            4 * per_track,
+            "windows never span two tracks"
+        );
+        fit.model.gmr.validate().expect("valid mixture");
+        let c = fit.calibration.expect("calibrated");
+        assert_eq!(c.scale.len(), cell.params().predictor.t_p_steps);
+        assert!(c.scale.windows(2).all(|w| w[1] >= w[0] && w[0] > 0.0));
     }
 }

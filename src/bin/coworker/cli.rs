@@ -195,6 +195,13 @@ pub struct LearnArgs {
     /// Units of the first trial's mixture.
     #[arg(long, default_value_t = 12)]
     pub init_components: usize,
+    /// Fit one model of all the selected trials at once (k-means++ and batch
+    /// EM over every trial's samples; beyond the paper) instead of trial by
+    /// trial: <out>/<participant>/model_batch.json, calibrated by 4-fold
+    /// cross-validation over the trials. For pooled recordings of different
+    /// people, where Alg. 2 trial by trial does poorly.
+    #[arg(long)]
+    pub batch: bool,
     /// Replace existing snapshots.
     #[arg(long)]
     pub force: bool,

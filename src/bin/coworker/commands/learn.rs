@@ -60,6 +60,10 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
             }
             tracks.push(r);
         }
+        if a.batch {
+            warned |= learn_batch(&a, &cell, &settings, &root, &p, &trials, &tracks)?;
+            continue;
+        }
         let bar = Bar::new(tracks.len() as u64, &format!("learn {p}"));
         let steps = learn_sequence(
             &tracks,
@@ -159,4 +163,84 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
     } else {
         Outcome::Ok
     })
+}
+
+/// `learn --batch` for one participant: one model of all `tracks`, written as
+/// `model_batch.json`. Returns whether it warned.
+fn learn_batch(
+    a: &LearnArgs,
+    cell: &coworker::cell::Cell,
+    settings: &LearnSettings,
+    root: &std::path::Path,
+    p: &str,
+    trials: &[&coworker::io::manifest::Trial],
+    tracks: &[coworker::track::Resampled],
+) -> Result<bool> {
+    use coworker::predict::model::BATCH_FOLDS;
+    let fit = coworker::predict::model::learn_batch(
+        tracks,
+        cell,
+        settings,
+        RolloutMode::MomentMatching,
+        BATCH_FOLDS,
+    )
+    .with_context(|| {
+        format!(
+            "learning participant {p}'s {} trials in one batch",
+            trials.len()
+        )
+    })?;
+    let mut inputs = Vec::new();
+    for t in trials {
+        let rec = root.join(&t.path);
+        inputs.push(InputRef {
+            path: t.path.clone(),
+            ..InputRef::of(&rec).with_context(|| format!("hashing {}", rec.display()))?
+        });
+    }
+    let mut parameters = toml::Table::new();
+    parameters.insert("batch".into(), toml::Value::Boolean(true));
+    parameters.insert(
+        "calibration_folds".into(),
+        toml::Value::Integer(BATCH_FOLDS as i64),
+    );
+    let prov = Provenance {
+        command: "coworker learn --batch".into(),
+        seed: Some(a.seed),
+        inputs,
+        parameters,
+    };
+    let file = ModelFile::new(
+        cell,
+        &fit.model,
+        p,
+        trials.iter().map(|t| t.path.clone()).collect(),
+        prov,
+        *settings,
+        fit.stats,
+        fit.calibration.clone(),
+    );
+    let path = a.out.join(p).join("model_batch.json");
+    file.write(&path, a.force)?;
+    println!(
+        "{p}: one model of {} trials ({} joint samples, {} units), calibration {} -> {}",
+        trials.len(),
+        fit.stats.joint_samples,
+        fit.stats.components,
+        if fit.calibration.is_some() {
+            format!("by {BATCH_FOLDS}-fold cross-validation")
+        } else {
+            format!("none (fewer than {BATCH_FOLDS} trials)")
+        },
+        path.display()
+    );
+    // Without a calibration the model is usable but `predict --mode
+    // calibrated` falls back to scale 1: a warning.
+    if fit.calibration.is_none() {
+        eprintln!(
+            "warning: {}: no calibration (fewer than {BATCH_FOLDS} trials)",
+            path.display()
+        );
+    }
+    Ok(fit.calibration.is_none())
 }

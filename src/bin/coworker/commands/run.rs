@@ -68,6 +68,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         cell: Some(cell_path.clone()),
         seed: a.seed,
         init_components: 12,
+        batch: false,
         force: true,
     })?);
     let participants = m.participants();
