@@ -11,11 +11,11 @@ use coworker::cell::{ArmParams, Cell, CellParams, PredictorParams, WorkingPositi
 use coworker::io::recording::{read_worker, ReadOptions};
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{
-    evaluate, learn_batch, learn_sequence, Accuracy, Calibrated, ConstantVelocity, GmrForecaster,
-    LearnSettings, Metrics, Predictor, BATCH_FOLDS,
+    evaluate, learn_batch, learn_sequence, Accuracy, Calibrated, ConstantVelocity, Forecaster,
+    GmrForecaster, LearnSettings, Metrics, Predictor, BATCH_FOLDS,
 };
 use coworker::track::{prepare, Resampled};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// A cell for the lab floor: Start and Goal areas from the first clip; the arm
 /// is irrelevant here (placed so that its reach check passes).
@@ -50,27 +50,77 @@ fn citr_cell(a: [f64; 2], b: [f64; 2], deletion: bool) -> Cell {
     .expect("citr cell")
 }
 
-fn run(root: &Path, deletion: bool) -> Vec<(&'static str, Metrics)> {
-    let clip = |c: usize, p: usize| -> PathBuf {
-        root.join(format!("unidirection_no_vehicle_{c:02}/p{p}.csv"))
-    };
-    let opts = ReadOptions::from_cell(&CellParams::default().check().expect("cell"));
-    let first = read_worker(&clip(1, 1), &opts).expect("clip").samples;
-    let (a, b) = (first[0], first[first.len() - 1]);
-    let cell = citr_cell([a.x, a.y], [b.x, b.y], deletion);
+/// The clips, read once: learning tracks (clips 01-03 of the 8 persons, in
+/// clip order), test tracks (clip 04) and the first clip's end points.
+struct Clips {
+    learn: Vec<Resampled>,
+    tests: Vec<Resampled>,
+    ends: ([f64; 2], [f64; 2]),
+}
+
+fn load_clips(root: &Path) -> Clips {
+    let cell = CellParams::default().check().expect("cell");
+    let opts = ReadOptions::from_cell(&cell);
     let s = &cell.params().sensor;
-    let t_p = cell.params().predictor.t_p_steps;
-    let load = |c: usize, p: usize| -> Resampled {
-        let w = read_worker(&clip(c, p), &opts).expect("clip");
-        prepare(&w.samples, s.dt_s, s.max_gap_periods).0
+    let read = |c: usize, p: usize| {
+        let path = root.join(format!("unidirection_no_vehicle_{c:02}/p{p}.csv"));
+        read_worker(&path, &opts).expect("clip").samples
     };
-    let learn: Vec<Resampled> = (1..=3)
-        .flat_map(|c| (1..=8).map(move |p| (c, p)))
-        .map(|(c, p)| load(c, p))
-        .collect();
-    let tests: Vec<Resampled> = (1..=8).map(|p| load(4, p)).collect();
+    let track = |c: usize, p: usize| prepare(&read(c, p), s.dt_s, s.max_gap_periods).0;
+    let first = read(1, 1);
+    let (a, b) = (first[0], first[first.len() - 1]);
+    Clips {
+        learn: (1..=3)
+            .flat_map(|c| (1..=8).map(move |p| (c, p)))
+            .map(|(c, p)| track(c, p))
+            .collect(),
+        tests: (1..=8).map(|p| track(4, p)).collect(),
+        ends: ([a.x, a.y], [b.x, b.y]),
+    }
+}
+
+fn moment_matching(p: &Predictor) -> GmrForecaster {
+    GmrForecaster {
+        compiled: p.gmr.compile(1e-9).expect("compile"),
+        mode: RolloutMode::MomentMatching,
+    }
+}
+
+/// Scores each forecaster on the test tracks and prints the table.
+fn score(
+    title: &str,
+    clips: &Clips,
+    cell: &Cell,
+    methods: &mut [(&'static str, &mut dyn Forecaster)],
+) -> Vec<(&'static str, Metrics)> {
+    let t_p = cell.params().predictor.t_p_steps;
+    eprintln!("{title}");
+    eprintln!(
+        "| method | ADE@1s | ADE@2s | FDE@2s | median NLL | cov50@1s | cov95@1s | cov95@2s |"
+    );
+    methods
+        .iter_mut()
+        .map(|(n, f)| {
+            let mut acc = Accuracy::new(t_p, cell.dt_s());
+            for test in &clips.tests {
+                acc.merge(&evaluate(*f, test, t_p, 1));
+            }
+            let m = acc.metrics();
+            eprintln!(
+                "| {n} | {:.3} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                m.ade_1s, m.ade_2s, m.fde_2s, m.median_nll, m.cov50_1s, m.cov95_1s, m.cov95_2s
+            );
+            (*n, m)
+        })
+        .collect()
+}
+
+/// Alg. 2 track by track, with unit deletion on or off.
+fn run(clips: &Clips, deletion: bool) -> Vec<(&'static str, Metrics)> {
+    let cell = citr_cell(clips.ends.0, clips.ends.1, deletion);
+    let t_p = cell.params().predictor.t_p_steps;
     let steps = learn_sequence(
-        &learn,
+        &clips.learn,
         &cell,
         &LearnSettings {
             init_components: 6,
@@ -82,97 +132,52 @@ fn run(root: &Path, deletion: bool) -> Vec<(&'static str, Metrics)> {
     )
     .expect("learn");
     let last = steps.last().expect("learned");
-    let mdl = last.model.clone();
+    let mdl = &last.model;
     let scale = last.calibration.as_ref().expect("calibrated").scale.clone();
-    let mut cv = ConstantVelocity::fit(&learn.iter().collect::<Vec<_>>(), t_p);
-    let mut mm = GmrForecaster {
-        compiled: mdl.gmr.compile(1e-9).expect("compile"),
-        mode: RolloutMode::MomentMatching,
-    };
+    let mut cv = ConstantVelocity::fit(&clips.learn.iter().collect::<Vec<_>>(), t_p);
+    let mut mm = moment_matching(mdl);
     let mut paper = GmrForecaster {
         compiled: mdl.gmr.compile(1e-9).expect("compile"),
         mode: RolloutMode::Paper,
     };
     let mut cal = Calibrated {
-        inner: GmrForecaster {
-            compiled: mdl.gmr.compile(1e-9).expect("compile"),
-            mode: RolloutMode::MomentMatching,
-        },
+        inner: moment_matching(mdl),
         scale,
     };
-    let mut tot: Vec<(&'static str, Accuracy)> = [
-        "gmr_moment_matching",
-        "gmr_paper",
-        "constant_velocity",
-        "gmr_calibrated",
-    ]
-    .iter()
-    .map(|n| (*n, Accuracy::new(t_p, s.dt_s)))
-    .collect();
-    for test in &tests {
-        tot[0].1.merge(&evaluate(&mut mm, test, t_p, 1));
-        tot[1].1.merge(&evaluate(&mut paper, test, t_p, 1));
-        tot[2].1.merge(&evaluate(&mut cv, test, t_p, 1));
-        tot[3].1.merge(&evaluate(&mut cal, test, t_p, 1));
-    }
-    eprintln!(
+    let title = format!(
         "CITR, unit deletion {deletion}: {} GMR units after {} learning tracks; 8 test tracks",
         mdl.gmr.components.len(),
-        learn.len()
+        clips.learn.len()
     );
-    eprintln!(
-        "| method | ADE@1s | ADE@2s | FDE@2s | median NLL | cov50@1s | cov95@1s | cov95@2s |"
-    );
-    tot.iter()
-        .map(|(n, a)| {
-            let m = a.metrics();
-            eprintln!(
-                "| {n} | {:.3} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {:.2} |",
-                m.ade_1s, m.ade_2s, m.fde_2s, m.median_nll, m.cov50_1s, m.cov95_1s, m.cov95_2s
-            );
-            (*n, m)
-        })
-        .collect()
+    score(
+        &title,
+        clips,
+        &cell,
+        &mut [
+            ("gmr_moment_matching", &mut mm),
+            ("gmr_paper", &mut paper),
+            ("constant_velocity", &mut cv),
+            ("gmr_calibrated", &mut cal),
+        ],
+    )
 }
 
 /// The same GMR machinery fitted in one batch (k-means++ and batch EM over
 /// every learning track at once) instead of trial by trial with Alg. 2;
 /// calibrated on held-out learning tracks (cross-validation).
-fn run_batch(root: &Path, components: usize) -> Vec<(&'static str, Metrics)> {
-    let clip = |c: usize, p: usize| -> PathBuf {
-        root.join(format!("unidirection_no_vehicle_{c:02}/p{p}.csv"))
-    };
-    let opts = ReadOptions::from_cell(&CellParams::default().check().expect("cell"));
-    let first = read_worker(&clip(1, 1), &opts).expect("clip").samples;
-    let (a, b) = (first[0], first[first.len() - 1]);
-    let cell = citr_cell([a.x, a.y], [b.x, b.y], false);
-    let s = &cell.params().sensor;
+fn run_batch(clips: &Clips, components: usize) -> Vec<(&'static str, Metrics)> {
+    let cell = citr_cell(clips.ends.0, clips.ends.1, false);
     let t_p = cell.params().predictor.t_p_steps;
-    let load = |c: usize, p: usize| -> Resampled {
-        let w = read_worker(&clip(c, p), &opts).expect("clip");
-        prepare(&w.samples, s.dt_s, s.max_gap_periods).0
-    };
-    let clips = |cs: &[usize]| -> Vec<Resampled> {
-        cs.iter()
-            .flat_map(|&c| (1..=8).map(move |p| (c, p)))
-            .map(|(c, p)| load(c, p))
-            .collect()
-    };
     let settings = LearnSettings {
         init_components: components,
         ..LearnSettings::default()
-    };
-    let mm = |p: &Predictor| GmrForecaster {
-        compiled: p.gmr.compile(1e-9).expect("compile"),
-        mode: RolloutMode::MomentMatching,
     };
     // Calibration by 4-fold cross-validation over the learning tracks
     // (learn_batch: track i held out in fold i mod 4, i.e. persons p and
     // p + 4 of every clip; a fold by clip would hold out clip 02, the only
     // +y clip, and with it a whole direction).
-    let learn = clips(&[1, 2, 3]);
     let fit = learn_batch(
-        &learn,
+        &clips.learn,
         &cell,
         &settings,
         RolloutMode::MomentMatching,
@@ -180,44 +185,26 @@ fn run_batch(root: &Path, components: usize) -> Vec<(&'static str, Metrics)> {
     )
     .expect("batch fit");
     let scale = fit.calibration.expect("calibration").scale;
-    let model = fit.model;
-    let tests = clips(&[4]);
-    let mut cv = ConstantVelocity::fit(&learn.iter().collect::<Vec<_>>(), t_p);
-    let mut g = mm(&model);
+    let mut cv = ConstantVelocity::fit(&clips.learn.iter().collect::<Vec<_>>(), t_p);
+    let mut g = moment_matching(&fit.model);
     let mut cal = Calibrated {
-        inner: mm(&model),
+        inner: moment_matching(&fit.model),
         scale,
     };
-    let mut tot: Vec<(&'static str, Accuracy)> = [
-        "gmr_batch_moment_matching",
-        "gmr_batch_calibrated",
-        "constant_velocity",
-    ]
-    .iter()
-    .map(|n| (*n, Accuracy::new(t_p, s.dt_s)))
-    .collect();
-    for test in &tests {
-        tot[0].1.merge(&evaluate(&mut g, test, t_p, 1));
-        tot[1].1.merge(&evaluate(&mut cal, test, t_p, 1));
-        tot[2].1.merge(&evaluate(&mut cv, test, t_p, 1));
-    }
-    eprintln!(
+    let title = format!(
         "CITR, batch EM with {components} units over {} learning tracks; 8 test tracks",
-        learn.len()
+        clips.learn.len()
     );
-    eprintln!(
-        "| method | ADE@1s | ADE@2s | FDE@2s | median NLL | cov50@1s | cov95@1s | cov95@2s |"
-    );
-    tot.iter()
-        .map(|(n, a)| {
-            let m = a.metrics();
-            eprintln!(
-                "| {n} | {:.3} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {:.2} |",
-                m.ade_1s, m.ade_2s, m.fde_2s, m.median_nll, m.cov50_1s, m.cov95_1s, m.cov95_2s
-            );
-            (*n, m)
-        })
-        .collect()
+    score(
+        &title,
+        clips,
+        &cell,
+        &mut [
+            ("gmr_batch_moment_matching", &mut g),
+            ("gmr_batch_calibrated", &mut cal),
+            ("constant_velocity", &mut cv),
+        ],
+    )
 }
 
 #[test]
@@ -227,10 +214,11 @@ fn citr_gmr_against_constant_velocity() {
         eprintln!("skipping: {} is absent", root.display());
         return;
     }
-    let with = run(&root, true);
-    let without = run(&root, false);
-    let batch6 = run_batch(&root, 6);
-    let batch12 = run_batch(&root, 12);
+    let clips = load_clips(&root);
+    let with = run(&clips, true);
+    let without = run(&clips, false);
+    let batch6 = run_batch(&clips, 6);
+    let batch12 = run_batch(&clips, 12);
     // Measured facts this test keeps (see the closing note): with the paper's
     // deletion the +y walks of clip 02 are forgotten while learning clip 03, so
     // clip 04 (+y) is predicted far worse than without deletion.

@@ -17,20 +17,17 @@ fn run(args: &[&str]) -> std::process::Output {
         .expect("spawn")
 }
 
-#[test]
-fn simulate_writes_state_files_and_delivery_metrics() {
-    let d = tempfile::tempdir().expect("tmp");
-    let (models, out) = (d.path().join("m"), d.path().join("sim"));
-    let m = models.to_str().expect("utf8");
+/// `coworker learn` of one participant's trials into `out`; must succeed.
+fn learn(participant: &str, trials: &str, out: &std::path::Path) {
     let o = run(&[
         "learn",
         "datasets/paper-cell",
         "--participant",
-        "E",
+        participant,
         "--trials",
-        "1-4",
+        trials,
         "--out",
-        m,
+        out.to_str().expect("utf8"),
     ]);
     assert_eq!(
         o.status.code(),
@@ -38,6 +35,13 @@ fn simulate_writes_state_files_and_delivery_metrics() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+}
+
+#[test]
+fn simulate_writes_state_files_and_delivery_metrics() {
+    let d = tempfile::tempdir().expect("tmp");
+    let (models, out) = (d.path().join("m"), d.path().join("sim"));
+    learn("E", "1-4", &models);
     let model = models.join("E/model_trial_04.json");
     let o = run(&[
         "simulate",
@@ -161,22 +165,7 @@ fn simulate_writes_state_files_and_delivery_metrics() {
 fn learn_online_updates_the_model_between_trials() {
     let d = tempfile::tempdir().expect("tmp");
     let models = d.path().join("m");
-    let o = run(&[
-        "learn",
-        "datasets/paper-cell",
-        "--participant",
-        "C",
-        "--trials",
-        "1-3",
-        "--out",
-        models.to_str().expect("utf8"),
-    ]);
-    assert_eq!(
-        o.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    learn("C", "1-3", &models);
     let model = models.join("C/model_trial_03.json");
     let seg = |online: bool| {
         let out = d.path().join(if online { "on" } else { "off" });
@@ -228,22 +217,7 @@ fn learn_online_updates_the_model_between_trials() {
 fn sigma_const_override_is_checked_used_and_recorded() {
     let d = tempfile::tempdir().expect("tmp");
     let models = d.path().join("m");
-    let o = run(&[
-        "learn",
-        "datasets/paper-cell",
-        "--participant",
-        "A",
-        "--trials",
-        "1-3",
-        "--out",
-        models.to_str().expect("utf8"),
-    ]);
-    assert_eq!(
-        o.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    learn("A", "1-3", &models);
     let model = models.join("A/model_trial_03.json");
     let sim = |sigma: &str, out: &str| {
         let out = d.path().join(out);

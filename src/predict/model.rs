@@ -672,6 +672,8 @@ pub const ADAPTIVE_MAX_INFLATION: f64 = 100.0;
 pub struct Adaptive<F> {
     /// The forecaster.
     pub inner: F,
+    /// Weight of a new innovation, 1 - exp(-1 / tau).
+    weight: f64,
     level: f64,
     last: Option<(Vector2<f64>, Step)>,
 }
@@ -681,6 +683,7 @@ impl<F> Adaptive<F> {
     pub fn new(inner: F) -> Self {
         Self {
             inner,
+            weight: 1.0 - (-1.0 / ADAPTIVE_TAU_STEPS).exp(),
             level: 2.0,
             last: None,
         }
@@ -697,10 +700,7 @@ impl<F: Forecaster> Forecaster for Adaptive<F> {
             _ => None,
         };
         match next {
-            Some(d2) if d2.is_finite() => {
-                let a = 1.0 - (-1.0 / ADAPTIVE_TAU_STEPS).exp();
-                self.level += a * (d2.min(1e6) - self.level);
-            }
+            Some(d2) if d2.is_finite() => self.level += self.weight * (d2.min(1e6) - self.level),
             _ => self.level = 2.0,
         }
         self.inner.forecast(recent, out);
