@@ -53,7 +53,7 @@ fn bench(c: &mut Criterion) {
                     mode: RolloutMode::MomentMatching,
                 });
                 let mut planner =
-                    Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+                    Planner::new(&cell, Avoidance::Predicted, SolveOptions::closed_loop(), 0);
                 planner.set_basin_guard(guard);
                 planner.set_guard_every(every);
                 black_box(

@@ -34,6 +34,32 @@ pub struct LinkPoint {
     pub along_m: f64,
 }
 
+/// sin and cos of theta1 and of theta1 + theta2: all the trigonometry the
+/// arm's kinematics needs at one pose, computed once and shared by the
+/// positions, Jacobians and Hessians of every point (the planner evaluates
+/// them for each point at each state of each iteration).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Trig {
+    /// sin theta1.
+    pub s1: f64,
+    /// cos theta1.
+    pub c1: f64,
+    /// sin (theta1 + theta2).
+    pub s12: f64,
+    /// cos (theta1 + theta2).
+    pub c12: f64,
+}
+
+impl Trig {
+    /// The trigonometry of joint angles `th`.
+    #[inline]
+    pub fn new(th: &Vector2<f64>) -> Self {
+        let (s1, c1) = th[0].sin_cos();
+        let (s12, c12) = (th[0] + th[1]).sin_cos();
+        Self { s1, c1, s12, c12 }
+    }
+}
+
 /// The checked arm.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Arm {
@@ -152,21 +178,33 @@ impl Arm {
 
     /// Position of a point on the arm.
     pub fn point(&self, th: &Vector2<f64>, p: LinkPoint) -> Vector2<f64> {
+        self.point_at(&Trig::new(th), p)
+    }
+
+    /// Position of a point on the arm, from the joint angles' [`Trig`].
+    #[inline]
+    pub fn point_at(&self, t: &Trig, p: LinkPoint) -> Vector2<f64> {
+        let elbow_dir = Vector2::new(t.c1, t.s1);
         if p.link == 0 {
-            self.base + p.along_m * Vector2::new(th[0].cos(), th[0].sin())
+            self.base + p.along_m * elbow_dir
         } else {
-            let s = th[0] + th[1];
-            self.elbow(th) + p.along_m * Vector2::new(s.cos(), s.sin())
+            self.base + self.l[0] * elbow_dir + p.along_m * Vector2::new(t.c12, t.s12)
         }
     }
 
     /// Jacobian d point / d theta of a point on the arm.
     pub fn point_jacobian(&self, th: &Vector2<f64>, p: LinkPoint) -> Matrix2<f64> {
-        let (s1, c1) = th[0].sin_cos();
+        self.point_jacobian_at(&Trig::new(th), p)
+    }
+
+    /// [`Self::point_jacobian`] from the joint angles' [`Trig`].
+    #[inline]
+    pub fn point_jacobian_at(&self, t: &Trig, p: LinkPoint) -> Matrix2<f64> {
+        let (s1, c1) = (t.s1, t.c1);
         if p.link == 0 {
             Matrix2::new(-p.along_m * s1, 0.0, p.along_m * c1, 0.0)
         } else {
-            let (s12, c12) = (th[0] + th[1]).sin_cos();
+            let (s12, c12) = (t.s12, t.c12);
             let a = p.along_m;
             Matrix2::new(
                 -self.l[0] * s1 - a * s12,
@@ -179,7 +217,13 @@ impl Arm {
 
     /// Second derivatives of a point's x and y with respect to theta.
     pub fn point_hessians(&self, th: &Vector2<f64>, p: LinkPoint) -> (Matrix2<f64>, Matrix2<f64>) {
-        let (s1, c1) = th[0].sin_cos();
+        self.point_hessians_at(&Trig::new(th), p)
+    }
+
+    /// [`Self::point_hessians`] from the joint angles' [`Trig`].
+    #[inline]
+    pub fn point_hessians_at(&self, t: &Trig, p: LinkPoint) -> (Matrix2<f64>, Matrix2<f64>) {
+        let (s1, c1) = (t.s1, t.c1);
         let a = p.along_m;
         if p.link == 0 {
             (
@@ -187,7 +231,7 @@ impl Arm {
                 Matrix2::new(-a * s1, 0.0, 0.0, 0.0),
             )
         } else {
-            let (s12, c12) = (th[0] + th[1]).sin_cos();
+            let (s12, c12) = (t.s12, t.c12);
             let l1 = self.l[0];
             (
                 Matrix2::new(-l1 * c1 - a * c12, -a * c12, -a * c12, -a * c12),

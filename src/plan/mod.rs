@@ -48,7 +48,7 @@ pub mod receding;
 pub mod replay;
 pub mod solver;
 
-use crate::arm::{AccelDerivs, Arm, LinkPoint, State};
+use crate::arm::{AccelDerivs, Arm, LinkPoint, State, Trig};
 use crate::cell::Cell;
 use crate::predict::gmr::Step;
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
@@ -362,10 +362,10 @@ impl<'a> Problem<'a> {
             let ad = self.arm.accel_derivs(&x[k], &u[k]);
             parts.acceleration += self.accel_terms(&ad, None);
             if k >= 1 {
-                parts.add(&self.state_terms(k, &x[k], None));
+                parts.add(&self.state_terms(k, &x[k], &self.trig(&x[k]), None));
             }
         }
-        parts.add(&self.state_terms(n, &x[n], None));
+        parts.add(&self.state_terms(n, &x[n], &self.trig(&x[n]), None));
         parts.terminal = self.terminal(&x[n], None);
         parts
     }
@@ -389,18 +389,47 @@ impl<'a> Problem<'a> {
 
     /// J by part for accelerations `a` with states `x` (their rollout).
     pub fn cost_of_acc(&self, a: &[Vector2<f64>], x: &[State]) -> CostParts {
+        self.cost_of_acc_trig(a, x, None)
+    }
+
+    /// The trigonometry of state `x` when a term of J needs it (the
+    /// potential or the separation); zeros otherwise.
+    #[inline]
+    pub(crate) fn trig(&self, x: &State) -> Trig {
+        if self.cost.w > 0.0 || self.cost.separation.is_some() {
+            Trig::new(&Vector2::new(x[0], x[1]))
+        } else {
+            Trig::default()
+        }
+    }
+
+    /// [`Self::cost_of_acc`], also keeping each state's [`Trig`] in `trig`
+    /// (len x.len()) for the derivatives at the same states.
+    pub(crate) fn cost_of_acc_trig(
+        &self,
+        a: &[Vector2<f64>],
+        x: &[State],
+        mut trig: Option<&mut [Trig]>,
+    ) -> CostParts {
         let n = a.len();
         let c = self.cost;
         let mut parts = CostParts::default();
+        let mut states = |k: usize, parts: &mut CostParts| {
+            let t = self.trig(&x[k]);
+            if let Some(tr) = trig.as_deref_mut() {
+                tr[k] = t;
+            }
+            parts.add(&self.state_terms(k, &x[k], &t, None));
+        };
         for (k, ak) in a.iter().enumerate() {
             for j in 0..2 {
                 parts.acceleration += 0.5 * c.r_joint[j] * hinge(ak[j], c.max_acceleration[j]).0;
             }
             if k >= 1 {
-                parts.add(&self.state_terms(k, &x[k], None));
+                states(k, &mut parts);
             }
         }
-        parts.add(&self.state_terms(n, &x[n], None));
+        states(n, &mut parts);
         parts.terminal = self.terminal(&x[n], None);
         parts
     }
@@ -425,7 +454,7 @@ impl<'a> Problem<'a> {
     }
 
     /// Speed penalty and potential at state k (1..=N), with derivatives.
-    fn state_terms(&self, k: usize, x: &State, d: Option<&mut StageDerivs>) -> CostParts {
+    fn state_terms(&self, k: usize, x: &State, t: &Trig, d: Option<&mut StageDerivs>) -> CostParts {
         let c = self.cost;
         let mut parts = CostParts::default();
         let mut d = d;
@@ -445,23 +474,22 @@ impl<'a> Problem<'a> {
                 }
             }
         }
-        parts.separation += self.separation_terms(k, x, d.as_deref_mut());
-        parts.potential += self.potential_terms(k, x, d);
+        parts.separation += self.separation_terms(k, t, d.as_deref_mut());
+        parts.potential += self.potential_terms(k, t, d);
         parts
     }
 
     /// The separation penalty at state k (1..=N) with its gradient and
     /// Gauss-Newton Hessian (J^T J of the distance residual, PSD).
-    fn separation_terms(&self, k: usize, x: &State, d: Option<&mut StageDerivs>) -> f64 {
+    fn separation_terms(&self, k: usize, t: &Trig, d: Option<&mut StageDerivs>) -> f64 {
         let Some(sep) = self.cost.separation else {
             return 0.0;
         };
         let mut d = d;
         let g = &self.worker[k - 1];
-        let th = Vector2::new(x[0], x[1]);
         let mut v = 0.0;
         for p in self.points {
-            let e = self.arm.point(&th, *p) - g.mean;
+            let e = self.arm.point_at(t, *p) - g.mean;
             let dist = e.norm();
             let r = sep.distance_m - dist;
             if r <= 0.0 || dist < 1e-12 {
@@ -470,7 +498,7 @@ impl<'a> Problem<'a> {
             v += 0.5 * sep.weight * r * r;
             if let Some(d) = d.as_deref_mut() {
                 // dr/dtheta = -(e / |e|)^T J_p.
-                let jp = self.arm.point_jacobian(&th, *p);
+                let jp = self.arm.point_jacobian_at(t, *p);
                 let dr = -(jp.transpose() * (e / dist));
                 d.lx[0] += sep.weight * r * dr.x;
                 d.lx[1] += sep.weight * r * dr.y;
@@ -485,15 +513,14 @@ impl<'a> Problem<'a> {
 
     /// The potential at state k (1..=N), with its exact gradient and Hessian
     /// in theta (the Hessian is indefinite in general).
-    fn potential_terms(&self, k: usize, x: &State, d: Option<&mut StageDerivs>) -> f64 {
+    fn potential_terms(&self, k: usize, t: &Trig, d: Option<&mut StageDerivs>) -> f64 {
         let c = self.cost;
         let mut d = d;
         let mut v = 0.0;
         if c.w > 0.0 {
             let g = &self.worker[k - 1];
-            let th = Vector2::new(x[0], x[1]);
             for p in self.points {
-                let pos = self.arm.point(&th, *p);
+                let pos = self.arm.point_at(t, *p);
                 let e = pos - g.mean;
                 let le = g.info * e;
                 let d2 = e.dot(&le).max(0.0);
@@ -504,7 +531,7 @@ impl<'a> Problem<'a> {
                 }
                 v += c.w / dm;
                 if let Some(d) = d.as_deref_mut() {
-                    let jp = self.arm.point_jacobian(&th, *p);
+                    let jp = self.arm.point_jacobian_at(t, *p);
                     let d3 = dm * d2;
                     let grad_p = -c.w * le / d3;
                     let gth = jp.transpose() * grad_p;
@@ -512,7 +539,7 @@ impl<'a> Problem<'a> {
                     d.lx[1] += gth.y;
                     if d.hessian {
                         let hess_p = c.w * (3.0 * le * le.transpose() / (d3 * d2) - g.info / d3);
-                        let (hx, hy) = self.arm.point_hessians(&th, *p);
+                        let (hx, hy) = self.arm.point_hessians_at(t, *p);
                         let hth = jp.transpose() * hess_p * jp + grad_p.x * hx + grad_p.y * hy;
                         let mut blk = d.lxx.fixed_view_mut::<2, 2>(0, 0);
                         blk += hth;
@@ -525,14 +552,15 @@ impl<'a> Problem<'a> {
 
     /// Derivatives of the smooth terms at step k: the potential (k >= 1) and
     /// phi (k == n), exact second derivatives.
-    pub(crate) fn smooth_derivs(&self, k: usize, n: usize, x: &State) -> StageDerivs {
+    /// `t` is the state's [`Trig`] (from [`Self::trig`]).
+    pub(crate) fn smooth_derivs(&self, k: usize, n: usize, x: &State, t: &Trig) -> StageDerivs {
         let mut d = StageDerivs {
             hessian: true,
             ..StageDerivs::default()
         };
         if k >= 1 {
-            self.potential_terms(k, x, Some(&mut d));
-            self.separation_terms(k, x, Some(&mut d));
+            self.potential_terms(k, t, Some(&mut d));
+            self.separation_terms(k, t, Some(&mut d));
         }
         if k == n {
             self.terminal(x, Some(&mut d));
@@ -573,7 +601,7 @@ impl<'a> Problem<'a> {
             parts.acceleration += self.accel_terms(ad, Some(&mut d));
         }
         if k >= 1 {
-            parts.add(&self.state_terms(k, x, Some(&mut d)));
+            parts.add(&self.state_terms(k, x, &self.trig(x), Some(&mut d)));
         }
         if k == n {
             parts.terminal += self.terminal(x, Some(&mut d));

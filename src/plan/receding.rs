@@ -19,6 +19,10 @@ use crate::cell::Cell;
 use crate::predict::gmr::Step;
 use nalgebra::Vector2;
 
+/// Decrement tolerance (relative to |J|) of the basin guard's candidate
+/// solves before the winner is polished.
+const GUARD_TOLERANCE: f64 = 1e-6;
+
 /// A planner that keeps its buffers and its last solution between steps.
 #[derive(Debug, Clone)]
 pub struct Planner {
@@ -278,7 +282,26 @@ impl Planner {
                         self.ws_cold.torques_from_accelerations(&p);
                     }
                 }
-                let cold = solve(&p, &mut self.ws_cold, &self.options, budget);
+                // A candidate is solved to a looser decrement first (its
+                // optimum to ~1e-6 |J|); only one that then beats the best so
+                // far is polished to the full tolerance and compared again.
+                let loose = SolveOptions {
+                    tolerance: self.options.tolerance.max(GUARD_TOLERANCE),
+                    ..self.options
+                };
+                let mut cold = solve(&p, &mut self.ws_cold, &loose, budget);
+                if cold.cost.total() < stats.cost.total() * (1.0 - 1e-6)
+                    && loose.tolerance > self.options.tolerance
+                {
+                    let initial = cold.initial_cost;
+                    let polished = solve(&p, &mut self.ws_cold, &self.options, budget);
+                    cold = SolveStats {
+                        initial_cost: initial,
+                        iterations: cold.iterations + polished.iterations,
+                        evaluations: cold.evaluations + polished.evaluations,
+                        ..polished
+                    };
+                }
                 // Only a clearly lower optimum replaces the best so far (continuity).
                 if cold.cost.total() < stats.cost.total() * (1.0 - 1e-6) {
                     other_cost = Some(stats.cost.total());

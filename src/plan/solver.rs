@@ -42,7 +42,7 @@
 //! nothing is allocated after the [`Workspace`] has been sized.
 
 use super::{CostParts, Problem};
-use crate::arm::State;
+use crate::arm::{State, Trig};
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -154,6 +154,28 @@ pub struct SolveOptions {
     /// Steepest descent step c of eq. 40, (N m)^2 per unit cost; halved
     /// whenever a step would increase the cost.
     pub step: f64,
+    /// Newton: evaluate the adjoint torque gradient at the returned controls
+    /// for [`SolveStats::gradient_l1`] (one more backward pass with the
+    /// dynamics' derivatives, about a tenth of a closed-loop step). Off, the
+    /// field is NaN and the solution is unchanged; the closed loop, which
+    /// never reads it, turns it off.
+    #[serde(default = "yes")]
+    pub final_gradient: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl SolveOptions {
+    /// The defaults for the closed loop: no final gradient (nothing in the
+    /// loop reads it), otherwise [`SolveOptions::default`].
+    pub fn closed_loop() -> Self {
+        Self {
+            final_gradient: false,
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for SolveOptions {
@@ -164,6 +186,7 @@ impl Default for SolveOptions {
             epsilon: 1e-3,
             tolerance: 1e-9,
             step: 1e-3,
+            final_gradient: true,
         }
     }
 }
@@ -181,7 +204,8 @@ pub struct SolveStats {
     pub evaluations: usize,
     /// Why it stopped.
     pub termination: Termination,
-    /// sum_k |dJ/du_k|_1 at the returned controls.
+    /// sum_k |dJ/du_k|_1 at the returned controls (NaN from Newton when
+    /// [`SolveOptions::final_gradient`] is off).
     pub gradient_l1: f64,
 }
 
@@ -208,6 +232,10 @@ pub struct Workspace {
     side_v: Vec<[i8; 2]>,
     /// Sides of the joint-position limits at x_k.
     side_p: Vec<[i8; 2]>,
+    /// The trigonometry of x_k (and of x_new): the line search's cost
+    /// evaluation of the accepted step leaves it for the next derivatives.
+    trig: Vec<Trig>,
+    trig_new: Vec<Trig>,
 }
 
 impl Workspace {
@@ -230,6 +258,8 @@ impl Workspace {
             side_a: Vec::with_capacity(capacity),
             side_v: Vec::with_capacity(capacity + 1),
             side_p: Vec::with_capacity(capacity + 1),
+            trig: Vec::with_capacity(capacity + 1),
+            trig_new: Vec::with_capacity(capacity + 1),
         }
     }
 
@@ -251,6 +281,8 @@ impl Workspace {
         self.side_a.resize(n, [0; 2]);
         self.side_v.resize(n + 1, [0; 2]);
         self.side_p.resize(n + 1, [0; 2]);
+        self.trig.resize(n + 1, Trig::default());
+        self.trig_new.resize(n + 1, Trig::default());
     }
 
     /// Warm start for the next receding-horizon step: the accelerations of the
@@ -434,7 +466,7 @@ pub fn newton(
     for k in 0..n {
         ws.a[k] = p.arm.acceleration(&ws.x[k], &ws.u[k]);
     }
-    let mut parts = p.cost_of_acc(&ws.a, &ws.x);
+    let mut parts = p.cost_of_acc_trig(&ws.a, &ws.x, Some(&mut ws.trig));
     let initial = parts.total();
     let mut evaluations = 1;
     let mu_max = 1e12;
@@ -458,7 +490,7 @@ pub fn newton(
         let j = parts.total();
         if fresh {
             for k in 0..=n {
-                let d = p.smooth_derivs(k, n, &ws.x[k]);
+                let d = p.smooth_derivs(k, n, &ws.x[k], &ws.trig[k]);
                 ws.sx[k] = d.lx;
                 ws.sxx[k] = d.lxx;
             }
@@ -576,7 +608,7 @@ pub fn newton(
                 ws.a_new[k] = ws.a[k] + alpha * ws.da[k];
             }
             p.rollout_acc(&ws.a_new, &mut ws.x_new);
-            let cand = p.cost_of_acc(&ws.a_new, &ws.x_new);
+            let cand = p.cost_of_acc_trig(&ws.a_new, &ws.x_new, Some(&mut ws.trig_new));
             evaluations += 1;
             if cand.total().is_finite() && cand.total() <= j + 1e-4 * alpha * dd {
                 accepted = Some(cand);
@@ -588,6 +620,7 @@ pub fn newton(
             Some(cand) => {
                 std::mem::swap(&mut ws.a, &mut ws.a_new);
                 std::mem::swap(&mut ws.x, &mut ws.x_new);
+                std::mem::swap(&mut ws.trig, &mut ws.trig_new);
                 parts = cand;
                 fresh = true;
                 if alpha == 1.0 {
@@ -608,14 +641,19 @@ pub fn newton(
     for k in 0..n {
         ws.u[k] = p.arm.inverse_dynamics(&ws.x[k], &ws.a[k]);
     }
-    p.gradient(&ws.u, &ws.x, &mut ws.g);
+    let gradient_l1 = if o.final_gradient {
+        p.gradient(&ws.u, &ws.x, &mut ws.g);
+        l1(&ws.g)
+    } else {
+        f64::NAN
+    };
     SolveStats {
         cost: parts,
         initial_cost: initial,
         iterations: it,
         evaluations,
         termination,
-        gradient_l1: l1(&ws.g),
+        gradient_l1,
     }
 }
 
@@ -657,11 +695,6 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
             va[(r, 2)] += dt * vxx[(r, 0)];
             va[(r, 3)] += dt * vxx[(r, 1)];
         }
-        let mut ava = va; // A^T V A: rows 2, 3 gain dt * rows 0, 1.
-        for col in 0..4 {
-            ava[(2, col)] += dt * va[(0, col)];
-            ava[(3, col)] += dt * va[(1, col)];
-        }
         let mut qa = dt * Vector2::new(vx[2], vx[3]);
         let mut qaa: Matrix2<f64> = dt * dt * vxx.fixed_view::<2, 2>(2, 2).into_owned();
         for i in 0..2 {
@@ -683,8 +716,26 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
         let (lx, lxx) = state_q(ws, k);
         let atv = Vector4::new(vx[0], vx[1], dt * vx[0] + vx[2], dt * vx[1] + vx[3]);
         vx = lx + atv + qax.transpose() * kff;
-        let v = lxx + ava + qax.transpose() * kfb;
-        vxx = 0.5 * (v + v.transpose());
+        // V <- l_xx + A^T V A + Q_ax^T K_fb, symmetric: the upper triangle,
+        // mirrored (A^T V A: rows 2, 3 of V A gain dt * rows 0, 1).
+        // Written out over the ten (i, j) with constant indices (a loop
+        // kept its bounds checks).
+        let entry = |i: usize, j: usize| {
+            let mut ava = va[(i, j)];
+            if i >= 2 {
+                ava += dt * va[(i - 2, j)];
+            }
+            lxx[(i, j)] + ava + (qax[(0, i)] * kfb[(0, j)] + qax[(1, i)] * kfb[(1, j)])
+        };
+        let (e00, e01, e02, e03) = (entry(0, 0), entry(0, 1), entry(0, 2), entry(0, 3));
+        let (e11, e12, e13) = (entry(1, 1), entry(1, 2), entry(1, 3));
+        let (e22, e23, e33) = (entry(2, 2), entry(2, 3), entry(3, 3));
+        vxx = Matrix4::new(
+            e00, e01, e02, e03, //
+            e01, e11, e12, e13, //
+            e02, e12, e22, e23, //
+            e03, e13, e23, e33,
+        );
     }
     ws.dx[0] = State::zeros();
     for k in 0..n {
@@ -768,6 +819,36 @@ mod tests {
             "sd {} newton {}",
             sd.cost.total(),
             s.cost.total()
+        );
+    }
+
+    #[test]
+    fn final_gradient_off_changes_nothing_but_the_statistic() {
+        let n = 40;
+        let (arm, cost, pts) = setup();
+        let worker = walking_worker(n, 0.03);
+        let p = Problem {
+            arm: &arm,
+            cost: &cost,
+            dt: 0.03,
+            q0: home(&arm),
+            target: Vector2::new(0.6, 0.45),
+            worker: &worker,
+            points: &pts,
+        };
+        let mut with = Workspace::new(70);
+        with.resize(n);
+        let mut without = with.clone();
+        let s1 = newton(&p, &mut with, &SolveOptions::default(), &Unlimited);
+        let s2 = newton(&p, &mut without, &SolveOptions::closed_loop(), &Unlimited);
+        assert!(s1.gradient_l1.is_finite() && s1.gradient_l1 >= 0.0);
+        assert!(s2.gradient_l1.is_nan());
+        assert_eq!(with.u, without.u, "same torques, bit for bit");
+        assert_eq!(with.x, without.x);
+        assert_eq!(s1.cost, s2.cost);
+        assert_eq!(
+            (s1.iterations, s1.evaluations, s1.termination),
+            (s2.iterations, s2.evaluations, s2.termination)
         );
     }
 

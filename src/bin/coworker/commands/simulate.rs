@@ -125,7 +125,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
                predictor: &Predictor|
      -> Result<(SimRun, bool, Resampled)> {
         let (track, wn) = inp.track(&t.path)?;
-        let mut planner = Planner::new(&inp.cell, *av, SolveOptions::default(), a.link_points);
+        let mut planner = Planner::new(&inp.cell, *av, SolveOptions::closed_loop(), a.link_points);
         planner.set_w(*w);
         planner.set_basin_guard(!a.no_basin_guard);
         planner.set_separation(separation);
