@@ -128,6 +128,22 @@ fn stationary(track: &Resampled, v_th: f64, window: usize) -> Vec<Vector2<f64>> 
 }
 
 impl Predictor {
+    /// The system before its first trial (how the paper's first learning
+    /// trial ran): the working positions of the cell's schedule (Sec. III-A,
+    /// the GMM's initialisation) and no trajectory model yet - a GMR with no
+    /// units, k = 0. Forecast with [`Untrained`]; [`Predictor::learn`] with
+    /// `None` learns the first trial as always.
+    pub fn untrained(cell: &Cell) -> Result<Self, WorkingError> {
+        Ok(Self {
+            working: WorkingPositionModel::from_cell(cell)?,
+            gmr: Gmr {
+                d: cell.params().predictor.d,
+                components: Vec::new(),
+            },
+            k: 0,
+        })
+    }
+
     /// Learns a first trial (None) or updates with the next one.
     pub fn learn(
         prev: Option<Predictor>,
@@ -733,6 +749,46 @@ impl Forecaster for GmrForecaster {
     }
     fn history_len(&self) -> usize {
         self.compiled.history_len()
+    }
+}
+
+/// The forecaster of a system that has learned no trajectory yet
+/// ([`Predictor::untrained`]): the worker stays where last seen, with the
+/// covariance of a new GMR unit (`predictor.gmr_sigma_ini_m`^2 I, Alg. 2's
+/// prior) at every step. It never predicts an arrival, so the planner plans
+/// over T_p towards the next task (PAPER-NOTES 10) and the potential sits on
+/// the worker's current position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Untrained {
+    /// Standard deviation per axis, m.
+    pub sigma_m: f64,
+    /// Positions of history (the model's d - 1, for a like-for-like start).
+    pub history: usize,
+}
+
+impl Untrained {
+    /// The untrained forecaster of a checked cell.
+    pub fn from_cell(cell: &Cell) -> Self {
+        let p = &cell.params().predictor;
+        Self {
+            sigma_m: p.gmr_sigma_ini_m,
+            history: p.d.saturating_sub(1).max(1),
+        }
+    }
+}
+
+impl Forecaster for Untrained {
+    fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
+        let cov = nalgebra::Matrix2::identity() * (self.sigma_m * self.sigma_m);
+        for s in out.iter_mut() {
+            *s = Step {
+                mean: recent[0],
+                cov,
+            };
+        }
+    }
+    fn history_len(&self) -> usize {
+        self.history
     }
 }
 

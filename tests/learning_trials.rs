@@ -1,0 +1,142 @@
+//! Figs. 12-14: the waiting time falls as the worker's motion is learned.
+//!
+//! The paper's participants did nine regular learning trials with the robot
+//! running, then the test trials; its first learning trial ran on a system
+//! that had learned nothing. Here trial 1 runs on [`Predictor::untrained`]
+//! (the cell's scheduled working positions, no trajectory model: the
+//! [`Untrained`] forecaster), and the last regular trial, 10, on the model
+//! learned from trials 1-9, both closed loop at the cell's w with the
+//! default adaptive rollout for the learned model.
+
+use coworker::io::recording::{read_worker, ReadOptions};
+use coworker::plan::receding::Planner;
+use coworker::plan::solver::SolveOptions;
+use coworker::plan::Avoidance;
+use coworker::predict::gmr::RolloutMode;
+use coworker::predict::model::{
+    Adaptive, Forecaster, GmrForecaster, LearnSettings, Predictor, Untrained,
+};
+use coworker::sim::{simulate, SimSettings};
+use coworker::track::{prepare, Resampled};
+use std::path::Path;
+
+/// Waiting per delivery segment (None: missed or unfinished), in cycle order.
+fn waiting(
+    cell: &coworker::cell::Cell,
+    predictor: &Predictor,
+    f: &mut dyn Forecaster,
+    track: &Resampled,
+) -> Vec<Option<f64>> {
+    let mut planner = Planner::new(cell, Avoidance::Predicted, SolveOptions::closed_loop(), 0);
+    planner.set_guard_every(5);
+    let run = simulate(
+        predictor,
+        f,
+        track,
+        cell,
+        &mut planner,
+        &SimSettings::default(),
+    )
+    .expect("simulate");
+    let mut segs = run.segments.clone();
+    segs.sort_by_key(|m| m.to);
+    segs.iter().map(|m| m.waiting_s).collect()
+}
+
+/// Means over the segments finished in both trials (the same deliveries).
+fn paired_means(a: &[Option<f64>], b: &[Option<f64>]) -> (f64, f64, usize) {
+    let pairs: Vec<(f64, f64)> = a
+        .iter()
+        .zip(b)
+        .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+        .collect();
+    let n = pairs.len() as f64;
+    (
+        pairs.iter().map(|p| p.0).sum::<f64>() / n,
+        pairs.iter().map(|p| p.1).sum::<f64>() / n,
+        pairs.len(),
+    )
+}
+
+#[test]
+fn waiting_of_the_last_regular_trial_is_below_the_untrained_first() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-cell");
+    let cell = coworker::io::cell_file::load(&root.join("cell.toml")).expect("cell");
+    let opts = ReadOptions::from_cell(&cell);
+    let s = &cell.params().sensor;
+    let mut fell = 0;
+    let mut rows = Vec::new();
+    for p in ["A", "B", "C", "D", "E"] {
+        let load = |i: u32| -> Resampled {
+            let w = read_worker(&root.join(format!("{p}/trial_{i:02}")), &opts).expect("trial");
+            prepare(&w.samples, s.dt_s, s.max_gap_periods).0
+        };
+        let untrained = Predictor::untrained(&cell).expect("untrained");
+        assert!(untrained.gmr.components.is_empty() && untrained.k == 0);
+        let first = waiting(
+            &cell,
+            &untrained,
+            &mut Untrained::from_cell(&cell),
+            &load(1),
+        );
+        let mut model: Option<Predictor> = None;
+        for i in 1..=9 {
+            let (m, _) =
+                Predictor::learn(model, &load(i), &cell, &LearnSettings::default()).expect("learn");
+            model = Some(m);
+        }
+        let model = model.expect("model");
+        let mut f = Adaptive::new(GmrForecaster {
+            compiled: model.gmr.compile(1e-9).expect("compile"),
+            mode: RolloutMode::MomentMatching,
+        });
+        let last = waiting(&cell, &model, &mut f, &load(10));
+        // Compared on the deliveries both trials finished (an arm that never
+        // arrives has no waiting time); at least two of the three.
+        assert_eq!(first.len(), 3, "{p}: {first:?}");
+        assert_eq!(last.len(), 3, "{p}: {last:?}");
+        let (w1, w10, n) = paired_means(&first, &last);
+        assert!(n >= 2, "{p}: {first:?} {last:?}");
+        fell += usize::from(w10 < w1);
+        let fmt = |v: &[Option<f64>]| {
+            v.iter()
+                .map(|w| w.map_or("-".into(), |w| format!("{w:.2}")))
+                .collect::<Vec<String>>()
+                .join(" ")
+        };
+        rows.push(format!(
+            "{p}: trial 1 untrained [{}], trial 10 after 1-9 [{}] s; mean over the {n} both finished {w1:.2} -> {w10:.2} s",
+            fmt(&first),
+            fmt(&last)
+        ));
+    }
+    eprintln!("{}", rows.join("\n"));
+    assert!(
+        fell >= 3,
+        "waiting fell for {fell} of 5:\n{}",
+        rows.join("\n")
+    );
+}
+
+#[test]
+fn the_untrained_forecaster_predicts_standing_still_with_the_new_unit_prior() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-cell");
+    let cell = coworker::io::cell_file::load(&root.join("cell.toml")).expect("cell");
+    let mut f = Untrained::from_cell(&cell);
+    let sigma = cell.params().predictor.gmr_sigma_ini_m;
+    assert_eq!(f.history_len(), cell.params().predictor.d - 1);
+    let recent = [
+        nalgebra::Vector2::new(0.3, 0.9),
+        nalgebra::Vector2::new(0.2, 0.9),
+    ];
+    let mut out = vec![coworker::predict::gmr::Step::default(); 70];
+    f.forecast(&recent, &mut out);
+    for s in &out {
+        assert_eq!(
+            s.mean, recent[0],
+            "stays where last seen, not where it was heading"
+        );
+        assert_eq!(s.cov, nalgebra::Matrix2::identity() * sigma * sigma);
+    }
+    assert_eq!(f.inflation(), 1.0);
+}
