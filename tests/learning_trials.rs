@@ -140,3 +140,59 @@ fn the_untrained_forecaster_predicts_standing_still_with_the_new_unit_prior() {
     }
     assert_eq!(f.inflation(), 1.0);
 }
+
+#[test]
+fn prediction_error_falls_once_a_trial_is_learned_then_levels() {
+    // The prequential curve of `learn` from its start: trial 1 predicted by
+    // the untrained system, trial k by the model of trials 1..k-1.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-cell");
+    let cell = coworker::io::cell_file::load(&root.join("cell.toml")).expect("cell");
+    let opts = ReadOptions::from_cell(&cell);
+    let s = &cell.params().sensor;
+    let t_p = cell.params().predictor.t_p_steps;
+    let mut rows = Vec::new();
+    for p in ["A", "B", "C", "D", "E"] {
+        let load = |i: u32| -> Resampled {
+            let w = read_worker(&root.join(format!("{p}/trial_{i:02}")), &opts).expect("trial");
+            prepare(&w.samples, s.dt_s, s.max_gap_periods).0
+        };
+        let mut ade = vec![coworker::predict::model::evaluate(
+            &mut Untrained::from_cell(&cell),
+            &load(1),
+            t_p,
+            1,
+        )
+        .ade(1.0)];
+        let mut model: Option<Predictor> = None;
+        for i in 1..=8 {
+            let (m, _) =
+                Predictor::learn(model, &load(i), &cell, &LearnSettings::default()).expect("learn");
+            let mut f = GmrForecaster {
+                compiled: m.gmr.compile(1e-9).expect("compile"),
+                mode: RolloutMode::MomentMatching,
+            };
+            ade.push(coworker::predict::model::evaluate(&mut f, &load(i + 1), t_p, 1).ade(1.0));
+            model = Some(m);
+        }
+        let learned = &ade[1..];
+        let worst = learned.iter().copied().fold(0.0, f64::max);
+        let best = learned.iter().copied().fold(f64::INFINITY, f64::min);
+        rows.push(format!(
+            "{p}: ADE@1s trial 1 untrained {:.3} m; trials 2-9, each under the model before it: {}",
+            ade[0],
+            learned
+                .iter()
+                .map(|a| format!("{a:.3}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        ));
+        // One learned trial beats the untrained system on every later trial.
+        assert!(worst < ade[0], "{}", rows.join("\n"));
+        // From trial 2 on the curve is level (printed; not asserted): this
+        // dataset's walks repeat closely enough that one trial teaches them,
+        // and the error left is mostly the departure times, which no
+        // position history predicts.
+        let _ = best;
+    }
+    eprintln!("{}", rows.join("\n"));
+}
