@@ -300,6 +300,42 @@ fn check_paper_findings(rep: &Path) {
     // With the adaptive rollout (the default) no predicted-variance delivery
     // comes within the cell's separation on the test trials.
     assert_eq!(num(pv, "findings"), 0.0, "{pv:?}");
+    // Figs. 12-14: the last regular trial waits less than the first (run on
+    // the untrained system) for most participants, on the deliveries both
+    // finished.
+    let wt = csv_rows(&rep.join("tables/waiting_time.csv"));
+    let mut by: std::collections::BTreeMap<(String, String), Vec<(String, f64)>> =
+        Default::default();
+    for r in &wt {
+        if let Ok(v) = r["waiting_s"].parse::<f64>() {
+            by.entry((r["participant"].clone(), r["trial"].clone()))
+                .or_default()
+                .push((r["segment"].clone(), v));
+        }
+    }
+    let participants: std::collections::BTreeSet<String> =
+        wt.iter().map(|r| r["participant"].clone()).collect();
+    let mut fell = 0;
+    for p in &participants {
+        let (Some(first), Some(last)) = (
+            by.get(&(p.clone(), "1".to_string())),
+            by.get(&(p.clone(), "10".to_string())),
+        ) else {
+            panic!("{p}: trials 1 and 10 in the waiting table");
+        };
+        let pairs: Vec<(f64, f64)> = first
+            .iter()
+            .filter_map(|(s, a)| last.iter().find(|(t, _)| t == s).map(|(_, b)| (*a, *b)))
+            .collect();
+        assert!(pairs.len() >= 2, "{p}: {first:?} {last:?}");
+        let mean = |f: fn(&(f64, f64)) -> f64| pairs.iter().map(f).sum::<f64>();
+        fell += usize::from(mean(|x| x.1) < mean(|x| x.0));
+    }
+    assert!(
+        2 * fell > participants.len(),
+        "waiting fell for {fell} of {}",
+        participants.len()
+    );
 }
 
 /// The report of a run carries the run's numbers; report refuses other

@@ -300,3 +300,33 @@ fn batch_learning_writes_one_calibrated_model() {
     let m = ModelFile::read(&path).expect("batch model");
     assert!(m.calibration.is_none() && m.trials_seen.len() == 2);
 }
+
+#[test]
+fn the_untrained_snapshot_loads_and_only_it_may_have_no_units() {
+    // learn writes model_trial_00.json: no trial seen, k = 0, no GMR units.
+    let d = tempfile::tempdir().expect("tmp");
+    let o = Command::new(BIN)
+        .args(["learn", "--participant", "B", "--trials", "1-2", "--out"])
+        .arg(d.path())
+        .arg(root().join("datasets/paper-cell"))
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let p = d.path().join("B/model_trial_00.json");
+    let m = ModelFile::read(&p).expect("untrained snapshot");
+    assert!(m.trials_seen.is_empty() && m.k == 0 && m.gmr.components.is_empty());
+    assert_eq!(m.participant, "B");
+    let first = ModelFile::read(&d.path().join("B/model_trial_01.json")).expect("first");
+    // Its working positions are the cell's schedule, before any update.
+    assert_eq!(m.working_updates, 0);
+    assert_eq!(m.working_positions.len(), first.working_positions.len());
+    // The same file with a trial seen (or k > 0) but no units is refused.
+    let text = std::fs::read_to_string(&p).expect("text");
+    let mut v: serde_json::Value = serde_json::from_str(&text).expect("json");
+    v["k"] = serde_json::json!(1);
+    let e = ModelFile::parse(&v.to_string(), &p).expect_err("no units with k = 1");
+    assert!(
+        e.to_string().contains("no components") && e.to_string().contains("model_trial_00"),
+        "{e}"
+    );
+}

@@ -131,8 +131,8 @@ impl Predictor {
     /// The system before its first trial (how the paper's first learning
     /// trial ran): the working positions of the cell's schedule (Sec. III-A,
     /// the GMM's initialisation) and no trajectory model yet - a GMR with no
-    /// units, k = 0. Forecast with [`Untrained`]; [`Predictor::learn`] with
-    /// `None` learns the first trial as always.
+    /// units, k = 0. Forecast with [`Untrained`]; [`Predictor::learn`] from
+    /// it (or from `None`) learns the first trial.
     pub fn untrained(cell: &Cell) -> Result<Self, WorkingError> {
         Ok(Self {
             working: WorkingPositionModel::from_cell(cell)?,
@@ -162,7 +162,8 @@ impl Predictor {
             ridge: p.ridge_m2,
             deletion: p.gmr_unit_deletion,
         };
-        match prev {
+        // The untrained system (no GMR units yet) learns its first trial.
+        match prev.filter(|q| !q.gmr.components.is_empty()) {
             None => {
                 let mut gmr = Gmr::init_kmeans(p.d, &data, s.init_components, s.seed, p.ridge_m2)?;
                 gmr.batch_em(

@@ -90,6 +90,33 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
         let mut seen = Vec::new();
         let mut curve_json = Vec::new();
         let mut inputs = Vec::new();
+        // The snapshot before the first trial: the untrained system the
+        // paper's first learning trial ran on (the cell's working positions,
+        // no GMR units; `simulate` forecasts with it by standing still).
+        let untrained = coworker::predict::model::Predictor::untrained(&cell)?;
+        ModelFile::new(
+            &cell,
+            &untrained,
+            &p,
+            Vec::new(),
+            Provenance {
+                command: "coworker learn".into(),
+                seed: Some(a.seed),
+                inputs: Vec::new(),
+                parameters: toml::Table::new(),
+            },
+            settings,
+            coworker::predict::model::LearnStats {
+                joint_samples: 0,
+                stationary_samples: 0,
+                components: 0,
+                added: 0,
+                deleted: 0,
+                eta: 0.0,
+            },
+            None,
+        )
+        .write(&dir.join("model_trial_00.json"), a.force)?;
         for (t, st) in trials.iter().zip(&steps) {
             seen.push(t.path.clone());
             let rec = root.join(&t.path);

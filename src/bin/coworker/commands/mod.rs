@@ -132,11 +132,20 @@ impl From<ModeArg> for RolloutMode {
 /// The forecaster of a rollout mode: the compiled GMR, and for
 /// `calibrated` its covariances scaled by the model's calibration (scale 1
 /// where the model has none: a schema-1 file or a one-trial model).
+///
+/// A model without GMR units (the untrained snapshot, `model_trial_00.json`)
+/// forecasts with [`coworker::predict::model::Untrained`] in every mode.
 pub fn forecaster(
     p: &coworker::predict::model::Predictor,
     calibration: Option<&coworker::predict::model::Calibration>,
     mode: ModeArg,
+    cell: &Cell,
 ) -> Result<Box<dyn coworker::predict::model::Forecaster>> {
+    if p.gmr.components.is_empty() {
+        return Ok(Box::new(coworker::predict::model::Untrained::from_cell(
+            cell,
+        )));
+    }
     let g = coworker::predict::model::GmrForecaster {
         compiled: p.gmr.compile(1e-9)?,
         mode: RolloutMode::from(mode),

@@ -70,7 +70,12 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
             planner.set_w(w);
         }
         planner.set_basin_guard(!a.no_basin_guard);
-        let mut f = super::forecaster(&inp.predictor, inp.model.calibration.as_ref(), mode)?;
+        let mut f = super::forecaster(
+            &inp.predictor,
+            inp.model.calibration.as_ref(),
+            mode,
+            &inp.cell,
+        )?;
         let r = replay(
             &inp.predictor,
             f.as_mut(),

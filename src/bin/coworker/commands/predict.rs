@@ -39,7 +39,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
     // abnormality); the other two are scored on the same anchors.
     let mode = a.mode;
     let calibration = model.calibration.as_ref();
-    let mut f = super::forecaster(predictor, calibration, mode)?;
+    let mut f = super::forecaster(predictor, calibration, mode, cell)?;
     let mut others = [
         ModeArg::Paper,
         ModeArg::MomentMatching,
@@ -48,7 +48,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
     ]
     .into_iter()
     .filter(|&m| m != mode)
-    .map(|m| Ok((m, super::forecaster(predictor, calibration, m)?)))
+    .map(|m| Ok((m, super::forecaster(predictor, calibration, m, cell)?)))
     .collect::<Result<Vec<_>>>()?;
     let names: Vec<String> = cell.positions().iter().map(|p| p.name.clone()).collect();
     let (mut rows, mut json) = (Vec::new(), Vec::new());

@@ -780,7 +780,9 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     let mut regular: Vec<&SimRow> = run
         .sims
         .iter()
-        .filter(|r| !r.irregular && r.avoidance == "predicted" && r.w == w_cell)
+        .filter(|r| {
+            !r.irregular && r.avoidance == "predicted" && r.w == w_cell && r.group == "learning"
+        })
         .collect();
     regular.sort_by(|a, b| (&a.participant, a.trial).cmp(&(&b.participant, b.trial)));
     for r in &regular {
@@ -795,7 +797,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
             ]);
         }
     }
-    o.table("waiting_time", "Waiting time per participant, trial and segment (Figs. 12-14)", &wt, "Waiting time (PAPER-NOTES 12): from the worker's arrival at the working position (eq. 3 on the observed position) to the end of the robot's delivery movement (end point within task.target_tolerance_m of the target and at rest); 0 when the robot is there first; empty when the delivery was missed (the worker reached a later position first) or unfinished. Regular trials, each simulated with the model learned from the trials before it, predicted variance at the cell's w.")?;
+    o.table("waiting_time", "Waiting time per participant, trial and segment (Figs. 12-14)", &wt, "Waiting time (PAPER-NOTES 12): from the worker's arrival at the working position (eq. 3 on the observed position) to the end of the robot's delivery movement (end point within task.target_tolerance_m of the target and at rest); 0 when the robot is there first; empty when the delivery was missed (the worker reached a later position first) or unfinished. Regular trials, each simulated with the model learned from the trials before it (trial 1 with the untrained system: the cell's working positions and no trajectory model, the worker forecast to stand still), predicted variance at the cell's w.")?;
     let segs: Vec<String> = {
         let mut v: Vec<String> = regular
             .iter()

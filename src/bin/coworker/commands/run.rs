@@ -136,6 +136,16 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
             .filter(|t| &t.participant == p && t.label == Label::Regular)
             .collect();
         regular.sort_by_key(|t| t.index);
+        // The first learning trial on the untrained system (the snapshot
+        // before any trial), as the paper's first trial ran.
+        if let Some(first) = regular.first().filter(|t| t.role == Role::Learn) {
+            sims.push(sim(
+                model(snap(0), Some(first.index.to_string())),
+                format!("learning/trial_{:02}", first.index),
+                vec![AvoidanceArg::Predicted],
+                None,
+            ));
+        }
         for w in regular.windows(2) {
             let (prev, t) = (w[0], w[1]);
             let before = if t.role == Role::Learn {

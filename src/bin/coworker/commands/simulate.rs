@@ -131,7 +131,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         planner.set_separation(separation);
         planner.set_guard_every(a.guard_every);
         planner.set_sigma_const(sigma_const);
-        let mut f = super::forecaster(predictor, inp.model.calibration.as_ref(), mode)?;
+        let mut f = super::forecaster(predictor, inp.model.calibration.as_ref(), mode, &inp.cell)?;
         let r = simulate(
             predictor,
             f.as_mut(),
