@@ -273,7 +273,7 @@ fn check_paper_findings(rep: &Path) {
         r[k].parse().unwrap_or_else(|_| panic!("{k}: {:?}", r[k]))
     };
     // Fig. 10: a larger w keeps the worker farther away (mean over the
-    // irregular test trials of the minimum end-point distance).
+    // irregular test trials of the minimum end-point distance)...
     let w = csv_rows(&rep.join("tables/w_tradeoff.csv"));
     assert!(w.len() >= 3, "{w:?}");
     for pair in w.windows(2) {
@@ -282,6 +282,14 @@ fn check_paper_findings(rep: &Path) {
         assert!(
             num(b, "mean_min_distance_irregular_m") > num(a, "mean_min_distance_irregular_m"),
             "w {} -> {}: distance does not grow",
+            a["w"],
+            b["w"]
+        );
+        // ...and a longer wait, counting unfinished deliveries up to the
+        // worker's departure (the finished-only mean drops the longest waits).
+        assert!(
+            num(b, "mean_waiting_regular_censored_s") > num(a, "mean_waiting_regular_censored_s"),
+            "w {} -> {}: censored waiting does not grow",
             a["w"],
             b["w"]
         );

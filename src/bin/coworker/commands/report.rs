@@ -60,6 +60,10 @@ pub(super) struct Seg {
     pub(super) below_s: f64,
     pub(super) contacts: u64,
     pub(super) missed: bool,
+    /// When the delivery started (the worker left the position before), s.
+    pub(super) started_s: f64,
+    /// When the worker arrived at the delivery's position, s.
+    pub(super) arrived_s: Option<f64>,
 }
 
 /// (reason, start_s, at_rest_s, end_s, max_score) of a safe stop.
@@ -199,6 +203,8 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
                     below_s: f(g, "time_below_separation_s").unwrap_or(0.0),
                     contacts: g["contacts"].as_u64().unwrap_or(0),
                     missed: g["missed"].as_bool().unwrap_or(false),
+                    started_s: f(g, "started_s").unwrap_or(f64::NAN),
+                    arrived_s: f(g, "worker_arrived_s"),
                 })
                 .collect();
             sims.push(SimRow {
@@ -494,6 +500,32 @@ pub(super) struct SweepPoint {
     pub(super) mean_dist: Option<f64>,
     /// Deliveries without a waiting time.
     pub(super) unfinished: usize,
+    /// Mean waiting of the regular trials with each unfinished delivery the
+    /// worker arrived for counted from the arrival to the worker leaving
+    /// that position (the next delivery's start): a lower bound on its wait,
+    /// where the finished-only mean drops it. Deliveries with no later
+    /// departure to bound them are left out. s.
+    pub(super) mean_wait_censored: Option<f64>,
+}
+
+/// Waits of one trial's deliveries with unfinished ones censored at the
+/// worker's departure (see [`SweepPoint::mean_wait_censored`]).
+fn censored_waits(segments: &[Seg]) -> Vec<f64> {
+    let mut order: Vec<&Seg> = segments.iter().collect();
+    order.sort_by(|a, b| a.started_s.total_cmp(&b.started_s));
+    order
+        .iter()
+        .enumerate()
+        .filter_map(
+            |(i, g)| match (g.waiting_s, g.arrived_s, order.get(i + 1)) {
+                (Some(w), _, _) => Some(w),
+                (None, Some(a), Some(next)) if next.started_s.is_finite() => {
+                    Some((next.started_s - a).max(0.0))
+                }
+                _ => None,
+            },
+        )
+        .collect()
 }
 
 /// The w trade-off of a run, by increasing w.
@@ -524,6 +556,11 @@ pub(super) fn sweep(run: &Run) -> Vec<SweepPoint> {
                     .iter()
                     .map(|r| r.segments.iter().filter(|g| g.waiting_s.is_none()).count())
                     .sum(),
+                mean_wait_censored: mean(
+                    rs.iter()
+                        .filter(|r| !r.irregular)
+                        .flat_map(|r| censored_waits(&r.segments)),
+                ),
             }
         })
         .collect()
@@ -877,6 +914,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     let mut wtab = Table::new(&[
         "w",
         "mean_waiting_regular_s",
+        "mean_waiting_regular_censored_s",
         "mean_min_distance_irregular_m",
         "min_min_distance_irregular_m",
         "unfinished_deliveries",
@@ -886,6 +924,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         wtab.push(vec![
             format!("{}", sp.w),
             fmt_opt(sp.mean_wait, 3),
+            fmt_opt(sp.mean_wait_censored, 3),
             fmt_opt(sp.mean_dist, 4),
             fmt_opt(sp.min_dist, 4),
             sp.unfinished.to_string(),
@@ -893,7 +932,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         wpts.push((sp.w, sp.mean_wait.unwrap_or(f64::NAN)));
         dpts.push((sp.w, sp.mean_dist.unwrap_or(f64::NAN)));
     }
-    o.table("w_tradeoff", "The w trade-off (Fig. 10)", &wtab, "Test trials with the last snapshot, predicted variance: waiting time of the regular trial against the minimum end-point distance of the irregular trials, per w.")?;
+    o.table("w_tradeoff", "The w trade-off (Fig. 10)", &wtab, "Test trials with the last snapshot, predicted variance: waiting time of the regular trial against the minimum end-point distance of the irregular trials, per w. mean_waiting_regular_s averages the finished deliveries only; mean_waiting_regular_censored_s also counts each unfinished delivery the worker arrived for, from the arrival to the worker leaving that position (a lower bound on its wait), so an arm that never arrives no longer lowers the mean.")?;
     o.plot(
         "w_waiting",
         &Chart {
@@ -1430,4 +1469,41 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     println!("{}", hl.markdown());
     println!("report written to {}", out_dir.join("index.html").display());
     Ok(Outcome::Ok)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{censored_waits, Seg};
+
+    fn seg(started_s: f64, arrived_s: Option<f64>, waiting_s: Option<f64>) -> Seg {
+        Seg {
+            from: String::new(),
+            to: String::new(),
+            waiting_s,
+            min_end: 1.0,
+            min_elbow: 1.0,
+            min_links: 1.0,
+            below_s: 0.0,
+            contacts: 0,
+            missed: waiting_s.is_none(),
+            started_s,
+            arrived_s,
+        }
+    }
+
+    #[test]
+    fn unfinished_deliveries_wait_until_the_worker_leaves() {
+        // Out of order on purpose: the waits follow the delivery order.
+        let segs = [
+            seg(6.0, Some(7.5), None),      // unfinished: arrived 7.5, left at 10.0
+            seg(1.0, Some(3.0), Some(0.4)), // finished
+            seg(10.0, Some(11.0), None),    // unfinished: left at 20.0
+            seg(20.0, None, None),          // never arrived: left out
+        ];
+        assert_eq!(censored_waits(&segs), vec![0.4, 2.5, 9.0]);
+        // The last delivery unfinished: no departure bounds it.
+        let last = [seg(1.0, Some(3.0), Some(0.4)), seg(6.0, Some(7.5), None)];
+        assert_eq!(censored_waits(&last), vec![0.4]);
+        assert!(censored_waits(&[]).is_empty());
+    }
 }
