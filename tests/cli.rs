@@ -336,8 +336,9 @@ fn check_paper_findings(rep: &Path) {
             .filter_map(|(s, a)| last.iter().find(|(t, _)| t == s).map(|(_, b)| (*a, *b)))
             .collect();
         assert!(pairs.len() >= 2, "{p}: {first:?} {last:?}");
-        let mean = |f: fn(&(f64, f64)) -> f64| pairs.iter().map(f).sum::<f64>();
-        fell += usize::from(mean(|x| x.1) < mean(|x| x.0));
+        // Same deliveries on both sides, so sums compare as means do.
+        let sum = |f: fn(&(f64, f64)) -> f64| pairs.iter().map(f).sum::<f64>();
+        fell += usize::from(sum(|x| x.1) < sum(|x| x.0));
     }
     assert!(
         2 * fell > participants.len(),

@@ -8,17 +8,59 @@
 //! learned from trials 1-9, both closed loop at the cell's w with the
 //! default adaptive rollout for the learned model.
 
+use coworker::cell::Cell;
 use coworker::io::recording::{read_worker, ReadOptions};
 use coworker::plan::receding::Planner;
 use coworker::plan::solver::SolveOptions;
 use coworker::plan::Avoidance;
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{
-    Adaptive, Forecaster, GmrForecaster, LearnSettings, Predictor, Untrained,
+    evaluate, learn_sequence, Adaptive, Forecaster, GmrForecaster, LearnSettings, LearnStep,
+    Predictor, Untrained,
 };
 use coworker::sim::{simulate, SimSettings};
 use coworker::track::{prepare, Resampled};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+const PARTICIPANTS: [&str; 5] = ["A", "B", "C", "D", "E"];
+
+/// The shipped dataset's directory and cell.
+fn dataset() -> (PathBuf, Cell) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-cell");
+    let cell = coworker::io::cell_file::load(&root.join("cell.toml")).expect("cell");
+    (root, cell)
+}
+
+/// Trials `indices` of participant `p`, resampled.
+fn tracks(
+    root: &Path,
+    cell: &Cell,
+    p: &str,
+    indices: std::ops::RangeInclusive<u32>,
+) -> Vec<Resampled> {
+    let opts = ReadOptions::from_cell(cell);
+    let s = &cell.params().sensor;
+    indices
+        .map(|i| {
+            let w = read_worker(&root.join(format!("{p}/trial_{i:02}")), &opts).expect("trial");
+            prepare(&w.samples, s.dt_s, s.max_gap_periods).0
+        })
+        .collect()
+}
+
+/// `learn` trial by trial (the library's sequence, prequential ADE on every
+/// anchor): one step per track, each with the model after it.
+fn learn(cell: &Cell, tracks: &[Resampled]) -> Vec<LearnStep> {
+    learn_sequence(
+        tracks,
+        cell,
+        &LearnSettings::default(),
+        RolloutMode::MomentMatching,
+        1,
+        &coworker::Quiet,
+    )
+    .expect("learn")
+}
 
 /// Waiting per delivery segment (None: missed or unfinished), in cycle order.
 fn waiting(
@@ -60,37 +102,26 @@ fn paired_means(a: &[Option<f64>], b: &[Option<f64>]) -> (f64, f64, usize) {
 
 #[test]
 fn waiting_of_the_last_regular_trial_is_below_the_untrained_first() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-cell");
-    let cell = coworker::io::cell_file::load(&root.join("cell.toml")).expect("cell");
-    let opts = ReadOptions::from_cell(&cell);
-    let s = &cell.params().sensor;
+    let (root, cell) = dataset();
     let mut fell = 0;
     let mut rows = Vec::new();
-    for p in ["A", "B", "C", "D", "E"] {
-        let load = |i: u32| -> Resampled {
-            let w = read_worker(&root.join(format!("{p}/trial_{i:02}")), &opts).expect("trial");
-            prepare(&w.samples, s.dt_s, s.max_gap_periods).0
-        };
+    for p in PARTICIPANTS {
+        let trials = tracks(&root, &cell, p, 1..=10);
         let untrained = Predictor::untrained(&cell).expect("untrained");
         assert!(untrained.gmr.components.is_empty() && untrained.k == 0);
         let first = waiting(
             &cell,
             &untrained,
             &mut Untrained::from_cell(&cell),
-            &load(1),
+            &trials[0],
         );
-        let mut model: Option<Predictor> = None;
-        for i in 1..=9 {
-            let (m, _) =
-                Predictor::learn(model, &load(i), &cell, &LearnSettings::default()).expect("learn");
-            model = Some(m);
-        }
-        let model = model.expect("model");
+        let steps = learn(&cell, &trials[..9]);
+        let model = &steps[8].model;
         let mut f = Adaptive::new(GmrForecaster {
             compiled: model.gmr.compile(1e-9).expect("compile"),
             mode: RolloutMode::MomentMatching,
         });
-        let last = waiting(&cell, &model, &mut f, &load(10));
+        let last = waiting(&cell, model, &mut f, &trials[9]);
         // Compared on the deliveries both trials finished (an arm that never
         // arrives has no waiting time); at least two of the three.
         assert_eq!(first.len(), 3, "{p}: {first:?}");
@@ -120,8 +151,7 @@ fn waiting_of_the_last_regular_trial_is_below_the_untrained_first() {
 
 #[test]
 fn the_untrained_forecaster_predicts_standing_still_with_the_new_unit_prior() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-cell");
-    let cell = coworker::io::cell_file::load(&root.join("cell.toml")).expect("cell");
+    let (_, cell) = dataset();
     let mut f = Untrained::from_cell(&cell);
     let sigma = cell.params().predictor.gmr_sigma_ini_m;
     assert_eq!(f.history_len(), cell.params().predictor.d - 1);
@@ -145,41 +175,22 @@ fn the_untrained_forecaster_predicts_standing_still_with_the_new_unit_prior() {
 fn prediction_error_falls_once_a_trial_is_learned_then_levels() {
     // The prequential curve of `learn` from its start: trial 1 predicted by
     // the untrained system, trial k by the model of trials 1..k-1.
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-cell");
-    let cell = coworker::io::cell_file::load(&root.join("cell.toml")).expect("cell");
-    let opts = ReadOptions::from_cell(&cell);
-    let s = &cell.params().sensor;
+    let (root, cell) = dataset();
     let t_p = cell.params().predictor.t_p_steps;
     let mut rows = Vec::new();
-    for p in ["A", "B", "C", "D", "E"] {
-        let load = |i: u32| -> Resampled {
-            let w = read_worker(&root.join(format!("{p}/trial_{i:02}")), &opts).expect("trial");
-            prepare(&w.samples, s.dt_s, s.max_gap_periods).0
-        };
-        let mut ade = vec![coworker::predict::model::evaluate(
-            &mut Untrained::from_cell(&cell),
-            &load(1),
-            t_p,
-            1,
-        )
-        .ade(1.0)];
-        let mut model: Option<Predictor> = None;
-        for i in 1..=8 {
-            let (m, _) =
-                Predictor::learn(model, &load(i), &cell, &LearnSettings::default()).expect("learn");
-            let mut f = GmrForecaster {
-                compiled: m.gmr.compile(1e-9).expect("compile"),
-                mode: RolloutMode::MomentMatching,
-            };
-            ade.push(coworker::predict::model::evaluate(&mut f, &load(i + 1), t_p, 1).ade(1.0));
-            model = Some(m);
-        }
-        let learned = &ade[1..];
+    for p in PARTICIPANTS {
+        let trials = tracks(&root, &cell, p, 1..=9);
+        let untrained = evaluate(&mut Untrained::from_cell(&cell), &trials[0], t_p, 1).ade(1.0);
+        // Trials 2-9, each under the model of the trials before it.
+        let learned: Vec<f64> = learn(&cell, &trials)
+            .iter()
+            .filter_map(|st| st.prequential.map(|q| q.ade_1s))
+            .collect();
+        assert_eq!(learned.len(), 8);
         let worst = learned.iter().copied().fold(0.0, f64::max);
-        let best = learned.iter().copied().fold(f64::INFINITY, f64::min);
         rows.push(format!(
             "{p}: ADE@1s trial 1 untrained {:.3} m; trials 2-9, each under the model before it: {}",
-            ade[0],
+            untrained,
             learned
                 .iter()
                 .map(|a| format!("{a:.3}"))
@@ -187,12 +198,11 @@ fn prediction_error_falls_once_a_trial_is_learned_then_levels() {
                 .join(" ")
         ));
         // One learned trial beats the untrained system on every later trial.
-        assert!(worst < ade[0], "{}", rows.join("\n"));
+        assert!(worst < untrained, "{}", rows.join("\n"));
         // From trial 2 on the curve is level (printed; not asserted): this
         // dataset's walks repeat closely enough that one trial teaches them,
         // and the error left is mostly the departure times, which no
         // position history predicts.
-        let _ = best;
     }
     eprintln!("{}", rows.join("\n"));
 }

@@ -264,18 +264,14 @@ impl ModelFile {
         // k = 0) holds no GMR units; every other model must.
         let untrained = m.k == 0 && m.trials_seen.is_empty() && m.gmr.components.is_empty();
         if untrained {
-            if !(2..=6).contains(&m.gmr.d) {
-                return Err(ModelFileError::Model {
-                    path: path.to_owned(),
-                    source: crate::predict::gmr::GmrError::UnsupportedOrder { d: m.gmr.d },
-                });
-            }
+            m.gmr.validate_order()
         } else {
-            m.gmr.validate().map_err(|source| ModelFileError::Model {
-                path: path.to_owned(),
-                source,
-            })?;
+            m.gmr.validate()
         }
+        .map_err(|source| ModelFileError::Model {
+            path: path.to_owned(),
+            source,
+        })?;
         for (i, w) in m.working_positions.iter().enumerate() {
             if !(w.pi.is_finite() && w.pi >= 0.0)
                 || w.mean.iter().chain(&w.cov).any(|v| !v.is_finite())

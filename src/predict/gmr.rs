@@ -595,14 +595,22 @@ impl Gmr {
         Ok((mean, cov))
     }
 
+    /// Checks that d is a supported autoregression order (2..=6): all a
+    /// model without units (the untrained snapshot) has to check.
+    pub fn validate_order(&self) -> Result<(), GmrError> {
+        if (2..=6).contains(&self.d) {
+            Ok(())
+        } else {
+            Err(GmrError::UnsupportedOrder { d: self.d })
+        }
+    }
+
     /// Checks a model read from a file before it is used: a supported d, at
     /// least one component, sizes that fit d (mean 2d, covariance (2d)^2),
     /// finite non-negative weights with a positive sum, finite means, and
     /// symmetric positive-definite covariances.
     pub fn validate(&self) -> Result<(), GmrError> {
-        if !(2..=6).contains(&self.d) {
-            return Err(GmrError::UnsupportedOrder { d: self.d });
-        }
+        self.validate_order()?;
         if self.components.is_empty() {
             return Err(GmrError::Shape {
                 what: "the model has no components".into(),

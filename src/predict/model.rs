@@ -86,8 +86,8 @@ pub struct Predictor {
     pub k: u64,
 }
 
-/// What learning one trial did.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// What learning one trial did (all zero: nothing learned yet).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 pub struct LearnStats {
     /// Joint samples used.
     pub joint_samples: usize,

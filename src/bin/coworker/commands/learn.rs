@@ -106,14 +106,7 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
                 parameters: toml::Table::new(),
             },
             settings,
-            coworker::predict::model::LearnStats {
-                joint_samples: 0,
-                stationary_samples: 0,
-                components: 0,
-                added: 0,
-                deleted: 0,
-                eta: 0.0,
-            },
+            coworker::predict::model::LearnStats::default(),
             None,
         )
         .write(&dir.join("model_trial_00.json"), a.force)?;
