@@ -54,9 +54,63 @@ impl Trig {
     /// The trigonometry of joint angles `th`.
     #[inline]
     pub fn new(th: &Vector2<f64>) -> Self {
-        let (s1, c1) = th[0].sin_cos();
-        let (s12, c12) = (th[0] + th[1]).sin_cos();
+        let (s1, c1) = sin_cos(th[0]);
+        let (s12, c12) = sin_cos(th[0] + th[1]);
         Self { s1, c1, s12, c12 }
+    }
+}
+
+/// sin and cos of `x` together, for the planner's inner loop: argument
+/// reduction by the nearest multiple of pi/2 (Cody-Waite, pi/2 split in a
+/// 33-bit head and its tail, exact for |x| < 2^20 pi/2) and the fdlibm
+/// minimax kernels on [-pi/4, pi/4] (error below 1 ulp of the kernel). Both
+/// results are within 2.3e-16 (absolute) of `f64::sin_cos`, measured in the
+/// tests, at about a third of the instructions of glibc's `sincos` (written
+/// for every argument, and restoring the rounding mode on each call). Beyond
+/// |x| = 1e5 (never a joint angle) and for non-finite `x` it is
+/// `f64::sin_cos`.
+// The constants are fdlibm's as published (k_sin.c, k_cos.c, e_rem_pio2.c);
+// their extra digits round to the same doubles.
+#[allow(clippy::excessive_precision)]
+#[inline]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    // Head (33 bits) and tail of pi/2, as in fdlibm's __ieee754_rem_pio2.
+    const PIO2_HI: f64 = 1.570_796_326_734_125_614_17;
+    const PIO2_LO: f64 = 6.077_100_506_506_192_249_32e-11;
+    if x.abs() >= 1e5 || !x.is_finite() {
+        return x.sin_cos();
+    }
+    // Round x 2/pi to the nearest integer k by adding 1.5 2^52 (k lands
+    // in the low mantissa bits; |x 2/pi| < 2^17), without a libm call.
+    const SHIFTER: f64 = 6_755_399_441_055_744.0;
+    let t = x * std::f64::consts::FRAC_2_PI + SHIFTER;
+    let quadrant = t.to_bits() & 3;
+    let k = t - SHIFTER;
+    let r = (x - k * PIO2_HI) - k * PIO2_LO;
+    let z = r * r;
+    // __kernel_sin (tail y = 0).
+    let ps = 8.333_333_333_322_489_461_24e-3
+        + z * (-1.984_126_982_985_794_931_34e-4
+            + z * (2.755_731_370_707_006_767_89e-6
+                + z * (-2.505_076_025_340_686_341_95e-8 + z * 1.589_690_995_211_550_102_21e-10)));
+    let sr = r + z * r * (-1.666_666_666_666_663_243_48e-1 + z * ps);
+    // __kernel_cos (tail y = 0).
+    let pc = z
+        * (4.166_666_666_666_660_190_37e-2
+            + z * (-1.388_888_888_887_410_957_49e-3
+                + z * (2.480_158_728_947_672_941_78e-5
+                    + z * (-2.755_731_435_139_066_330_35e-7
+                        + z * (2.087_572_321_298_174_827_90e-9
+                            + z * -1.135_964_755_778_819_482_65e-11)))));
+    let hz = 0.5 * z;
+    let w = 1.0 - hz;
+    let cr = w + (((1.0 - w) - hz) + z * pc);
+    // Quadrant k mod 4 (two's complement: -1 is 3).
+    match quadrant {
+        0 => (sr, cr),
+        1 => (cr, -sr),
+        2 => (-sr, -cr),
+        _ => (-cr, sr),
     }
 }
 
@@ -162,13 +216,14 @@ impl Arm {
 
     /// Elbow position.
     pub fn elbow(&self, th: &Vector2<f64>) -> Vector2<f64> {
-        self.base + self.l[0] * Vector2::new(th[0].cos(), th[0].sin())
+        let (s1, c1) = sin_cos(th[0]);
+        self.base + self.l[0] * Vector2::new(c1, s1)
     }
 
     /// End-point position.
     pub fn end_point(&self, th: &Vector2<f64>) -> Vector2<f64> {
-        let s = th[0] + th[1];
-        self.elbow(th) + self.l[1] * Vector2::new(s.cos(), s.sin())
+        let (s12, c12) = sin_cos(th[0] + th[1]);
+        self.elbow(th) + self.l[1] * Vector2::new(c12, s12)
     }
 
     /// End-point position at a joint state.
@@ -245,8 +300,8 @@ impl Arm {
     pub fn end_state_hessians(&self, q: &State) -> [Matrix4<f64>; 4] {
         let th = Vector2::new(q[0], q[1]);
         let (hx, hy) = self.point_hessians(&th, self.end_link_point());
-        let (s1, c1) = th[0].sin_cos();
-        let (s12, c12) = (th[0] + th[1]).sin_cos();
+        let (s1, c1) = sin_cos(th[0]);
+        let (s12, c12) = sin_cos(th[0] + th[1]);
         let (l1, l2) = (self.l[0], self.l[1]);
         let (d1, sig) = (q[2], q[2] + q[3]);
         let mut out = [Matrix4::zeros(); 4];
@@ -306,8 +361,8 @@ impl Arm {
 
     /// dJ/dtheta1 and dJ/dtheta2 of the end-point Jacobian.
     pub fn jacobian_partials(&self, th: &Vector2<f64>) -> (Matrix2<f64>, Matrix2<f64>) {
-        let (s1, c1) = th[0].sin_cos();
-        let (s12, c12) = (th[0] + th[1]).sin_cos();
+        let (s1, c1) = sin_cos(th[0]);
+        let (s12, c12) = sin_cos(th[0] + th[1]);
         let (l1, l2) = (self.l[0], self.l[1]);
         let dj1 = Matrix2::new(
             -l1 * c1 - l2 * c12,
@@ -337,14 +392,25 @@ impl Arm {
 
     /// Inertia M(theta), symmetric positive definite.
     pub fn mass(&self, th: &Vector2<f64>) -> Matrix2<f64> {
-        let c2 = th[1].cos();
+        self.mass_c2(sin_cos(th[1]).1)
+    }
+
+    /// M from cos theta2.
+    #[inline]
+    fn mass_c2(&self, c2: f64) -> Matrix2<f64> {
         let m12 = self.d + self.b * c2;
         Matrix2::new(self.a + 2.0 * self.b * c2, m12, m12, self.d)
     }
 
     /// Coriolis and centrifugal vector C(theta, dtheta).
     pub fn coriolis(&self, th: &Vector2<f64>, dth: &Vector2<f64>) -> Vector2<f64> {
-        let h = self.b * th[1].sin();
+        self.coriolis_s2(sin_cos(th[1]).0, dth)
+    }
+
+    /// C from sin theta2.
+    #[inline]
+    fn coriolis_s2(&self, s2: f64, dth: &Vector2<f64>) -> Vector2<f64> {
+        let h = self.b * s2;
         Vector2::new(
             -h * (2.0 * dth[0] * dth[1] + dth[1] * dth[1]),
             h * dth[0] * dth[0],
@@ -359,8 +425,9 @@ impl Arm {
     }
 
     /// M^-1 by the closed form of a 2 x 2 (M is SPD: det > 0 for every theta).
-    fn mass_inverse(&self, th: &Vector2<f64>) -> Matrix2<f64> {
-        let m = self.mass(th);
+    #[inline]
+    fn mass_inverse_c2(&self, c2: f64) -> Matrix2<f64> {
+        let m = self.mass_c2(c2);
         let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
         Matrix2::new(m[(1, 1)], -m[(0, 1)], -m[(1, 0)], m[(0, 0)]) / det
     }
@@ -369,14 +436,16 @@ impl Arm {
     pub fn acceleration(&self, q: &State, u: &Vector2<f64>) -> Vector2<f64> {
         let th = Vector2::new(q[0], q[1]);
         let dth = Vector2::new(q[2], q[3]);
-        self.mass_inverse(&th) * (u - self.coriolis(&th, &dth))
+        let (s2, c2) = sin_cos(th[1]);
+        self.mass_inverse_c2(c2) * (u - self.coriolis_s2(s2, &dth))
     }
 
     /// Torque that produces acceleration `acc` at state `q` (inverse dynamics).
     pub fn inverse_dynamics(&self, q: &State, acc: &Vector2<f64>) -> Vector2<f64> {
         let th = Vector2::new(q[0], q[1]);
         let dth = Vector2::new(q[2], q[3]);
-        self.mass(&th) * acc + self.coriolis(&th, &dth)
+        let (s2, c2) = sin_cos(th[1]);
+        self.mass_c2(c2) * acc + self.coriolis_s2(s2, &dth)
     }
 
     /// The state equation f(q, u) of eq. 45.
@@ -389,8 +458,8 @@ impl Arm {
     pub fn accel_derivs(&self, q: &State, u: &Vector2<f64>) -> AccelDerivs {
         let th = Vector2::new(q[0], q[1]);
         let (dth1, dth2) = (q[2], q[3]);
-        let minv = self.mass_inverse(&th);
-        let (s2, c2) = th[1].sin_cos();
+        let (s2, c2) = sin_cos(th[1]);
+        let minv = self.mass_inverse_c2(c2);
         let h = self.b * s2;
         let cor = Vector2::new(-h * (2.0 * dth1 * dth2 + dth2 * dth2), h * dth1 * dth1);
         let acc = minv * (u - cor);
@@ -477,6 +546,43 @@ mod tests {
 
     fn arm() -> Arm {
         Arm::from_cell(&CellParams::default().check().expect("cell"))
+    }
+
+    fn sin_cos_error(x: f64) -> f64 {
+        let (s, c) = sin_cos(x);
+        let (s0, c0) = x.sin_cos();
+        (s - s0).abs().max((c - c0).abs())
+    }
+
+    #[test]
+    fn sin_cos_matches_libm_to_two_ulp_of_one() {
+        // Dense over the joint range and beyond, and at the reduction's
+        // quadrant boundaries (odd multiples of pi/4) and zeros (multiples
+        // of pi/2), where a bad reduction shows first.
+        let mut worst: f64 = 0.0;
+        for i in -400_000..=400_000 {
+            worst = worst.max(sin_cos_error(f64::from(i) * 2.5e-5));
+        }
+        for m in -64..=64 {
+            let c = f64::from(m) * PI / 4.0;
+            for e in [0.0, 1e-300, 1e-17, 1e-12, 1e-8, 1e-4] {
+                worst = worst.max(sin_cos_error(c + e)).max(sin_cos_error(c - e));
+            }
+        }
+        assert!(worst <= 2.3e-16, "worst absolute error {worst:e}");
+        // Exact at zero, odd, and the fallbacks.
+        assert_eq!(sin_cos(0.0), (0.0, 1.0));
+        assert_eq!(sin_cos(-0.3).0, -sin_cos(0.3).0);
+        assert_eq!(sin_cos(-0.3).1, sin_cos(0.3).1);
+        assert_eq!(sin_cos(3e5), 3e5f64.sin_cos());
+        assert!(sin_cos(f64::NAN).0.is_nan() && sin_cos(f64::INFINITY).1.is_nan());
+    }
+
+    proptest! {
+        #[test]
+        fn sin_cos_matches_libm_everywhere_it_reduces(x in -1e5f64..1e5) {
+            prop_assert!(sin_cos_error(x) <= 2.3e-16, "x = {x}: {:e}", sin_cos_error(x));
+        }
     }
 
     #[test]
