@@ -624,6 +624,45 @@ impl<'a> Problem<'a> {
         }
         parts
     }
+
+    /// [`Self::gradient`] from the smooth terms' state gradients `sx` (those
+    /// of [`Self::smooth_derivs`] at `x`, which the Newton method already
+    /// holds): only the hinges and the dynamics are evaluated again, not the
+    /// potential, the separation or the terminal cost. The gradient alone,
+    /// for Alg. 3's rule near the optimum.
+    pub(crate) fn gradient_from_smooth(
+        &self,
+        u: &[Vector2<f64>],
+        x: &[State],
+        sx: &[Vector4<f64>],
+        g: &mut [Vector2<f64>],
+    ) {
+        let n = u.len();
+        let c = self.cost;
+        let state_lx = |k: usize| {
+            let mut lx = sx[k];
+            for j in 0..2 {
+                let (_, db) = hinge(x[k][2 + j], c.max_velocity[j]);
+                lx[2 + j] += 0.5 * c.r_joint[j] * db;
+            }
+            if let Some([lo, hi]) = c.joint_limits {
+                for j in 0..2 {
+                    let (e, slope) = limit_excess(x[k][j], lo[j], hi[j]);
+                    lx[j] += c.r_joint[j] * e * slope;
+                }
+            }
+            lx
+        };
+        let mut lam = state_lx(n);
+        for k in (0..n).rev() {
+            let (_, a, b, ad) = self.arm.euler_step(&x[k], &u[k], self.dt);
+            let mut d = StageDerivs::default();
+            self.accel_terms(&ad, Some(&mut d));
+            g[k] = d.lu + b.transpose() * lam;
+            let lx = if k >= 1 { d.lx + state_lx(k) } else { d.lx };
+            lam = lx + a.transpose() * lam;
+        }
+    }
 }
 
 /// A self-contained description of one problem, for peers (the CasADi +
@@ -944,6 +983,16 @@ pub(crate) mod tests {
             let parts = p.gradient(&u, &x, &mut g);
             prop_assert!((parts.total() - p.cost(&u, &mut x).total()).abs() < 1e-9 * (1.0 + parts.total()));
             let scale = g.iter().map(|v| v.abs().max()).fold(1.0, f64::max);
+            // The same gradient from the smooth terms' cached state gradients.
+            let sx: Vec<Vector4<f64>> = (0..=n)
+                .map(|k| p.smooth_derivs(k, n, &x[k], &p.trig(&x[k])).lx)
+                .collect();
+            let mut g2 = vec![Vector2::zeros(); n];
+            p.gradient_from_smooth(&u, &x, &sx, &mut g2);
+            for k in 0..n {
+                prop_assert!((g[k] - g2[k]).abs().max() < 1e-12 * scale,
+                    "k {k}: {:?} vs {:?}", g[k], g2[k]);
+            }
             for k in 0..n {
                 for j in 0..2 {
                     let h = 1e-6;

@@ -596,7 +596,7 @@ pub fn newton(
             for k in 0..n {
                 ws.u[k] = p.arm.inverse_dynamics(&ws.x[k], &ws.a[k]);
             }
-            p.gradient(&ws.u, &ws.x, &mut ws.g);
+            p.gradient_from_smooth(&ws.u, &ws.x, &ws.sx, &mut ws.g);
             if l1(&ws.g) < o.epsilon {
                 break Termination::Gradient;
             }
