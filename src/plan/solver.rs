@@ -664,22 +664,42 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
     let n = ws.len();
     let dt = p.dt;
     let c = p.cost;
+    // The buffers as slices of their exact lengths, so that the loops below
+    // index them without bounds checks.
+    let Workspace {
+        x,
+        a,
+        sx,
+        sxx,
+        side_a,
+        side_v,
+        side_p,
+        kff: kff_all,
+        kfb: kfb_all,
+        da: da_all,
+        dx: dx_all,
+        ..
+    } = ws;
+    let (x, a, sx, sxx) = (&x[..=n], &a[..n], &sx[..=n], &sxx[..=n]);
+    let (side_a, side_v, side_p) = (&side_a[..n], &side_v[..=n], &side_p[..=n]);
+    let (kff_all, kfb_all) = (&mut kff_all[..n], &mut kfb_all[..n]);
+    let (da_all, dx_all) = (&mut da_all[..n], &mut dx_all[..=n]);
     // State terms at k: smooth part plus the speed hinges on their sides.
-    let state_q = |ws: &Workspace, k: usize| -> (Vector4<f64>, Matrix4<f64>) {
-        let mut q = ws.sx[k];
-        let mut qq = ws.sxx[k];
+    let state_q = |k: usize| -> (Vector4<f64>, Matrix4<f64>) {
+        let mut q = sx[k];
+        let mut qq = sxx[k];
         if k >= 1 {
             for i in 0..2 {
-                let s = ws.side_v[k][i];
+                let s = side_v[k][i];
                 if s != 0 {
                     let m = c.max_velocity[i];
-                    q[2 + i] += c.r_joint[i] * (ws.x[k][2 + i] - f64::from(s) * m);
+                    q[2 + i] += c.r_joint[i] * (x[k][2 + i] - f64::from(s) * m);
                     qq[(2 + i, 2 + i)] += c.r_joint[i];
                 }
-                if let (Some([lo, hi]), sp) = (c.joint_limits, ws.side_p[k][i]) {
+                if let (Some([lo, hi]), sp) = (c.joint_limits, side_p[k][i]) {
                     if sp != 0 {
                         let bound = if sp > 0 { hi[i] } else { lo[i] };
-                        q[i] += c.r_joint[i] * (ws.x[k][i] - bound);
+                        q[i] += c.r_joint[i] * (x[k][i] - bound);
                         qq[(i, i)] += c.r_joint[i];
                     }
                 }
@@ -687,7 +707,7 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
         }
         (q, qq)
     };
-    let (mut vx, mut vxx) = state_q(ws, n);
+    let (mut vx, mut vxx) = state_q(n);
     for k in (0..n).rev() {
         // A = [[I, dt I], [0, I]], B = [0; dt I], written out.
         let mut va = vxx; // V A: columns 2, 3 gain dt * columns 0, 1.
@@ -699,9 +719,9 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
         let mut qaa: Matrix2<f64> = dt * dt * vxx.fixed_view::<2, 2>(2, 2).into_owned();
         for i in 0..2 {
             qaa[(i, i)] += mu;
-            let s = ws.side_a[k][i];
+            let s = side_a[k][i];
             if s != 0 {
-                qa[i] += c.r_joint[i] * (ws.a[k][i] - f64::from(s) * c.max_acceleration[i]);
+                qa[i] += c.r_joint[i] * (a[k][i] - f64::from(s) * c.max_acceleration[i]);
                 qaa[(i, i)] += c.r_joint[i];
             }
         }
@@ -711,9 +731,9 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
         };
         let kff = -inv * qa;
         let kfb = -inv * qax;
-        ws.kff[k] = kff;
-        ws.kfb[k] = kfb;
-        let (lx, lxx) = state_q(ws, k);
+        kff_all[k] = kff;
+        kfb_all[k] = kfb;
+        let (lx, lxx) = state_q(k);
         let atv = Vector4::new(vx[0], vx[1], dt * vx[0] + vx[2], dt * vx[1] + vx[3]);
         vx = lx + atv + qax.transpose() * kff;
         // V <- l_xx + A^T V A + Q_ax^T K_fb, symmetric: the upper triangle,
@@ -737,12 +757,12 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
             e03, e13, e23, e33,
         );
     }
-    ws.dx[0] = State::zeros();
+    dx_all[0] = State::zeros();
     for k in 0..n {
-        let da = ws.kff[k] + ws.kfb[k] * ws.dx[k];
-        ws.da[k] = da;
-        let d = ws.dx[k];
-        ws.dx[k + 1] = d + dt * Vector4::new(d[2], d[3], da.x, da.y);
+        let d = dx_all[k];
+        let da = kff_all[k] + kfb_all[k] * d;
+        da_all[k] = da;
+        dx_all[k + 1] = d + dt * Vector4::new(d[2], d[3], da.x, da.y);
     }
     true
 }
