@@ -488,29 +488,29 @@ pub fn newton(
         }
         it += 1;
         let j = parts.total();
+        // (The loops zip the buffers, all of length n or n + 1, so that they
+        // index without bounds checks.)
         if fresh {
-            for k in 0..=n {
-                let d = p.smooth_derivs(k, n, &ws.x[k], &ws.trig[k]);
-                ws.sx[k] = d.lx;
-                ws.sxx[k] = d.lxx;
+            let states = ws.x.iter().zip(&ws.trig).enumerate();
+            for ((k, (x, t)), (sx, sxx)) in states.zip(ws.sx.iter_mut().zip(ws.sxx.iter_mut())) {
+                let d = p.smooth_derivs(k, n, x, t);
+                *sx = d.lx;
+                *sxx = d.lxx;
             }
             fresh = false;
         }
-        for k in 0..n {
-            ws.side_a[k] = [
-                side(ws.a[k].x, c.max_acceleration[0]),
-                side(ws.a[k].y, c.max_acceleration[1]),
+        for (s, a) in ws.side_a.iter_mut().zip(&ws.a) {
+            *s = [
+                side(a.x, c.max_acceleration[0]),
+                side(a.y, c.max_acceleration[1]),
             ];
         }
-        for k in 0..=n {
-            ws.side_v[k] = [
-                side(ws.x[k][2], c.max_velocity[0]),
-                side(ws.x[k][3], c.max_velocity[1]),
-            ];
-            ws.side_p[k] = match c.joint_limits {
+        for ((sv, sp), x) in ws.side_v.iter_mut().zip(ws.side_p.iter_mut()).zip(&ws.x) {
+            *sv = [side(x[2], c.max_velocity[0]), side(x[3], c.max_velocity[1])];
+            *sp = match c.joint_limits {
                 Some([lo, hi]) => [
-                    limit_side(ws.x[k][0], lo[0], hi[0]),
-                    limit_side(ws.x[k][1], lo[1], hi[1]),
+                    limit_side(x[0], lo[0], hi[0]),
+                    limit_side(x[1], lo[1], hi[1]),
                 ],
                 None => [0; 2],
             };
@@ -523,28 +523,29 @@ pub fn newton(
             }
             solved = true;
             let mut changed = false;
-            for k in 0..n {
+            for ((side_a, a), da) in ws.side_a.iter_mut().zip(&ws.a).zip(&ws.da) {
                 let s = [
-                    side(ws.a[k].x + ws.da[k].x, c.max_acceleration[0]),
-                    side(ws.a[k].y + ws.da[k].y, c.max_acceleration[1]),
+                    side(a.x + da.x, c.max_acceleration[0]),
+                    side(a.y + da.y, c.max_acceleration[1]),
                 ];
-                changed |= s != ws.side_a[k];
-                ws.side_a[k] = s;
+                changed |= s != *side_a;
+                *side_a = s;
             }
-            for k in 1..=n {
+            let sides = ws.side_v.iter_mut().zip(ws.side_p.iter_mut());
+            for ((side_v, side_p), (x, dx)) in sides.zip(ws.x.iter().zip(&ws.dx)).skip(1) {
                 let s = [
-                    side(ws.x[k][2] + ws.dx[k][2], c.max_velocity[0]),
-                    side(ws.x[k][3] + ws.dx[k][3], c.max_velocity[1]),
+                    side(x[2] + dx[2], c.max_velocity[0]),
+                    side(x[3] + dx[3], c.max_velocity[1]),
                 ];
-                changed |= s != ws.side_v[k];
-                ws.side_v[k] = s;
+                changed |= s != *side_v;
+                *side_v = s;
                 if let Some([lo, hi]) = c.joint_limits {
                     let sp = [
-                        limit_side(ws.x[k][0] + ws.dx[k][0], lo[0], hi[0]),
-                        limit_side(ws.x[k][1] + ws.dx[k][1], lo[1], hi[1]),
+                        limit_side(x[0] + dx[0], lo[0], hi[0]),
+                        limit_side(x[1] + dx[1], lo[1], hi[1]),
                     ];
-                    changed |= sp != ws.side_p[k];
-                    ws.side_p[k] = sp;
+                    changed |= sp != *side_p;
+                    *side_p = sp;
                 }
             }
             if !changed {
@@ -560,24 +561,21 @@ pub fn newton(
         }
         // Directional derivative of the true J along the step.
         let mut dd = 0.0;
-        for k in 0..n {
+        for (a, da) in ws.a.iter().zip(&ws.da) {
             for i in 0..2 {
-                dd += 0.5
-                    * c.r_joint[i]
-                    * hinge_slope(ws.a[k][i], c.max_acceleration[i])
-                    * ws.da[k][i];
+                dd += 0.5 * c.r_joint[i] * hinge_slope(a[i], c.max_acceleration[i]) * da[i];
             }
         }
-        for k in 1..=n {
-            let mut g = ws.sx[k];
+        for ((x, dx), sx) in ws.x.iter().zip(&ws.dx).zip(&ws.sx).skip(1) {
+            let mut g = *sx;
             for i in 0..2 {
-                g[2 + i] += 0.5 * c.r_joint[i] * hinge_slope(ws.x[k][2 + i], c.max_velocity[i]);
+                g[2 + i] += 0.5 * c.r_joint[i] * hinge_slope(x[2 + i], c.max_velocity[i]);
                 if let Some([lo, hi]) = c.joint_limits {
-                    let (e, slope) = super::limit_excess(ws.x[k][i], lo[i], hi[i]);
+                    let (e, slope) = super::limit_excess(x[i], lo[i], hi[i]);
                     g[i] += c.r_joint[i] * e * slope;
                 }
             }
-            dd += g.dot(&ws.dx[k]);
+            dd += g.dot(dx);
         }
         if dd.is_nan() || dd >= 0.0 {
             // Not a descent direction (sides cycled or the model is poor):
@@ -604,8 +602,8 @@ pub fn newton(
         let mut alpha = 1.0;
         let mut accepted = None;
         for _ in 0..30 {
-            for k in 0..n {
-                ws.a_new[k] = ws.a[k] + alpha * ws.da[k];
+            for ((a_new, a), da) in ws.a_new.iter_mut().zip(&ws.a).zip(&ws.da) {
+                *a_new = a + alpha * da;
             }
             p.rollout_acc(&ws.a_new, &mut ws.x_new);
             let cand = p.cost_of_acc_trig(&ws.a_new, &ws.x_new, Some(&mut ws.trig_new));
