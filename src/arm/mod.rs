@@ -77,8 +77,9 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     // Head (33 bits) and tail of pi/2, as in fdlibm's __ieee754_rem_pio2.
     const PIO2_HI: f64 = 1.570_796_326_734_125_614_17;
     const PIO2_LO: f64 = 6.077_100_506_506_192_249_32e-11;
-    // (Also true for NaN and the infinities.)
-    if !(x.abs() < 1e5) {
+    // False for NaN and the infinities too: one comparison.
+    let reducible = x.abs() < 1e5;
+    if !reducible {
         return x.sin_cos();
     }
     // Round x 2/pi to the nearest integer k by adding 1.5 2^52 (k lands
