@@ -62,15 +62,33 @@ pub fn log_sum_exp(v: &[f64]) -> f64 {
 /// responsibilities in place (they sum to 1); returns ln p(x).
 /// All -inf (x impossible under every component) gives uniform responsibilities.
 pub fn responsibilities(log_joint: &mut [f64]) -> f64 {
-    let lse = log_sum_exp(log_joint);
-    if !lse.is_finite() {
+    // One exp per component: e_m = exp(v_m - max), then e_m / sum e. A
+    // component more than RESPONSIBILITY_CUTOFF below the largest gets 0
+    // without an exp (its share is below 1e-26).
+    let m = log_joint.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !m.is_finite() {
         let u = 1.0 / log_joint.len().max(1) as f64;
         log_joint.iter_mut().for_each(|r| *r = u);
-        return lse;
+        return m;
     }
-    log_joint.iter_mut().for_each(|r| *r = (*r - lse).exp());
-    lse
+    let mut sum = 0.0;
+    for r in log_joint.iter_mut() {
+        let d = *r - m;
+        *r = if d < -RESPONSIBILITY_CUTOFF {
+            0.0
+        } else {
+            d.exp()
+        };
+        sum += *r;
+    }
+    let inv = 1.0 / sum;
+    log_joint.iter_mut().for_each(|r| *r *= inv);
+    m + sum.ln()
 }
+
+/// Log-density gap below the best component beyond which
+/// [`responsibilities`] sets a component's share to 0 (exp(-60) ~ 1e-26).
+pub const RESPONSIBILITY_CUTOFF: f64 = 60.0;
 
 /// A multivariate normal N(mean, cov) of fixed dimension N with its Cholesky factor.
 ///
@@ -85,8 +103,10 @@ pub fn responsibilities(log_joint: &mut [f64]) -> f64 {
 pub struct Gaussian<const N: usize> {
     mean: SVector<f64, N>,
     cov: SMatrix<f64, N, N>,
-    /// Lower Cholesky factor of `cov`.
-    chol: SMatrix<f64, N, N>,
+    /// Inverse of the lower Cholesky factor L of `cov` (lower triangular):
+    /// D_M^2 = |L^-1 (x - mu)|^2 as independent dot products, without the
+    /// serial chain and the divisions of a forward substitution.
+    chol_inv: SMatrix<f64, N, N>,
     /// ln det(cov).
     log_det: f64,
 }
@@ -113,10 +133,17 @@ impl<const N: usize> Gaussian<N> {
         };
         let chol = ch.l();
         let log_det = 2.0 * (0..N).map(|i| chol[(i, i)].ln()).sum::<f64>();
+        let chol_inv = chol
+            .solve_lower_triangular(&SMatrix::<f64, N, N>::identity())
+            .filter(|m| m.iter().all(|v| v.is_finite()))
+            .ok_or(GaussError::NotSpd {
+                ridge,
+                min_diag: (0..N).map(|i| c[(i, i)]).fold(f64::INFINITY, f64::min),
+            })?;
         Ok(Self {
             mean,
             cov: c,
-            chol,
+            chol_inv,
             log_det,
         })
     }
@@ -136,18 +163,19 @@ impl<const N: usize> Gaussian<N> {
         self.log_det
     }
 
-    /// Squared Mahalanobis distance (x - mu)^T cov^-1 (x - mu), by forward substitution.
+    /// Squared Mahalanobis distance (x - mu)^T cov^-1 (x - mu) = |L^-1 (x - mu)|^2.
+    #[inline]
     pub fn mahalanobis2(&self, x: &SVector<f64, N>) -> f64 {
-        let mut y = x - self.mean;
-        // Solve L z = y in place.
+        let y = x - self.mean;
+        let mut d2 = 0.0;
         for i in 0..N {
-            let mut s = y[i];
-            for j in 0..i {
-                s -= self.chol[(i, j)] * y[j];
+            let mut z = 0.0;
+            for j in 0..=i {
+                z += self.chol_inv[(i, j)] * y[j];
             }
-            y[i] = s / self.chol[(i, i)];
+            d2 += z * z;
         }
-        y.norm_squared()
+        d2
     }
 
     /// ln N(x | mean, cov).
@@ -234,6 +262,15 @@ mod tests {
             prop_assert!(lse.is_finite());
             prop_assert!((r.iter().sum::<f64>() - 1.0).abs() < 1e-12);
             prop_assert!(r.iter().all(|x| (0.0..=1.0).contains(x)));
+            // Against the textbook exp(v - ln sum exp v), term by term (to
+            // the textbook's own rounding: v - l carries an error of an ulp
+            // of |v|, which exp turns into a relative one).
+            let l = log_sum_exp(&v);
+            prop_assert!((lse - l).abs() <= 1e-12 * (1.0 + l.abs()));
+            for (ri, vi) in r.iter().zip(&v) {
+                let t = (vi - l).exp();
+                prop_assert!((ri - t).abs() <= 1e-15 * (1.0 + vi.abs()), "{ri} vs {t}");
+            }
         }
     }
 }
