@@ -316,6 +316,32 @@ fn the_untrained_snapshot_loads_and_only_it_may_have_no_units() {
     let m = ModelFile::read(&p).expect("untrained snapshot");
     assert!(m.trials_seen.is_empty() && m.k == 0 && m.gmr.components.is_empty());
     assert_eq!(m.participant, "B");
+    // predict from it: one row labelled `untrained` (not four identical
+    // gmr_* ones), beside the constant-velocity baseline.
+    let pred = d.path().join("pred");
+    let o = Command::new(BIN)
+        .args(["predict", "--model"])
+        .arg(&p)
+        .args([
+            "--dataset",
+            "datasets/paper-cell",
+            "--trials",
+            "10",
+            "--out",
+        ])
+        .arg(&pred)
+        .current_dir(root())
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(pred.join("metrics.csv")).expect("metrics");
+    let methods: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .filter(|l| l.starts_with("B/10,"))
+        .map(|l| l.split(',').nth(2).expect("method"))
+        .collect();
+    assert_eq!(methods, ["untrained", "constant_velocity"], "{csv}");
     let first = ModelFile::read(&d.path().join("B/model_trial_01.json")).expect("first");
     // Its working positions are the cell's schedule, before any update.
     assert_eq!(m.working_updates, 0);

@@ -40,6 +40,14 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
     let mode = a.mode;
     let calibration = model.calibration.as_ref();
     let mut f = super::forecaster(predictor, calibration, mode, cell)?;
+    // The untrained snapshot forecasts with `Untrained` in every mode: one
+    // row, labelled for what ran, instead of four identical gmr_* rows.
+    let untrained = predictor.gmr.components.is_empty();
+    let label = if untrained {
+        "untrained".to_string()
+    } else {
+        format!("gmr_{mode:?}")
+    };
     let mut others = [
         ModeArg::Paper,
         ModeArg::MomentMatching,
@@ -47,7 +55,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         ModeArg::Adaptive,
     ]
     .into_iter()
-    .filter(|&m| m != mode)
+    .filter(|&m| m != mode && !untrained)
     .map(|m| Ok((m, super::forecaster(predictor, calibration, m, cell)?)))
     .collect::<Result<Vec<_>>>()?;
     let names: Vec<String> = cell.positions().iter().map(|p| p.name.clone()).collect();
@@ -87,7 +95,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
             Column::new("t_a_steps".into(), &tb.t_a_steps),
             Column::new("abnormality_d2".into(), &tb.abnormality_d2),
         ];
-        let prov = serde_json::json!({"command": "coworker predict", "model": InputRef::of(&a.run.model)?, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "participant": t.participant, "trial": t.index, "label": t.label});
+        let prov = serde_json::json!({"command": "coworker predict", "model": InputRef::of(&a.run.model)?, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "forecaster": if untrained { "untrained" } else { "gmr" }, "participant": t.participant, "trial": t.index, "label": t.label});
         let out = a.out.join(format!(
             "{}/trial_{:02}.trajectory.parquet",
             t.participant, t.index
@@ -105,7 +113,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
             .filter(|&&d| d > predictor.working.threshold())
             .count() as f64
             / abn.len().max(1) as f64;
-        let mut per = vec![(format!("gmr_{mode:?}"), r.accuracy.clone())];
+        let mut per = vec![(label.clone(), r.accuracy.clone())];
         for (m, g) in others.iter_mut() {
             per.push((format!("gmr_{m:?}"), evaluate(g.as_mut(), &track, t_p, 1)));
         }
