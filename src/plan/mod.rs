@@ -638,30 +638,35 @@ impl<'a> Problem<'a> {
         g: &mut [Vector2<f64>],
     ) {
         let n = u.len();
-        let c = self.cost;
-        let state_lx = |k: usize| {
-            let mut lx = sx[k];
-            for j in 0..2 {
-                let (_, db) = hinge(x[k][2 + j], c.max_velocity[j]);
-                lx[2 + j] += 0.5 * c.r_joint[j] * db;
-            }
-            if let Some([lo, hi]) = c.joint_limits {
-                for j in 0..2 {
-                    let (e, slope) = limit_excess(x[k][j], lo[j], hi[j]);
-                    lx[j] += c.r_joint[j] * e * slope;
-                }
-            }
-            lx
-        };
-        let mut lam = state_lx(n);
+        let mut lam = self.state_gradient(&x[n], &sx[n]);
         for k in (0..n).rev() {
             let (_, a, b, ad) = self.arm.euler_step(&x[k], &u[k], self.dt);
             let mut d = StageDerivs::default();
             self.accel_terms(&ad, Some(&mut d));
             g[k] = d.lu + b.transpose() * lam;
-            let lx = if k >= 1 { d.lx + state_lx(k) } else { d.lx };
+            let lx = if k >= 1 {
+                d.lx + self.state_gradient(&x[k], &sx[k])
+            } else {
+                d.lx
+            };
             lam = lx + a.transpose() * lam;
         }
+    }
+
+    /// The gradient of J's terms at state x_k (k >= 1) given the smooth
+    /// terms' part `sx` (of [`Self::smooth_derivs`]): `sx` plus the speed
+    /// hinges and the joint-limit penalty, as [`Self::state_terms`] adds them.
+    pub(crate) fn state_gradient(&self, x: &State, sx: &Vector4<f64>) -> Vector4<f64> {
+        let c = self.cost;
+        let mut g = *sx;
+        for j in 0..2 {
+            g[2 + j] += 0.5 * c.r_joint[j] * hinge(x[2 + j], c.max_velocity[j]).1;
+            if let Some([lo, hi]) = c.joint_limits {
+                let (e, slope) = limit_excess(x[j], lo[j], hi[j]);
+                g[j] += c.r_joint[j] * e * slope;
+            }
+        }
+        g
     }
 }
 

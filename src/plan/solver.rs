@@ -453,16 +453,6 @@ fn limit_side(v: f64, lo: f64, hi: f64) -> i8 {
     }
 }
 
-/// dB/dv of B(v) = max(|v| - m, 0)^2.
-fn hinge_slope(v: f64, m: f64) -> f64 {
-    let e = v.abs() - m;
-    if e > 0.0 {
-        2.0 * e * v.signum()
-    } else {
-        0.0
-    }
-}
-
 /// The Riccati-structured semi-smooth Newton method of the module docs.
 /// Torques in and out through `ws.u`.
 pub fn newton(
@@ -575,19 +565,11 @@ pub fn newton(
         let mut dd = 0.0;
         for (a, da) in ws.a.iter().zip(&ws.da) {
             for i in 0..2 {
-                dd += 0.5 * c.r_joint[i] * hinge_slope(a[i], c.max_acceleration[i]) * da[i];
+                dd += 0.5 * c.r_joint[i] * super::hinge(a[i], c.max_acceleration[i]).1 * da[i];
             }
         }
         for ((x, dx), sx) in ws.x.iter().zip(&ws.dx).zip(&ws.sx).skip(1) {
-            let mut g = *sx;
-            for i in 0..2 {
-                g[2 + i] += 0.5 * c.r_joint[i] * hinge_slope(x[2 + i], c.max_velocity[i]);
-                if let Some([lo, hi]) = c.joint_limits {
-                    let (e, slope) = super::limit_excess(x[i], lo[i], hi[i]);
-                    g[i] += c.r_joint[i] * e * slope;
-                }
-            }
-            dd += g.dot(dx);
+            dd += p.state_gradient(x, sx).dot(dx);
         }
         if dd.is_nan() || dd >= 0.0 {
             // Not a descent direction (sides cycled or the model is poor):

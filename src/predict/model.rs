@@ -144,6 +144,12 @@ impl Predictor {
         })
     }
 
+    /// True for a model with no trajectory model yet (the untrained
+    /// snapshot): it forecasts with [`Untrained`].
+    pub fn is_untrained(&self) -> bool {
+        self.gmr.components.is_empty()
+    }
+
     /// Learns a first trial (None) or updates with the next one.
     pub fn learn(
         prev: Option<Predictor>,
@@ -163,7 +169,7 @@ impl Predictor {
             deletion: p.gmr_unit_deletion,
         };
         // The untrained system (no GMR units yet) learns its first trial.
-        match prev.filter(|q| !q.gmr.components.is_empty()) {
+        match prev.filter(|q| !q.is_untrained()) {
             None => {
                 let mut gmr = Gmr::init_kmeans(p.d, &data, s.init_components, s.seed, p.ridge_m2)?;
                 gmr.batch_em(

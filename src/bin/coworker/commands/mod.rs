@@ -141,7 +141,7 @@ pub fn forecaster(
     mode: ModeArg,
     cell: &Cell,
 ) -> Result<Box<dyn coworker::predict::model::Forecaster>> {
-    if p.gmr.components.is_empty() {
+    if p.is_untrained() {
         return Ok(Box::new(coworker::predict::model::Untrained::from_cell(
             cell,
         )));

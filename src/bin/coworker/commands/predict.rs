@@ -42,7 +42,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
     let mut f = super::forecaster(predictor, calibration, mode, cell)?;
     // The untrained snapshot forecasts with `Untrained` in every mode: one
     // row, labelled for what ran, instead of four identical gmr_* rows.
-    let untrained = predictor.gmr.components.is_empty();
+    let untrained = predictor.is_untrained();
     let label = if untrained {
         "untrained".to_string()
     } else {
