@@ -238,9 +238,9 @@ fn sigma_const_override_is_checked_used_and_recorded() {
         ]);
         (o, out)
     };
-    for bad in ["0", "-0.1", "NaN", "inf"] {
+    for bad in ["0", "-0.1", "NaN", "inf", "match"] {
         let (o, out) = sim(bad, &format!("bad{bad}"));
-        assert_eq!(o.status.code(), Some(1), "{bad}");
+        assert_eq!(o.status.code(), Some(2), "{bad}: a usage error");
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains("--sigma-const-m"), "{bad}: {e}");
         assert!(!out.exists(), "nothing written for {bad}");
@@ -270,4 +270,66 @@ fn sigma_const_override_is_checked_used_and_recorded() {
     };
     assert!(state(&wide).contains("\"sigma_const_m\":0.3"));
     assert!(state(&narrow).contains("\"sigma_const_m\":0.02"));
+    // `matched`: the median predicted std of the rollout over the learned
+    // trials 1-3, computed here by the library on the same tracks.
+    let (o, matched) = sim("matched", "matched");
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let cell =
+        coworker::io::cell_file::load(&root().join("datasets/paper-cell/cell.toml")).expect("cell");
+    let mf = coworker::io::model_file::ModelFile::read(&model).expect("model");
+    let predictor = mf.predictor(&cell, &model).expect("predictor");
+    let opts = coworker::io::recording::ReadOptions::from_cell(&cell);
+    let sp = &cell.params().sensor;
+    let tracks: Vec<_> = (1..=3)
+        .map(|i| {
+            let w = coworker::io::recording::read_worker(
+                &root().join(format!("datasets/paper-cell/A/trial_{i:02}")),
+                &opts,
+            )
+            .expect("trial");
+            coworker::track::prepare(&w.samples, sp.dt_s, sp.max_gap_periods).0
+        })
+        .collect();
+    let g = coworker::predict::model::GmrForecaster {
+        compiled: predictor.gmr.compile(1e-9).expect("compile"),
+        mode: coworker::predict::gmr::RolloutMode::MomentMatching,
+    };
+    let mut f = coworker::predict::model::Adaptive::new(g);
+    let want = coworker::predict::model::median_predicted_std(
+        &mut f,
+        &tracks.iter().collect::<Vec<_>>(),
+        cell.params().predictor.t_p_steps,
+    )
+    .expect("anchors");
+    assert!(want > 0.005 && want < 0.1, "a GMR's typical std: {want}");
+    let text = state(&matched);
+    let at = text.find("\"sigma_const_m\":").expect("recorded") + "\"sigma_const_m\":".len();
+    let got: f64 = text[at..]
+        .split([',', '}'])
+        .next()
+        .and_then(|v| v.parse().ok())
+        .expect("a number");
+    assert!((got - want).abs() < 1e-12, "matched {got} against {want}");
+    assert!(text.contains("\"sigma_const_from\":\"matched\""));
+    // The untrained snapshot has no predicted variance to match.
+    let o = run(&[
+        "simulate",
+        "--model",
+        models.join("A/model_trial_00.json").to_str().expect("utf8"),
+        "--dataset",
+        "datasets/paper-cell",
+        "--trials",
+        "4",
+        "--sigma-const-m",
+        "matched",
+        "--out",
+        d.path().join("m0").to_str().expect("utf8"),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("learned trials"));
+    assert!(!d.path().join("m0").exists());
 }

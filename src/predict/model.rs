@@ -860,6 +860,56 @@ impl Forecaster for ConstantVelocity {
     }
 }
 
+/// The median predicted standard deviation, sqrt(tr(Sigma) / 2) per axis, m,
+/// over every anchor and horizon step of `tracks` (anchors and horizons as
+/// in [`evaluate`], stride 1). This is the paper's rule for the
+/// constant-variance baseline (Sec. VI-B-2: Sigma_const set "considering ...
+/// the predicted variance in regular cases"), applied to the forecaster at
+/// hand: `simulate --sigma-const-m matched` computes it on the regular trials
+/// the snapshot learned, so the baseline has the predictor's typical
+/// uncertainty but does not vary with the motion. None when the tracks give
+/// no anchor.
+pub fn median_predicted_std(
+    f: &mut dyn Forecaster,
+    tracks: &[&Resampled],
+    t_p: usize,
+) -> Option<f64> {
+    let need = f.history_len().max(2);
+    let mut out = vec![Step::default(); t_p];
+    let mut recent = vec![Vector2::zeros(); need];
+    let mut stds = Vec::new();
+    for tr in tracks {
+        for s in &tr.segments {
+            let p = &s.points;
+            let mut t = need - 1;
+            while t + 1 < p.len() {
+                for (k, r) in recent.iter_mut().enumerate() {
+                    *r = Vector2::from(p[t - k]);
+                }
+                let horizon = t_p.min(p.len() - 1 - t);
+                f.forecast(&recent, &mut out[..horizon]);
+                stds.extend(
+                    out[..horizon]
+                        .iter()
+                        .map(|s| (0.5 * s.cov.trace()).max(0.0).sqrt())
+                        .filter(|v| v.is_finite()),
+                );
+                t += 1;
+            }
+        }
+    }
+    if stds.is_empty() {
+        return None;
+    }
+    stds.sort_by(f64::total_cmp);
+    let n = stds.len();
+    Some(if n % 2 == 1 {
+        stds[n / 2]
+    } else {
+        0.5 * (stds[n / 2 - 1] + stds[n / 2])
+    })
+}
+
 /// Causal evaluation of a forecaster on a track (module header).
 pub fn evaluate(f: &mut dyn Forecaster, track: &Resampled, t_p: usize, stride: usize) -> Accuracy {
     let mut acc = Accuracy::new(t_p, track.dt_s);
@@ -983,6 +1033,39 @@ mod tests {
         assert!((acc.coverage(2, 1.0) - 1.0).abs() < 1e-12);
         // Anchors: t = 1..198, each with at least one future step.
         assert_eq!(acc.anchors(), 198);
+    }
+
+    #[test]
+    fn median_predicted_std_by_hand() {
+        // Constant velocity with variance h^2 * 1e-4 at horizon step h: the
+        // std at step h is 0.01 h. On a 12-sample line with t_p = 4 the
+        // anchors t = 1..10 predict min(4, 11 - t) steps: anchors 1..7 give
+        // steps 1-4, anchors 8, 9, 10 give 1-3, 1-2, 1. Stds (x 0.01): ten 1s,
+        // nine 2s, eight 3s, seven 4s = 34 values; sorted, the 17th and 18th
+        // are both 2, so the median is 0.02.
+        let tr = line(1.0, 12);
+        let mut cv = ConstantVelocity {
+            var: (1..=4).map(|h| (h * h) as f64 * 1e-4).collect(),
+        };
+        let m = median_predicted_std(&mut cv, &[&tr], 4).expect("anchors");
+        assert!((m - 0.02).abs() < 1e-12, "{m}");
+        // Brute force over the same anchors.
+        let mut all = Vec::new();
+        for t in 1..11usize {
+            for h in 1..=4usize.min(11 - t) {
+                all.push(0.01 * h as f64);
+            }
+        }
+        all.sort_by(f64::total_cmp);
+        assert_eq!(all.len(), 34);
+        assert!((m - 0.5 * (all[16] + all[17])).abs() < 1e-12);
+        // A constant covariance gives its own std back; no anchor gives None.
+        let mut flat = ConstantVelocity {
+            var: vec![0.0625; 4],
+        };
+        let m = median_predicted_std(&mut flat, &[&tr, &tr], 4).expect("anchors");
+        assert!((m - 0.25).abs() < 1e-12);
+        assert_eq!(median_predicted_std(&mut flat, &[&line(1.0, 1)], 4), None);
     }
 
     #[test]

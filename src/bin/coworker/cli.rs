@@ -353,9 +353,9 @@ pub struct SimulateArgs {
     /// Minimum-separation constraint, m (beyond the paper): every potential point kept this far from the predicted worker mean (stiff hinge, weight 1e5).
     #[arg(long)]
     pub separation_m: Option<f64>,
-    /// Sigma_const of the constant-variance baseline, std per axis, m (default: the cell's planner.sigma_const_m).
-    #[arg(long)]
-    pub sigma_const_m: Option<f64>,
+    /// Sigma_const of the constant-variance baseline, std per axis: a value in m, or `matched` for the median predicted std of the rollout mode over the regular trials the snapshot learned (the paper's rule, "considering the predicted variance in regular cases"). Default: the cell's planner.sigma_const_m.
+    #[arg(long, value_parser = parse_sigma_const)]
+    pub sigma_const_m: Option<SigmaConstArg>,
     /// Replace existing state files.
     #[arg(long)]
     pub force: bool,
@@ -375,4 +375,25 @@ pub struct PredictArgs {
     /// Write every N-th anchor's rollout to the trajectory file (metrics use every anchor).
     #[arg(long, default_value_t = 1)]
     pub table_stride: usize,
+}
+
+/// `--sigma-const-m`: a standard deviation in m, or `matched`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SigmaConstArg {
+    /// This std per axis, m.
+    Std(f64),
+    /// The predictor's median predicted std on the regular trials it learned.
+    Matched,
+}
+
+fn parse_sigma_const(s: &str) -> Result<SigmaConstArg, String> {
+    if s.trim() == "matched" {
+        return Ok(SigmaConstArg::Matched);
+    }
+    s.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .map(SigmaConstArg::Std)
+        .ok_or_else(|| format!("{s:?} is neither a std > 0 m nor `matched`"))
 }

@@ -3,7 +3,7 @@
 //! per-delivery metrics table.
 
 use super::ModelInputs;
-use crate::cli::SimulateArgs;
+use crate::cli::{ModeArg, SigmaConstArg, SimulateArgs};
 use crate::progress::Bar;
 use crate::Outcome;
 use anyhow::{bail, Context, Result};
@@ -14,7 +14,7 @@ use coworker::io::viz_mcap::write_viz;
 use coworker::plan::receding::Planner;
 use coworker::plan::solver::SolveOptions;
 use coworker::plan::{Avoidance, Separation};
-use coworker::predict::model::Predictor;
+use coworker::predict::model::{median_predicted_std, Predictor};
 use coworker::sim::{simulate, SafeStopParams, SimRun, SimSettings};
 use coworker::track::Resampled;
 use coworker::Observe;
@@ -25,6 +25,35 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Schema version of `coworker.sim` Parquet files.
 const SIM_SCHEMA: u32 = 1;
+
+/// `--sigma-const-m matched`: the median predicted std of the simulation's
+/// rollout mode over the regular trials the snapshot learned (its
+/// `trials_seen`), each forecast causally as in `predict`.
+fn matched_sigma_const(inp: &ModelInputs, mode: ModeArg) -> Result<f64> {
+    if inp.model.trials_seen.is_empty() || inp.predictor.is_untrained() {
+        bail!(
+            "--sigma-const-m matched needs a snapshot that has learned trials (this one has none)"
+        );
+    }
+    let mut tracks = Vec::with_capacity(inp.model.trials_seen.len());
+    for rel in &inp.model.trials_seen {
+        tracks.push(inp.track(rel)?.0);
+    }
+    let mut f = super::forecaster(
+        &inp.predictor,
+        inp.model.calibration.as_ref(),
+        mode,
+        &inp.cell,
+    )?;
+    let t_p = inp.cell.params().predictor.t_p_steps;
+    let s = median_predicted_std(f.as_mut(), &tracks.iter().collect::<Vec<_>>(), t_p)
+        .context("--sigma-const-m matched: the learned trials give no forecast")?;
+    eprintln!(
+        "Sigma_const matched: {s:.4} m (median predicted std, {mode:?} rollout, over the {} learned trials)",
+        tracks.len()
+    );
+    Ok(s)
+}
 
 pub fn run(a: SimulateArgs) -> Result<Outcome> {
     let inp = ModelInputs::load(&a.run)?;
@@ -47,14 +76,11 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             bail!("--separation-m must be a distance > 0 m, got {d}");
         }
     }
-    if let Some(s) = a.sigma_const_m {
-        if !(s.is_finite() && s > 0.0) {
-            bail!("--sigma-const-m must be a std > 0 m, got {s}");
-        }
-    }
-    let sigma_const = a
-        .sigma_const_m
-        .unwrap_or(inp.cell.params().planner.sigma_const_m);
+    let sigma_const = match a.sigma_const_m {
+        None => inp.cell.params().planner.sigma_const_m,
+        Some(SigmaConstArg::Std(s)) => s,
+        Some(SigmaConstArg::Matched) => matched_sigma_const(&inp, a.mode)?,
+    };
     // The provenance records the planner parameters as run (with the override).
     let mut planner_params = inp.cell.params().planner.clone();
     planner_params.sigma_const_m = sigma_const;
@@ -150,6 +176,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "link_points": a.link_points, "basin_guard": !a.no_basin_guard, "guard_every": a.guard_every,
             "decimate": a.decimate, "safe_stop": a.safe_stop, "learn_online": a.learn_online, "separation_m": a.separation_m,
             "planner": &planner_params,
+            "sigma_const_from": match a.sigma_const_m { None => "cell", Some(SigmaConstArg::Std(_)) => "option", Some(SigmaConstArg::Matched) => "matched" },
             "arm": inp.cell.params().arm, "task": inp.cell.params().task,
         })
         .to_string();
