@@ -308,6 +308,22 @@ fn check_paper_findings(rep: &Path) {
     // With the adaptive rollout (the default) no predicted-variance delivery
     // comes within the cell's separation on the test trials.
     assert_eq!(num(pv, "findings"), 0.0, "{pv:?}");
+    // Against the baseline with Sigma_const matched to the predictor's own
+    // regular-case variance (it delivers about as much), the predicted
+    // variance keeps the larger smallest irregular distance, and the matched
+    // baseline has separation findings where it has none (Fig. 18 in its
+    // worst case; on most irregular trials the two end at the same delivery
+    // pose, see the README).
+    let mv = m("constant-variance+matched");
+    assert!(
+        num(pv, "min_end_distance_irregular_m") > num(mv, "min_end_distance_irregular_m"),
+        "{pv:?} {mv:?}"
+    );
+    assert!(num(mv, "findings") > 0.0, "{mv:?}");
+    assert!(
+        num(mv, "unfinished_deliveries") < 2.0 * num(pv, "unfinished_deliveries"),
+        "the matched baseline delivers: {mv:?}"
+    );
     // Figs. 12-14: the last regular trial waits less than the first (run on
     // the untrained system) for most participants, on the deliveries both
     // finished.

@@ -90,6 +90,8 @@ pub(super) struct SimRow {
     pub(super) segments: Vec<Seg>,
     /// Each safe stop.
     pub(super) safe_stops: Vec<StopRow>,
+    /// Sigma_const of a constant-variance run, m.
+    pub(super) sigma_const_m: Option<f64>,
 }
 
 impl SimRow {
@@ -180,7 +182,11 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
     }
     let mut sims = Vec::new();
     for path in files {
-        let d = read_doc(&path, "coworker.simulate-summary", 1)?;
+        let d = read_doc(
+            &path,
+            "coworker.simulate-summary",
+            super::simulate::SUMMARY_SCHEMA,
+        )?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let rel = base.strip_prefix(dir.join("sim")).unwrap_or(&base);
         let group = rel
@@ -221,8 +227,12 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
                     if r["link_points"].as_u64().unwrap_or(0) > 0 {
                         a.push_str(&format!("+link-points-{}", r["link_points"]));
                     }
+                    if r["sigma_const_from"].as_str() == Some("matched") {
+                        a.push_str("+matched");
+                    }
                     a
                 },
+                sigma_const_m: f(r, "sigma_const_m"),
                 w: f(r, "w").unwrap_or(f64::NAN),
                 participant: s(r, "participant"),
                 trial: r["trial"].as_u64().unwrap_or(0),
@@ -326,6 +336,15 @@ fn headline(run: &Run) -> Headline {
     };
     let pairs = irregular_pairs(run);
     let larger = pairs.iter().filter(|p| p.predicted > p.constant).count();
+    let with_matched: Vec<(f64, f64)> = pairs
+        .iter()
+        .filter_map(|p| p.matched.map(|m| (p.predicted, m.0)))
+        .collect();
+    let larger_matched = with_matched.iter().filter(|(p, m)| p > m).count();
+    let with_matched_min = with_matched
+        .iter()
+        .map(|(_, m)| *m)
+        .fold(f64::INFINITY, f64::min);
     let method = |name: &str, k: &str| {
         mean(run.metrics.values().flat_map(|rows| {
             rows.iter()
@@ -372,8 +391,18 @@ fn headline(run: &Run) -> Headline {
                 fin(irr("constant-variance")),
             ),
             (
+                "min end-point distance, irregular, constant variance matched (m)".into(),
+                fin(with_matched_min),
+            ),
+            (
                 "irregular trials where predicted keeps the larger distance".into(),
                 (!pairs.is_empty()).then(|| larger as f64 / pairs.len() as f64),
+            ),
+            (
+                "irregular trials where predicted keeps the larger distance, Sigma_const matched"
+                    .into(),
+                (!with_matched.is_empty())
+                    .then(|| larger_matched as f64 / with_matched.len() as f64),
             ),
             (
                 "abnormality ROC AUC (mean D_M^2)".into(),
@@ -421,6 +450,10 @@ struct Pair {
     /// Deliveries finished (predicted, constant) of `deliveries`.
     finished: (usize, usize),
     deliveries: usize,
+    /// Constant variance with Sigma_const matched to the predictor's
+    /// regular-case variance (group `test-matched`), if run: (minimum
+    /// distance m, deliveries finished, Sigma_const m).
+    matched: Option<(f64, usize, f64)>,
 }
 
 fn irregular_pairs(run: &Run) -> Vec<Pair> {
@@ -438,6 +471,17 @@ fn irregular_pairs(run: &Run) -> Vec<Pair> {
                 && c.participant == r.participant
                 && c.trial == r.trial
         }) {
+            let matched = run
+                .sims
+                .iter()
+                .find(|m| {
+                    m.group == "test-matched"
+                        && m.avoidance == "constant-variance+matched"
+                        && m.w == w
+                        && m.participant == r.participant
+                        && m.trial == r.trial
+                })
+                .map(|m| (m.min_end(), done(m), m.sigma_const_m.unwrap_or(f64::NAN)));
             out.push(Pair {
                 participant: r.participant.clone(),
                 trial: r.trial,
@@ -445,6 +489,7 @@ fn irregular_pairs(run: &Run) -> Vec<Pair> {
                 constant: c.min_end(),
                 finished: (done(r), done(c)),
                 deliveries: r.segments.len(),
+                matched,
             });
         }
     }
@@ -887,8 +932,13 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "predicted_larger",
         "predicted_finished",
         "constant_finished",
+        "matched_sigma_const_m",
+        "constant_matched_m",
+        "predicted_larger_matched",
+        "matched_finished",
     ]);
     for p in &pairs {
+        let m = p.matched;
         md.push(vec![
             p.participant.clone(),
             p.trial.to_string(),
@@ -898,17 +948,24 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
             (p.predicted > p.constant).to_string(),
             format!("{}/{}", p.finished.0, p.deliveries),
             format!("{}/{}", p.finished.1, p.deliveries),
+            fmt_opt(m.map(|m| m.2), 4),
+            fmt_opt(m.map(|m| m.0), 4),
+            m.map_or(String::new(), |m| (p.predicted > m.0).to_string()),
+            m.map_or(String::new(), |m| format!("{}/{}", m.1, p.deliveries)),
         ]);
     }
-    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11). The finished columns count deliveries that reached the target: an arm that keeps away by never delivering also keeps a large distance.", run.cell.params().planner.sigma_const_m))?;
+    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11). The matched columns repeat the baseline with Sigma_const matched to the predictor (`simulate --sigma-const-m matched`: the median predicted std of the rollout over the regular trials the snapshot learned, the paper's rule \"considering ... the predicted variance in regular cases\"). The finished columns count deliveries that reached the target: an arm that keeps away by never delivering also keeps a large distance.", run.cell.params().planner.sigma_const_m))?;
     o.plot("min_distance_irregular", &Chart {
         title: "Minimum distance, irregular trials (Fig. 18)".into(),
         x_label: "constant variance (m)".into(),
         y_label: "predicted variance (m)".into(),
-        series: vec![Series { name: "irregular trial".into(), points: pairs.iter().map(|p| (p.constant, p.predicted)).collect(), style: Style::Points }],
+        series: vec![
+            Series { name: format!("Sigma_const {} m", run.cell.params().planner.sigma_const_m), points: pairs.iter().map(|p| (p.constant, p.predicted)).collect(), style: Style::Points },
+            Series { name: "Sigma_const matched".into(), points: pairs.iter().filter_map(|p| p.matched.map(|m| (m.0, p.predicted))).collect(), style: Style::Points },
+        ],
         references: vec![Reference::Diagonal],
         y_from_zero: false,
-    }, "Each point an irregular trial; above the diagonal the predicted variance kept the worker farther away.")?;
+    }, "Each point an irregular trial against a constant-variance baseline (the cell's Sigma_const, and Sigma_const matched to the predictor); above the diagonal the predicted variance kept the worker farther away.")?;
 
     // The w trade-off (Fig. 10).
     let mut wtab = Table::new(&[

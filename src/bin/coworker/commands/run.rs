@@ -6,7 +6,8 @@
 
 use super::{dataset_cell, report, simulate};
 use crate::cli::{
-    AvoidanceArg, LearnArgs, ModeArg, ModelRunArgs, PredictArgs, ReportArgs, RunArgs, SimulateArgs,
+    AvoidanceArg, LearnArgs, ModeArg, ModelRunArgs, PredictArgs, ReportArgs, RunArgs,
+    SigmaConstArg, SimulateArgs,
 };
 use crate::Outcome;
 use anyhow::{bail, Context, Result};
@@ -168,6 +169,16 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         );
         test.viz = true;
         sims.push(test);
+        // The constant-variance baseline again with Sigma_const matched to
+        // the predictor's own regular-case variance (the paper's rule).
+        let mut matched = sim(
+            model(snap(last.index), None),
+            "test-matched".into(),
+            vec![AvoidanceArg::ConstantVariance],
+            None,
+        );
+        matched.sigma_const_m = Some(SigmaConstArg::Matched);
+        sims.push(matched);
         let mut ss = sim(
             model(snap(last.index), None),
             "safe-stop".into(),

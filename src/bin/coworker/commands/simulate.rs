@@ -25,6 +25,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Schema version of `coworker.sim` Parquet files.
 const SIM_SCHEMA: u32 = 1;
+/// Schema version of `simulate-summary.json` (`coworker.simulate-summary`).
+/// 2 added each run's `sigma_const_m` (constant-variance runs) and
+/// `sigma_const_from` (`cell`, `option` or `matched`); schema-1 files lack
+/// both and read as the cell's Sigma_const.
+pub const SUMMARY_SCHEMA: u64 = 2;
 
 /// `--sigma-const-m matched`: the median predicted std of the simulation's
 /// rollout mode over the regular trials the snapshot learned (its
@@ -308,6 +313,8 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "safe_stop": a.safe_stop,
             "separation_m": a.separation_m,
             "link_points": a.link_points,
+            "sigma_const_m": (av == Avoidance::ConstantVariance).then_some(sigma_const),
+            "sigma_const_from": match a.sigma_const_m { None => "cell", Some(SigmaConstArg::Std(_)) => "option", Some(SigmaConstArg::Matched) => "matched" },
             "safe_stops": r.safe_stops.iter().map(|e| serde_json::json!({
                 "reason": e.reason.name(), "start_s": e.start_s, "end_s": e.end_s,
                 "at_rest_s": e.at_rest_s, "max_score": e.max_score.is_finite().then_some(e.max_score),
@@ -335,7 +342,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         "missed",
     ];
     write_csv(&a.out.join("segments.csv"), &header, &rows)?;
-    let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": model_ref, "model_trials_seen": inp.model.trials_seen.len(), "runs": summary});
+    let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": SUMMARY_SCHEMA, "written_by": coworker::WRITTEN_BY, "model": model_ref, "model_trials_seen": inp.model.trials_seen.len(), "runs": summary});
     coworker::io::atomic::write_file(
         &a.out.join("simulate-summary.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
