@@ -861,8 +861,8 @@ impl Forecaster for ConstantVelocity {
 }
 
 /// The median predicted standard deviation, sqrt(tr(Sigma) / 2) per axis, m,
-/// over every anchor and horizon step of `tracks` (anchors and horizons as
-/// in [`evaluate`], stride 1). This is the paper's rule for the
+/// over every anchor and horizon step of `tracks` (the anchors and horizons
+/// of [`evaluate`], stride 1). This is the paper's rule for the
 /// constant-variance baseline (Sec. VI-B-2: Sigma_const set "considering ...
 /// the predicted variance in regular cases"), applied to the forecaster at
 /// hand: `simulate --sigma-const-m matched` computes it on the regular trials
@@ -874,29 +874,15 @@ pub fn median_predicted_std(
     tracks: &[&Resampled],
     t_p: usize,
 ) -> Option<f64> {
-    let need = f.history_len().max(2);
-    let mut out = vec![Step::default(); t_p];
-    let mut recent = vec![Vector2::zeros(); need];
     let mut stds = Vec::new();
     for tr in tracks {
-        for s in &tr.segments {
-            let p = &s.points;
-            let mut t = need - 1;
-            while t + 1 < p.len() {
-                for (k, r) in recent.iter_mut().enumerate() {
-                    *r = Vector2::from(p[t - k]);
-                }
-                let horizon = t_p.min(p.len() - 1 - t);
-                f.forecast(&recent, &mut out[..horizon]);
-                stds.extend(
-                    out[..horizon]
-                        .iter()
-                        .map(|s| (0.5 * s.cov.trace()).max(0.0).sqrt())
-                        .filter(|v| v.is_finite()),
-                );
-                t += 1;
-            }
-        }
+        causal_rollouts(f, tr, t_p, 1, |_, _, out| {
+            stds.extend(
+                out.iter()
+                    .map(|s| (0.5 * s.cov.trace()).max(0.0).sqrt())
+                    .filter(|v| v.is_finite()),
+            );
+        });
     }
     if stds.is_empty() {
         return None;
@@ -910,9 +896,17 @@ pub fn median_predicted_std(
     })
 }
 
-/// Causal evaluation of a forecaster on a track (module header).
-pub fn evaluate(f: &mut dyn Forecaster, track: &Resampled, t_p: usize, stride: usize) -> Accuracy {
-    let mut acc = Accuracy::new(t_p, track.dt_s);
+/// Runs `f` causally over a track, as it would run online: at every
+/// `stride`-th anchor t of each segment with a full history and at least one
+/// later sample, a forecast of min(t_p, samples left) steps from the
+/// positions up to t only. `visit(points, t, forecast)` sees each one.
+fn causal_rollouts(
+    f: &mut dyn Forecaster,
+    track: &Resampled,
+    t_p: usize,
+    stride: usize,
+    mut visit: impl FnMut(&[[f64; 2]], usize, &[Step]),
+) {
     let need = f.history_len().max(2);
     let mut out = vec![Step::default(); t_p];
     let mut recent = vec![Vector2::zeros(); need];
@@ -925,12 +919,20 @@ pub fn evaluate(f: &mut dyn Forecaster, track: &Resampled, t_p: usize, stride: u
             }
             let horizon = t_p.min(p.len() - 1 - t);
             f.forecast(&recent, &mut out[..horizon]);
-            for h in 1..=horizon {
-                acc.add(h, &out[h - 1], &Vector2::from(p[t + h]));
-            }
+            visit(p, t, &out[..horizon]);
             t += stride.max(1);
         }
     }
+}
+
+/// Causal evaluation of a forecaster on a track (module header).
+pub fn evaluate(f: &mut dyn Forecaster, track: &Resampled, t_p: usize, stride: usize) -> Accuracy {
+    let mut acc = Accuracy::new(t_p, track.dt_s);
+    causal_rollouts(f, track, t_p, stride, |p, t, out| {
+        for (h, step) in (1..).zip(out) {
+            acc.add(h, step, &Vector2::from(p[t + h]));
+        }
+    });
     acc
 }
 

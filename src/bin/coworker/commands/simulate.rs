@@ -86,6 +86,11 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         Some(SigmaConstArg::Std(s)) => s,
         Some(SigmaConstArg::Matched) => matched_sigma_const(&inp, a.mode)?,
     };
+    let sigma_const_from = match a.sigma_const_m {
+        None => "cell",
+        Some(SigmaConstArg::Std(_)) => "option",
+        Some(SigmaConstArg::Matched) => "matched",
+    };
     // The provenance records the planner parameters as run (with the override).
     let mut planner_params = inp.cell.params().planner.clone();
     planner_params.sigma_const_m = sigma_const;
@@ -181,7 +186,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "link_points": a.link_points, "basin_guard": !a.no_basin_guard, "guard_every": a.guard_every,
             "decimate": a.decimate, "safe_stop": a.safe_stop, "learn_online": a.learn_online, "separation_m": a.separation_m,
             "planner": &planner_params,
-            "sigma_const_from": match a.sigma_const_m { None => "cell", Some(SigmaConstArg::Std(_)) => "option", Some(SigmaConstArg::Matched) => "matched" },
+            "sigma_const_from": sigma_const_from,
             "arm": inp.cell.params().arm, "task": inp.cell.params().task,
         })
         .to_string();
@@ -314,7 +319,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             "separation_m": a.separation_m,
             "link_points": a.link_points,
             "sigma_const_m": (av == Avoidance::ConstantVariance).then_some(sigma_const),
-            "sigma_const_from": match a.sigma_const_m { None => "cell", Some(SigmaConstArg::Std(_)) => "option", Some(SigmaConstArg::Matched) => "matched" },
+            "sigma_const_from": sigma_const_from,
             "safe_stops": r.safe_stops.iter().map(|e| serde_json::json!({
                 "reason": e.reason.name(), "start_s": e.start_s, "end_s": e.end_s,
                 "at_rest_s": e.at_rest_s, "max_score": e.max_score.is_finite().then_some(e.max_score),
