@@ -1,13 +1,15 @@
 //! Predictor speed: the 70-step rollout with mean and covariance (M = 20,
 //! d = 4), and one online update with a trial's samples.
 
-use coworker::predict::gmr::{joint_samples, EmParams, Gmr, OnlineParams, RolloutMode, Step};
+use coworker::predict::gmr::{
+    joint_samples, EmParams, Gmr, GmrFrame, OnlineParams, RolloutMode, Step,
+};
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{DMatrix, Vector2};
 use rand::{Rng, SeedableRng};
 
 /// Walking-like joint samples: `runs` straight walks of 60 steps with noise.
-fn data(seed: u64, runs: usize, d: usize) -> DMatrix<f64> {
+fn data_in(seed: u64, runs: usize, d: usize, frame: GmrFrame) -> DMatrix<f64> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut flat = Vec::new();
     let mut n = 0;
@@ -23,14 +25,23 @@ fn data(seed: u64, runs: usize, d: usize) -> DMatrix<f64> {
                 ]
             })
             .collect();
-        n += joint_samples(&pts, d, &mut flat);
+        n += joint_samples(&pts, d, frame, &mut flat);
     }
     DMatrix::from_column_slice(2 * d, n, &flat)
 }
 
+fn data(seed: u64, runs: usize, d: usize) -> DMatrix<f64> {
+    data_in(seed, runs, d, GmrFrame::Absolute)
+}
+
 fn model(m: usize) -> (Gmr, DMatrix<f64>) {
-    let x = data(1, 150, 4);
+    model_in(m, GmrFrame::Absolute)
+}
+
+fn model_in(m: usize, frame: GmrFrame) -> (Gmr, DMatrix<f64>) {
+    let x = data_in(1, 150, 4, frame);
     let mut g = Gmr::init_kmeans(4, &x, m, 7, 1e-6).expect("init");
+    g.frame = frame;
     g.batch_em(
         &x,
         &EmParams {
@@ -57,6 +68,24 @@ fn rollout(c: &mut Criterion) {
         grp.bench_function(format!("{mode:?}"), |b| {
             b.iter(|| {
                 compiled.rollout(std::hint::black_box(&recent), mode, &mut out);
+                out[69].cov[(0, 0)]
+            })
+        });
+    }
+    // The velocity frame (displacements): d positions of history, and the
+    // position's covariance carried beside the displacement history.
+    let (gv, _) = model_in(20, GmrFrame::Velocity);
+    let mut cv = gv.compile(1e-9).expect("compile");
+    let recent_v = [
+        Vector2::new(0.12, 1.0),
+        Vector2::new(0.09, 1.0),
+        Vector2::new(0.06, 1.0),
+        Vector2::new(0.03, 1.0),
+    ];
+    for mode in [RolloutMode::Paper, RolloutMode::MomentMatching] {
+        grp.bench_function(format!("Velocity{mode:?}"), |b| {
+            b.iter(|| {
+                cv.rollout(std::hint::black_box(&recent_v), mode, &mut out);
                 out[69].cov[(0, 0)]
             })
         });

@@ -7,6 +7,7 @@
 //! them and documented, plausible values where it does not (see the README's
 //! "Cell file" section).
 
+use crate::predict::gmr::GmrFrame;
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -203,6 +204,10 @@ pub struct PredictorParams {
     /// standing sway; on the shipped data it cut held-out ADE@1 s from 0.16 m
     /// (ridge 1e-6) to 0.10 m.
     pub ridge_m2: f64,
+    /// What the trajectory GMR's joint vector holds: `absolute` positions
+    /// (the paper) or per-step displacements, `velocity` (translation
+    /// invariant, beyond the paper; for open floors such as CITR).
+    pub gmr_frame: GmrFrame,
 }
 
 impl Default for PredictorParams {
@@ -219,6 +224,7 @@ impl Default for PredictorParams {
             gmr_sigma_ini_m: 0.05,
             gmr_unit_deletion: true,
             ridge_m2: 4e-4,
+            gmr_frame: GmrFrame::Absolute,
         }
     }
 }

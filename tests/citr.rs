@@ -9,7 +9,7 @@
 
 use coworker::cell::{ArmParams, Cell, CellParams, PredictorParams, WorkingPositionParams};
 use coworker::io::recording::{read_worker, ReadOptions};
-use coworker::predict::gmr::RolloutMode;
+use coworker::predict::gmr::{GmrFrame, RolloutMode};
 use coworker::predict::model::{
     evaluate, learn_batch, learn_sequence, Accuracy, Calibrated, ConstantVelocity, Forecaster,
     GmrForecaster, LearnSettings, Metrics, Predictor, BATCH_FOLDS,
@@ -19,7 +19,7 @@ use std::path::Path;
 
 /// A cell for the lab floor: Start and Goal areas from the first clip; the arm
 /// is irrelevant here (placed so that its reach check passes).
-fn citr_cell(a: [f64; 2], b: [f64; 2], deletion: bool) -> Cell {
+fn citr_cell(a: [f64; 2], b: [f64; 2], deletion: bool, frame: GmrFrame) -> Cell {
     CellParams {
         working_position: vec![
             WorkingPositionParams {
@@ -42,6 +42,7 @@ fn citr_cell(a: [f64; 2], b: [f64; 2], deletion: bool) -> Cell {
         },
         predictor: PredictorParams {
             gmr_unit_deletion: deletion,
+            gmr_frame: frame,
             ..PredictorParams::default()
         },
         ..CellParams::default()
@@ -96,7 +97,7 @@ fn score(
     let t_p = cell.params().predictor.t_p_steps;
     eprintln!("{title}");
     eprintln!(
-        "| method | ADE@1s | ADE@2s | FDE@2s | median NLL | cov50@1s | cov95@1s | cov95@2s |"
+        "| method | ADE@1s | ADE@2s | FDE@2s | median NLL | cov50@1s | cov90@1s | cov95@1s | cov95@2s |"
     );
     methods
         .iter_mut()
@@ -107,8 +108,15 @@ fn score(
             }
             let m = acc.metrics();
             eprintln!(
-                "| {n} | {:.3} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {:.2} |",
-                m.ade_1s, m.ade_2s, m.fde_2s, m.median_nll, m.cov50_1s, m.cov95_1s, m.cov95_2s
+                "| {n} | {:.3} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                m.ade_1s,
+                m.ade_2s,
+                m.fde_2s,
+                m.median_nll,
+                m.cov50_1s,
+                m.cov90_1s,
+                m.cov95_1s,
+                m.cov95_2s
             );
             (*n, m)
         })
@@ -117,7 +125,7 @@ fn score(
 
 /// Alg. 2 track by track, with unit deletion on or off.
 fn run(clips: &Clips, deletion: bool) -> Vec<(&'static str, Metrics)> {
-    let cell = citr_cell(clips.ends.0, clips.ends.1, deletion);
+    let cell = citr_cell(clips.ends.0, clips.ends.1, deletion, GmrFrame::Absolute);
     let t_p = cell.params().predictor.t_p_steps;
     let steps = learn_sequence(
         &clips.learn,
@@ -165,8 +173,8 @@ fn run(clips: &Clips, deletion: bool) -> Vec<(&'static str, Metrics)> {
 /// The same GMR machinery fitted in one batch (k-means++ and batch EM over
 /// every learning track at once) instead of trial by trial with Alg. 2;
 /// calibrated on held-out learning tracks (cross-validation).
-fn run_batch(clips: &Clips, components: usize) -> Vec<(&'static str, Metrics)> {
-    let cell = citr_cell(clips.ends.0, clips.ends.1, false);
+fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static str, Metrics)> {
+    let cell = citr_cell(clips.ends.0, clips.ends.1, false, frame);
     let t_p = cell.params().predictor.t_p_steps;
     let settings = LearnSettings {
         init_components: components,
@@ -192,7 +200,7 @@ fn run_batch(clips: &Clips, components: usize) -> Vec<(&'static str, Metrics)> {
         scale,
     };
     let title = format!(
-        "CITR, batch EM with {components} units over {} learning tracks; 8 test tracks",
+        "CITR, batch EM with {components} units over {} learning tracks, {frame:?} frame; 8 test tracks",
         clips.learn.len()
     );
     score(
@@ -217,8 +225,9 @@ fn citr_gmr_against_constant_velocity() {
     let clips = load_clips(&root);
     let with = run(&clips, true);
     let without = run(&clips, false);
-    let batch6 = run_batch(&clips, 6);
-    let batch12 = run_batch(&clips, 12);
+    let batch6 = run_batch(&clips, 6, GmrFrame::Absolute);
+    let batch12 = run_batch(&clips, 12, GmrFrame::Absolute);
+    let vel6 = run_batch(&clips, 6, GmrFrame::Velocity);
     // Measured facts this test keeps (see the closing note): with the paper's
     // deletion the +y walks of clip 02 are forgotten while learning clip 03, so
     // clip 04 (+y) is predicted far worse than without deletion.
@@ -253,4 +262,29 @@ fn citr_gmr_against_constant_velocity() {
     assert!(cal.cov95_1s >= 0.9 && cal.cov95_2s >= 0.9, "{cal:?}");
     // More units fit the learning paths closer and generalise worse.
     assert!(batch12[0].1.ade_1s > g.ade_1s);
+    // The absolute frame's calibrated ellipses are conservative: fold models
+    // predict held-out +y walks as -y ones (README, Real walking), so the
+    // cross-validated scale is the failures'.
+    assert!(cal.cov50_1s > 0.85, "{cal:?}");
+    // The velocity frame (displacements; translation invariant) beats the
+    // absolute frame and constant velocity at 1 s and 2 s, and its
+    // cross-validated calibration holds the 90 and 95 % levels to within
+    // 0.05 at 1 s and 2 s; the 50 % ellipse still over-covers (heavy tails).
+    let (vg, vcal) = (&vel6[0].1, &vel6[1].1);
+    assert!(
+        vg.ade_1s < g.ade_1s && vg.ade_2s < g.ade_2s,
+        "{vg:?} vs {g:?}"
+    );
+    assert!(vcal.median_nll < cv.median_nll, "{vcal:?} vs {cv:?}");
+    for (got, want) in [
+        (vcal.cov90_1s, 0.90),
+        (vcal.cov95_1s, 0.95),
+        (vcal.cov95_2s, 0.95),
+    ] {
+        assert!((got - want).abs() <= 0.05, "{got} vs {want}: {vcal:?}");
+    }
+    assert!(
+        vcal.cov50_1s < cal.cov50_1s - 0.15 && vcal.cov50_1s > 0.5,
+        "{vcal:?} vs {cal:?}"
+    );
 }

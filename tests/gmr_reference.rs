@@ -1,7 +1,7 @@
 //! The GMR conditional and the paper's rollout against the Python `gmr`
 //! package (tests/fixtures/gmr, made by make_gmr_fixture.py with gmr 2.0.3).
 
-use coworker::predict::gmr::{Component, Gmr, RolloutMode, Step};
+use coworker::predict::gmr::{Component, Gmr, GmrFrame, RolloutMode, Step};
 use nalgebra::Vector2;
 use serde_json::Value;
 
@@ -36,7 +36,11 @@ fn conditional_and_rollout_match_python_gmr() {
             cov: floats(&c["cov"]),
         })
         .collect();
-    let g = Gmr { d, components };
+    let g = Gmr {
+        d,
+        frame: GmrFrame::Absolute,
+        components,
+    };
     let mut c = g.compile(0.0).expect("compile");
     let mut worst: f64 = 0.0;
     for q in f["queries"].as_array().expect("queries") {

@@ -47,12 +47,14 @@ pub const PARQUET: &[(&str, &str)] = &[
 pub const JSON: &[(&str, &str, u64)] = &[
     ("model-v1.json", "coworker.model", 1),
     ("model-v2.json", "coworker.model", 2),
+    ("model-v3.json", "coworker.model", 3),
     ("learning-curve-v1.json", "coworker.learning-curve", 1),
     ("predict-metrics-v1.json", "coworker.predict-metrics", 1),
     ("simulate-summary-v1.json", "coworker.simulate-summary", 1),
     ("simulate-summary-v2.json", "coworker.simulate-summary", 2),
     ("plan-summary-v1.json", "coworker.plan-summary", 1),
     ("run-v1.json", "coworker.run", 1),
+    ("run-v2.json", "coworker.run", 2),
 ];
 
 #[test]
@@ -101,7 +103,11 @@ fn every_json_golden_keeps_loading_with_its_format_and_version() {
     }
     // Both model goldens load through the model reader and round-trip
     // exactly; v1 migrates (no calibration), v2 carries its calibration.
-    for (file, calibrated) in [("model-v1.json", false), ("model-v2.json", true)] {
+    for (file, calibrated) in [
+        ("model-v1.json", false),
+        ("model-v2.json", true),
+        ("model-v3.json", true),
+    ] {
         let p = golden().join(file);
         let m = ModelFile::read(&p).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(m.calibration.is_some(), calibrated, "{file}");
@@ -251,8 +257,8 @@ fn regenerate() {
         }
         std::fs::copy(&src, g.join(name)).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
     };
-    // model-v1.json is frozen (written by schema 1); the current one is v2.
-    copy(out.join("models/B/model_trial_02.json"), "model-v2.json");
+    // model-v1.json and model-v2.json are frozen; the current one is v3.
+    copy(out.join("models/B/model_trial_02.json"), "model-v3.json");
     copy(
         out.join("models/B/learning_curve.json"),
         "learning-curve-v1.json",
@@ -267,7 +273,7 @@ fn regenerate() {
         "simulate-summary-v2.json",
     );
     copy(find(&plan, "plan-summary.json"), "plan-summary-v1.json");
-    copy(out.join("run.json"), "run-v1.json");
+    copy(out.join("run.json"), "run-v2.json");
     copy(ds.join("cell.toml"), "cell-v0.toml");
     // The manifest: the shipped one cut to B's first three trials.
     let text = std::fs::read_to_string(ds.join("manifest.toml")).expect("manifest");

@@ -16,12 +16,15 @@ use std::path::{Path, PathBuf};
 /// The model file's `format`.
 pub const FORMAT: &str = "coworker.model";
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// The oldest schema this build reads. Migrations on read:
 /// - v1 -> v2: v2 added `calibration` (per-horizon covariance scales fitted
 ///   on prequential rollouts); a v1 file has none and loads with none, so
 ///   its calibrated rollouts equal the moment-matching ones.
+/// - v2 -> v3: v3 added `gmr.frame` and `predictor.gmr_frame` (the GMR's
+///   joint vector of positions or of displacements); older files hold
+///   positions and load as `absolute`.
 pub const OLDEST_SCHEMA_VERSION: u32 = 1;
 
 /// Why a model file could not be used.

@@ -27,6 +27,19 @@
 //!   the history mean: mean `sum w (A m + b)`, covariance
 //!   `sum w (A P A^T + S' + (mu_m - mu)(mu_m - mu)^T)`, and the cross-covariance
 //!   `sum w A P` kept so the shifted history covariance stays consistent.
+//!
+//! # Frames
+//!
+//! [`GmrFrame::Absolute`] is the paper's joint vector of positions. In
+//! [`GmrFrame::Velocity`] (beyond the paper) the same joint GMM is over
+//! per-step displacements `[v_{t-1}, ..., v_{t-d+1}, v_t]`, `v_s = x_s -
+//! x_{s-1}`, so a forecast needs d positions and does not depend on where the
+//! walk is: a model of one person's path predicts a parallel path elsewhere.
+//! The rollout adds each predicted displacement to the position; moment
+//! matching carries the position's covariance with the displacement history
+//! (see `rollout_velocity`). Absolute positions carry what a cell's fixed
+//! working positions mean (where a worker stops, which way they leave); a
+//! pool of paths on an open floor (CITR) has none of that to carry.
 
 use crate::gauss::{chi2_threshold, log_sum_exp, responsibilities, GaussError, Gaussian};
 use nalgebra::{DMatrix, DVector, Matrix2, SMatrix, SVector, Vector2};
@@ -110,11 +123,37 @@ impl Component {
     }
 }
 
-/// A joint GMM over (d-1 past positions, current position).
+/// What the joint vector holds (module header, "Frames").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GmrFrame {
+    /// The paper's: positions `[x_{t-1}, ..., x_{t-d+1}, x_t]`.
+    #[default]
+    Absolute,
+    /// Per-step displacements `[v_{t-1}, ..., v_{t-d+1}, v_t]`,
+    /// `v_s = x_s - x_{s-1}`: translation invariant (beyond the paper).
+    Velocity,
+}
+
+impl GmrFrame {
+    /// Positions of history a forecast needs: d-1 (absolute) or d (velocity).
+    pub fn history_positions(self, d: usize) -> usize {
+        match self {
+            GmrFrame::Absolute => d - 1,
+            GmrFrame::Velocity => d,
+        }
+    }
+}
+
+/// A joint GMM over (d-1 past values, current value), positions or
+/// displacements by [`GmrFrame`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Gmr {
-    /// Positions in the joint vector.
+    /// Values (positions or displacements) in the joint vector.
     pub d: usize,
+    /// What the joint vector holds (absent in model schema 1-2: absolute).
+    #[serde(default)]
+    pub frame: GmrFrame,
     /// Components.
     pub components: Vec<Component>,
 }
@@ -170,18 +209,33 @@ fn chol(cov: &DMatrix<f64>) -> Result<(DMatrix<f64>, f64), GaussError> {
     Ok((l, log_det))
 }
 
-/// Builds the joint samples of one uniformly sampled run of positions:
-/// one column `[x_{t-1}, ..., x_{t-d+1}, x_t]` per t with d positions available.
-pub fn joint_samples(points: &[[f64; 2]], d: usize, out: &mut Vec<f64>) -> usize {
-    if points.len() < d {
+/// Builds the joint samples of one uniformly sampled run of positions: one
+/// column `[x_{t-1}, ..., x_{t-d+1}, x_t]` per t with d positions available
+/// (absolute frame), or `[v_{t-1}, ..., v_{t-d+1}, v_t]` per t with d + 1
+/// (velocity frame, `v_s = x_s - x_{s-1}`).
+pub fn joint_samples(points: &[[f64; 2]], d: usize, frame: GmrFrame, out: &mut Vec<f64>) -> usize {
+    let lag = match frame {
+        GmrFrame::Absolute => 0,
+        GmrFrame::Velocity => 1,
+    };
+    if points.len() < d + lag {
         return 0;
     }
-    let mut n = 0;
-    for t in d - 1..points.len() {
-        for k in 1..d {
-            out.extend_from_slice(&points[t - k]);
+    let value = |t: usize| -> [f64; 2] {
+        match frame {
+            GmrFrame::Absolute => points[t],
+            GmrFrame::Velocity => [
+                points[t][0] - points[t - 1][0],
+                points[t][1] - points[t - 1][1],
+            ],
         }
-        out.extend_from_slice(&points[t]);
+    };
+    let mut n = 0;
+    for t in d - 1 + lag..points.len() {
+        for k in 1..d {
+            out.extend_from_slice(&value(t - k));
+        }
+        out.extend_from_slice(&value(t));
         n += 1;
     }
     n
@@ -296,6 +350,7 @@ impl Gmr {
     ) -> Result<Self, GmrError> {
         let g = Gmr {
             d,
+            frame: GmrFrame::Absolute,
             components: Vec::new(),
         };
         g.check_data(data)?;
@@ -376,6 +431,7 @@ impl Gmr {
         comps.iter_mut().for_each(|c| c.pi /= total);
         Ok(Gmr {
             d,
+            frame: GmrFrame::Absolute,
             components: comps,
         })
     }
@@ -708,6 +764,7 @@ struct Reg<const H: usize> {
 /// The compiled regressions for a history of H = 2(d-1) values.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CompiledH<const H: usize> {
+    frame: GmrFrame,
     regs: Vec<Reg<H>>,
     /// Scratch for responsibilities (sized once).
     w: Vec<f64>,
@@ -755,7 +812,11 @@ impl<const H: usize> CompiledH<H> {
             });
         }
         let w = vec![0.0; regs.len()];
-        Ok(Self { regs, w })
+        Ok(Self {
+            frame: g.frame,
+            regs,
+            w,
+        })
     }
 
     /// Eq. 7-11 at history `h`, with the history covariance `p` propagated
@@ -798,6 +859,34 @@ impl<const H: usize> CompiledH<H> {
     }
 
     fn rollout(&mut self, recent: &[Vector2<f64>], mode: RolloutMode, out: &mut [Step]) {
+        match self.frame {
+            GmrFrame::Absolute => self.rollout_absolute(recent, mode, out),
+            GmrFrame::Velocity => self.rollout_velocity(recent, mode, out),
+        }
+    }
+
+    /// The history covariance after feeding back a step: the new value
+    /// (covariance `c`, cross-covariance `cross` with the old history) first,
+    /// the old history shifted by one value.
+    fn shift_cov(
+        p: &SMatrix<f64, H, H>,
+        c: &Matrix2<f64>,
+        cross: &SMatrix<f64, 2, H>,
+    ) -> SMatrix<f64, H, H> {
+        SMatrix::<f64, H, H>::from_fn(|r, q| match (r < 2, q < 2) {
+            (true, true) => c[(r, q)],
+            (true, false) => cross[(r, q - 2)],
+            (false, true) => cross[(q, r - 2)],
+            (false, false) => p[(r - 2, q - 2)],
+        })
+    }
+
+    /// Shifts the history mean: `v` first.
+    fn shift_mean(h: &SVector<f64, H>, v: &Vector2<f64>) -> SVector<f64, H> {
+        SVector::<f64, H>::from_fn(|r, _| if r < 2 { v[r] } else { h[r - 2] })
+    }
+
+    fn rollout_absolute(&mut self, recent: &[Vector2<f64>], mode: RolloutMode, out: &mut [Step]) {
         let mut h = SVector::<f64, H>::from_fn(|r, _| recent[r / 2][r % 2]);
         let mut p = SMatrix::<f64, H, H>::zeros();
         for o in out.iter_mut() {
@@ -806,27 +895,65 @@ impl<const H: usize> CompiledH<H> {
                 RolloutMode::MomentMatching => self.step(&h, Some(&p)),
             };
             *o = s;
-            // Shift the history: newest first.
-            let mut h2 = SVector::<f64, H>::zeros();
-            h2[0] = s.mean.x;
-            h2[1] = s.mean.y;
-            for i in 2..H {
-                h2[i] = h[i - 2];
-            }
-            h = h2;
+            h = Self::shift_mean(&h, &s.mean);
             if mode == RolloutMode::MomentMatching {
-                let mut p2 = SMatrix::<f64, H, H>::zeros();
-                for r in 0..H {
-                    for c in 0..H {
-                        p2[(r, c)] = match (r < 2, c < 2) {
-                            (true, true) => s.cov[(r, c)],
-                            (true, false) => cross[(r, c - 2)],
-                            (false, true) => cross[(c, r - 2)],
-                            (false, false) => p[(r - 2, c - 2)],
-                        };
-                    }
+                p = Self::shift_cov(&p, &s.cov, &cross);
+            }
+        }
+    }
+
+    /// The velocity frame: the state is the newest position `x` and the
+    /// history of displacements `h`; each step predicts the displacement `v`
+    /// and `x <- x + v`. With moment matching the joint covariance of
+    /// `(x, h)` is carried as the blocks `P_xx`, `P_xh`, `P_hh`;
+    /// `Cov(v, x) = Abar P_xh^T` with `Abar = sum w A` (the responsibilities at
+    /// the history mean, as for `Cov(v, h) = sum w A P_hh`).
+    fn rollout_velocity(&mut self, recent: &[Vector2<f64>], mode: RolloutMode, out: &mut [Step]) {
+        let mut x = recent[0];
+        let mut h =
+            SVector::<f64, H>::from_fn(|r, _| recent[r / 2][r % 2] - recent[r / 2 + 1][r % 2]);
+        let mut pxx = Matrix2::zeros();
+        let mut pxh = SMatrix::<f64, 2, H>::zeros();
+        let mut phh = SMatrix::<f64, H, H>::zeros();
+        for o in out.iter_mut() {
+            match mode {
+                RolloutMode::Paper => {
+                    let (s, _) = self.step(&h, None);
+                    x += s.mean;
+                    h = Self::shift_mean(&h, &s.mean);
+                    *o = Step {
+                        mean: x,
+                        cov: s.cov,
+                    };
                 }
-                p = p2;
+                RolloutMode::MomentMatching => {
+                    let (s, cvh) = self.step(&h, Some(&phh));
+                    let mut abar = SMatrix::<f64, 2, H>::zeros();
+                    for (w, r) in self.w.iter().zip(&self.regs) {
+                        if *w >= 1e-12 {
+                            abar += r.a * *w;
+                        }
+                    }
+                    // Cov(x, v) = P_xh Abar^T.
+                    let cxv = pxh * abar.transpose();
+                    x += s.mean;
+                    let nxx = pxx + s.cov + cxv + cxv.transpose();
+                    let nxx = (nxx + nxx.transpose()) * 0.5;
+                    // Cov(x', [v, h_old]) = [Cov(x, v) + Cov(v, v), P_xh + Cov(v, h)].
+                    let xv = cxv + s.cov;
+                    let xh = pxh + cvh;
+                    pxh = SMatrix::<f64, 2, H>::from_fn(|r, q| {
+                        if q < 2 {
+                            xv[(r, q)]
+                        } else {
+                            xh[(r, q - 2)]
+                        }
+                    });
+                    phh = Self::shift_cov(&phh, &s.cov, &cvh);
+                    h = Self::shift_mean(&h, &s.mean);
+                    pxx = nxx;
+                    *o = Step { mean: x, cov: nxx };
+                }
             }
         }
     }
@@ -860,9 +987,12 @@ macro_rules! dispatch {
 }
 
 impl Compiled {
-    /// Positions of history the model needs (d - 1).
+    /// Positions of history the model needs (d - 1, or d in the velocity frame).
     pub fn history_len(&self) -> usize {
-        dispatch!(self, c => c.regs.first().map(|r| r.a.ncols()).unwrap_or(0) / 2)
+        dispatch!(self, c => match c.frame {
+            GmrFrame::Absolute => c.regs.first().map(|r| r.a.ncols()).unwrap_or(0) / 2,
+            GmrFrame::Velocity => c.regs.first().map(|r| r.a.ncols() / 2 + 1).unwrap_or(0),
+        })
     }
 
     /// One-step conditional (eq. 7-11) from `recent` (most recent first, d-1 positions).
@@ -873,7 +1003,7 @@ impl Compiled {
     }
 
     /// Alg. 1: predicts `out.len()` steps ahead from `recent` (most recent
-    /// first, at least d-1 positions). Allocates nothing.
+    /// first, at least [`Compiled::history_len`] positions). Allocates nothing.
     pub fn rollout(&mut self, recent: &[Vector2<f64>], mode: RolloutMode, out: &mut [Step]) {
         dispatch!(self, c => c.rollout(recent, mode, out))
     }
@@ -898,6 +1028,7 @@ mod tests {
         let total: f64 = comps.iter().map(|c| c.pi).sum();
         Gmr {
             d,
+            frame: GmrFrame::Absolute,
             components: comps
                 .into_iter()
                 .map(|mut c| {
@@ -923,6 +1054,154 @@ mod tests {
             assert!((s.mean - mr).norm() < 1e-9, "d={d}: {} vs {}", s.mean, mr);
             assert!((s.cov - cr).norm() < 1e-9, "d={d}: {} vs {}", s.cov, cr);
         }
+    }
+
+    fn velocity(mut g: Gmr) -> Gmr {
+        g.frame = GmrFrame::Velocity;
+        g
+    }
+
+    /// Displacements of `recent` (most recent first), flattened.
+    fn displacements(recent: &[Vector2<f64>]) -> Vec<f64> {
+        recent
+            .windows(2)
+            .flat_map(|w| [w[0].x - w[1].x, w[0].y - w[1].y])
+            .collect()
+    }
+
+    #[test]
+    fn velocity_frame_conditional_is_the_reference_on_displacements() {
+        for d in 2..=6 {
+            let g = velocity(mixture(20 + d as u64, 5, d));
+            let mut c = g.compile(0.0).expect("compile");
+            assert_eq!(c.history_len(), d);
+            let recent: Vec<Vector2<f64>> = (0..d)
+                .map(|i| Vector2::new(3.0 - 0.13 * i as f64, 1.0 + 0.05 * (i * i) as f64))
+                .collect();
+            let (mr, cr) = g
+                .conditional_reference(&displacements(&recent))
+                .expect("reference");
+            let s = c.conditional(&recent);
+            assert!((s.mean - (recent[0] + mr)).norm() < 1e-9, "d={d}");
+            assert!((s.cov - cr).norm() < 1e-9, "d={d}");
+        }
+    }
+
+    #[test]
+    fn joint_samples_in_the_velocity_frame_are_displacements() {
+        let pts = [[0.0, 0.0], [1.0, 0.5], [3.0, 0.0], [6.0, -1.0]];
+        let mut out = Vec::new();
+        assert_eq!(joint_samples(&pts, 3, GmrFrame::Velocity, &mut out), 1);
+        // [v_{t-1}, v_{t-2}, v_t] at t = 3.
+        assert_eq!(out, vec![2.0, -0.5, 1.0, 0.5, 3.0, -1.0]);
+        out.clear();
+        assert_eq!(joint_samples(&pts, 3, GmrFrame::Absolute, &mut out), 2);
+        assert_eq!(&out[..6], &[1.0, 0.5, 0.0, 0.0, 3.0, 0.0]);
+        assert_eq!(joint_samples(&pts[..3], 3, GmrFrame::Velocity, &mut out), 0);
+    }
+
+    #[test]
+    fn velocity_frame_rollout_is_translation_invariant() {
+        let g = velocity(mixture(31, 4, 4));
+        let mut c = g.compile(1e-9).expect("compile");
+        let recent: Vec<Vector2<f64>> = (0..4)
+            .map(|i| Vector2::new(0.2 - 0.03 * i as f64, 0.1 + 0.01 * i as f64))
+            .collect();
+        let off = Vector2::new(17.5, -42.0);
+        let moved: Vec<Vector2<f64>> = recent.iter().map(|p| p + off).collect();
+        for mode in [RolloutMode::Paper, RolloutMode::MomentMatching] {
+            let (mut a, mut b) = ([Step::default(); 25], [Step::default(); 25]);
+            c.rollout(&recent, mode, &mut a);
+            c.rollout(&moved, mode, &mut b);
+            for (sa, sb) in a.iter().zip(&b) {
+                assert!((sa.mean + off - sb.mean).norm() < 1e-9, "{mode:?}");
+                assert!(
+                    (sa.cov - sb.cov).norm() < 1e-9 * sa.cov.norm().max(1.0),
+                    "{mode:?}"
+                );
+            }
+        }
+        // The absolute frame is not: the same mixture predicts differently.
+        let mut abs = mixture(31, 4, 4).compile(1e-9).expect("compile");
+        let (sa, sb) = (abs.conditional(&recent[..3]), abs.conditional(&moved[..3]));
+        assert!((sa.mean + off - sb.mean).norm() > 1e-3);
+    }
+
+    #[test]
+    fn velocity_moment_matching_matches_monte_carlo_for_one_component() {
+        // One unit: displacements follow a linear-Gaussian autoregression, so
+        // moment matching is exact; 40,000 sampled walks check its position
+        // covariance (and mean) at several horizons.
+        let d = 3;
+        let h = 2 * (d - 1);
+        let mut g = velocity(mixture(5, 1, d));
+        // Scale the joint covariance down so the autoregression is tame.
+        for v in g.components[0].cov.iter_mut() {
+            *v *= 0.01;
+        }
+        let mut c = g.compile(0.0).expect("compile");
+        let recent = [
+            Vector2::new(1.0, 2.0),
+            Vector2::new(0.96, 1.99),
+            Vector2::new(0.92, 1.97),
+        ];
+        let mut out = [Step::default(); 12];
+        c.rollout(&recent, RolloutMode::MomentMatching, &mut out);
+        // Direct sampling of the joint model.
+        let j = 2 * d;
+        let s = g.components[0].cov_m(j);
+        let mu = g.components[0].mean_v();
+        let shh = s.view((0, 0), (h, h)).into_owned();
+        let sch = s.view((h, 0), (2, h)).into_owned();
+        let a = &sch * shh.try_inverse().expect("inv");
+        let cond = s.view((h, h), (2, 2)).into_owned() - &a * sch.transpose();
+        let l = cond.cholesky().expect("spd").l();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let n = 40_000;
+        let horizons = [0usize, 3, 11];
+        let mut sums = vec![(Vector2::zeros(), Matrix2::zeros()); horizons.len()];
+        let hist0 = DVector::from_vec(displacements(&recent));
+        for _ in 0..n {
+            let mut hist = hist0.clone();
+            let mut x = recent[0];
+            for step in 0..12 {
+                let m = mu.rows(h, 2) + &a * (&hist - mu.rows(0, h));
+                let e: DVector<f64> =
+                    DVector::from_fn(2, |_, _| rng.sample(rand_distr::StandardNormal));
+                let v = m + &l * e;
+                x += Vector2::new(v[0], v[1]);
+                let mut nh = DVector::zeros(h);
+                nh[0] = v[0];
+                nh[1] = v[1];
+                for i in 2..h {
+                    nh[i] = hist[i - 2];
+                }
+                hist = nh;
+                if let Some(k) = horizons.iter().position(|&q| q == step) {
+                    sums[k].0 += x;
+                    sums[k].1 += x * x.transpose();
+                }
+            }
+        }
+        for (k, &step) in horizons.iter().enumerate() {
+            let mean = sums[k].0 / n as f64;
+            let cov = sums[k].1 / n as f64 - mean * mean.transpose();
+            let want = out[step];
+            let sd = want.cov.diagonal().map(f64::sqrt);
+            assert!(
+                (mean - want.mean).abs().max() < 4.0 * sd.max() / (n as f64).sqrt(),
+                "h={step}: mean {mean} vs {}",
+                want.mean
+            );
+            let rel = (cov - want.cov).norm() / want.cov.norm();
+            assert!(
+                rel < 0.04,
+                "h={step}: cov {cov} vs {} (rel {rel})",
+                want.cov
+            );
+        }
+        // The covariance grows with the horizon (a random walk's does).
+        assert!(out[11].cov.trace() > 3.0 * out[0].cov.trace());
     }
 
     #[test]
@@ -973,7 +1252,7 @@ mod tests {
                     ]
                 })
                 .collect();
-            n += joint_samples(&pts, d, &mut flat);
+            n += joint_samples(&pts, d, GmrFrame::Absolute, &mut flat);
         }
         DMatrix::from_column_slice(2 * d, n, &flat)
     }
@@ -1037,6 +1316,7 @@ mod tests {
         // old, now unused unit is deleted; the model is never left empty.
         let mut g1 = Gmr {
             d: 4,
+            frame: GmrFrame::Absolute,
             components: vec![g.components[0].clone()],
         };
         g1.components[0].pi = 1.0;

@@ -22,7 +22,7 @@
 //! ADE@T averages the error over h <= T steps; FDE@T is the error at T.
 
 use super::gmr::{
-    joint_samples, Compiled, EmParams, Gmr, GmrError, OnlineParams, RolloutMode, Step,
+    joint_samples, Compiled, EmParams, Gmr, GmrError, GmrFrame, OnlineParams, RolloutMode, Step,
 };
 use super::working::{WorkingError, WorkingPositionModel};
 use crate::cell::Cell;
@@ -103,11 +103,11 @@ pub struct LearnStats {
     pub eta: f64,
 }
 
-fn joint_matrix(track: &Resampled, d: usize) -> DMatrix<f64> {
+fn joint_matrix(track: &Resampled, d: usize, frame: GmrFrame) -> DMatrix<f64> {
     let mut flat = Vec::new();
     let mut n = 0;
     for s in &track.segments {
-        n += joint_samples(&s.points, d, &mut flat);
+        n += joint_samples(&s.points, d, frame, &mut flat);
     }
     DMatrix::from_column_slice(2 * d, n, &flat)
 }
@@ -138,6 +138,7 @@ impl Predictor {
             working: WorkingPositionModel::from_cell(cell)?,
             gmr: Gmr {
                 d: cell.params().predictor.d,
+                frame: cell.params().predictor.gmr_frame,
                 components: Vec::new(),
             },
             k: 0,
@@ -158,7 +159,12 @@ impl Predictor {
         s: &LearnSettings,
     ) -> Result<(Predictor, LearnStats), ModelError> {
         let p = &cell.params().predictor;
-        let data = joint_matrix(track, p.d);
+        // A model keeps the frame it was first learned in.
+        let frame = prev
+            .as_ref()
+            .filter(|q| !q.is_untrained())
+            .map_or(p.gmr_frame, |q| q.gmr.frame);
+        let data = joint_matrix(track, p.d, frame);
         let still = stationary(track, p.v_th_m_s, p.speed_window_steps);
         let online = OnlineParams {
             beta: p.beta,
@@ -172,6 +178,7 @@ impl Predictor {
         match prev.filter(|q| !q.is_untrained()) {
             None => {
                 let mut gmr = Gmr::init_kmeans(p.d, &data, s.init_components, s.seed, p.ridge_m2)?;
+                gmr.frame = frame;
                 gmr.batch_em(
                     &data,
                     &EmParams {
@@ -362,7 +369,7 @@ fn learn_one(
                     mode,
                 };
                 let a = evaluate(&mut f, tr, t_p, stride);
-                let data = joint_matrix(tr, m.gmr.d);
+                let data = joint_matrix(tr, m.gmr.d, m.gmr.frame);
                 let p = Prequential {
                     joint_log_likelihood: m.gmr.mean_log_likelihood(&data)?,
                     ade_1s: a.ade(1.0),
@@ -769,7 +776,7 @@ impl Forecaster for GmrForecaster {
 pub struct Untrained {
     /// Standard deviation per axis, m.
     pub sigma_m: f64,
-    /// Positions of history (the model's d - 1, for a like-for-like start).
+    /// Positions of history (the model's, for a like-for-like start).
     pub history: usize,
 }
 
@@ -779,7 +786,7 @@ impl Untrained {
         let p = &cell.params().predictor;
         Self {
             sigma_m: p.gmr_sigma_ini_m,
-            history: p.d.saturating_sub(1).max(1),
+            history: p.gmr_frame.history_positions(p.d).max(1),
         }
     }
 }

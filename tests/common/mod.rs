@@ -141,7 +141,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
             out.join("report/tables/waiting_time.parquet"),
             "report-waiting_time-v1.parquet",
         ),
-        (out.join("models/B/model_trial_02.json"), "model-v2.json"),
+        (out.join("models/B/model_trial_02.json"), "model-v3.json"),
         (
             out.join("models/B/learning_curve.json"),
             "learning-curve-v1.json",
@@ -154,7 +154,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
             out.join("sim/B/test/simulate-summary.json"),
             "simulate-summary-v2.json",
         ),
-        (out.join("run.json"), "run-v1.json"),
+        (out.join("run.json"), "run-v2.json"),
     ] {
         assert_schema_matches_golden(&fresh, golden);
     }

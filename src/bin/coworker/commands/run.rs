@@ -15,8 +15,9 @@ use coworker::io::manifest::{InputRef, Label, Manifest, Role};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
-/// Schema version of `run.json`.
-pub const RUN_SCHEMA: u32 = 1;
+/// Schema version of `run.json` (2: the cell's `parameters` gained
+/// `predictor.gmr_frame`; version-1 files are still read).
+pub const RUN_SCHEMA: u32 = 2;
 
 pub fn run(a: RunArgs) -> Result<Outcome> {
     let (m, mpath) = Manifest::load(&a.dataset).context("reading the dataset manifest")?;
