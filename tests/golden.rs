@@ -137,7 +137,10 @@ fn wrong_kind_too_new_and_too_old_are_clear_errors() {
     let model = std::fs::read_to_string(golden().join("model-v1.json")).expect("read");
     let v: Value = serde_json::from_str(&model).expect("json");
     for (version, want) in [
-        (Value::from(3), "newer than this coworker reads"),
+        (
+            Value::from(coworker::io::model_file::SCHEMA_VERSION + 1),
+            "newer than this coworker reads",
+        ),
         (Value::from(0), "predates schema 1"),
         (Value::Null, "predates schema 1"),
     ] {

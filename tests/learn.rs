@@ -17,9 +17,14 @@ fn root() -> PathBuf {
 fn golden_v1_model_file_keeps_loading_and_round_trips_exactly() {
     let path = root().join("tests/fixtures/model-v1.json");
     let m = ModelFile::read(&path).expect("golden model file");
-    // Written by schema 1, migrated on read (no calibration).
-    assert_eq!(m.schema_version, 2);
+    // Written by schema 1, migrated on read (no calibration, absolute frame).
+    assert_eq!(m.schema_version, coworker::io::model_file::SCHEMA_VERSION);
     assert!(m.calibration.is_none());
+    assert_eq!(m.gmr.frame, coworker::predict::gmr::GmrFrame::Absolute);
+    assert_eq!(
+        m.predictor.gmr_frame,
+        coworker::predict::gmr::GmrFrame::Absolute
+    );
     assert_eq!(m.trials_seen, vec!["B/trial_01", "B/trial_02"]);
     let cell = CellParams::default().check().expect("cell");
     let p = m.predictor(&cell, &path).expect("predictor");
