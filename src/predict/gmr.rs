@@ -214,11 +214,9 @@ fn chol(cov: &DMatrix<f64>) -> Result<(DMatrix<f64>, f64), GaussError> {
 /// (absolute frame), or `[v_{t-1}, ..., v_{t-d+1}, v_t]` per t with d + 1
 /// (velocity frame, `v_s = x_s - x_{s-1}`).
 pub fn joint_samples(points: &[[f64; 2]], d: usize, frame: GmrFrame, out: &mut Vec<f64>) -> usize {
-    let lag = match frame {
-        GmrFrame::Absolute => 0,
-        GmrFrame::Velocity => 1,
-    };
-    if points.len() < d + lag {
+    // The first t with the history a forecast needs.
+    let first = frame.history_positions(d);
+    if points.len() <= first {
         return 0;
     }
     let value = |t: usize| -> [f64; 2] {
@@ -231,7 +229,7 @@ pub fn joint_samples(points: &[[f64; 2]], d: usize, frame: GmrFrame, out: &mut V
         }
     };
     let mut n = 0;
-    for t in d - 1 + lag..points.len() {
+    for t in first..points.len() {
         for k in 1..d {
             out.extend_from_slice(&value(t - k));
         }
@@ -820,12 +818,13 @@ impl<const H: usize> CompiledH<H> {
     }
 
     /// Eq. 7-11 at history `h`, with the history covariance `p` propagated
-    /// (zero for the paper's rule); returns the step and the cross-covariance.
+    /// (zero for the paper's rule); returns the step, the cross-covariance
+    /// `sum w A p` and the weighted map `sum w A` (both zero without `p`).
     fn step(
         &mut self,
         h: &SVector<f64, H>,
         p: Option<&SMatrix<f64, H, H>>,
-    ) -> (Step, SMatrix<f64, 2, H>) {
+    ) -> (Step, SMatrix<f64, 2, H>, SMatrix<f64, 2, H>) {
         for (w, r) in self.w.iter_mut().zip(&self.regs) {
             *w = r.log_pi + r.hist.log_pdf(h);
         }
@@ -836,6 +835,8 @@ impl<const H: usize> CompiledH<H> {
         }
         let mut cov = Matrix2::zeros();
         let mut cross = SMatrix::<f64, 2, H>::zeros();
+        // sum w A, the step's linear map (with `p` only).
+        let mut abar = SMatrix::<f64, 2, H>::zeros();
         for (w, r) in self.w.iter().zip(&self.regs) {
             if *w < 1e-12 {
                 continue;
@@ -846,6 +847,7 @@ impl<const H: usize> CompiledH<H> {
                 let ap = r.a * p;
                 c += ap * r.a.transpose();
                 cross += ap * *w;
+                abar += r.a * *w;
             }
             cov += c * *w;
         }
@@ -855,6 +857,7 @@ impl<const H: usize> CompiledH<H> {
                 cov: (cov + cov.transpose()) * 0.5,
             },
             cross,
+            abar,
         )
     }
 
@@ -890,7 +893,7 @@ impl<const H: usize> CompiledH<H> {
         let mut h = SVector::<f64, H>::from_fn(|r, _| recent[r / 2][r % 2]);
         let mut p = SMatrix::<f64, H, H>::zeros();
         for o in out.iter_mut() {
-            let (s, cross) = match mode {
+            let (s, cross, _) = match mode {
                 RolloutMode::Paper => self.step(&h, None),
                 RolloutMode::MomentMatching => self.step(&h, Some(&p)),
             };
@@ -918,7 +921,7 @@ impl<const H: usize> CompiledH<H> {
         for o in out.iter_mut() {
             match mode {
                 RolloutMode::Paper => {
-                    let (s, _) = self.step(&h, None);
+                    let (s, _, _) = self.step(&h, None);
                     x += s.mean;
                     h = Self::shift_mean(&h, &s.mean);
                     *o = Step {
@@ -927,13 +930,7 @@ impl<const H: usize> CompiledH<H> {
                     };
                 }
                 RolloutMode::MomentMatching => {
-                    let (s, cvh) = self.step(&h, Some(&phh));
-                    let mut abar = SMatrix::<f64, 2, H>::zeros();
-                    for (w, r) in self.w.iter().zip(&self.regs) {
-                        if *w >= 1e-12 {
-                            abar += r.a * *w;
-                        }
-                    }
+                    let (s, cvh, abar) = self.step(&h, Some(&phh));
                     // Cov(x, v) = P_xh Abar^T.
                     let cxv = pxh * abar.transpose();
                     x += s.mean;
@@ -989,10 +986,8 @@ macro_rules! dispatch {
 impl Compiled {
     /// Positions of history the model needs (d - 1, or d in the velocity frame).
     pub fn history_len(&self) -> usize {
-        dispatch!(self, c => match c.frame {
-            GmrFrame::Absolute => c.regs.first().map(|r| r.a.ncols()).unwrap_or(0) / 2,
-            GmrFrame::Velocity => c.regs.first().map(|r| r.a.ncols() / 2 + 1).unwrap_or(0),
-        })
+        // H = 2(d-1) history values.
+        dispatch!(self, c => c.regs.first().map_or(0, |r| c.frame.history_positions(r.a.ncols() / 2 + 1)))
     }
 
     /// One-step conditional (eq. 7-11) from `recent` (most recent first, d-1 positions).
