@@ -178,25 +178,57 @@ fn synth_is_deterministic_and_refuses_to_overwrite() {
 }
 
 #[test]
-fn shipped_dataset_is_reproducible_from_its_command() {
-    let d = tempfile::tempdir().expect("tmp");
-    let out = d.path().join("paper-cell");
-    let o = run(&[
-        "synth",
-        "--cell",
-        "datasets/paper-cell/cell.toml",
-        "--out",
-        out.to_str().expect("utf8"),
-        "--seed",
-        "1",
-    ]);
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let shipped = tree_bytes(&root().join("datasets/paper-cell"));
-    let fresh = tree_bytes(&out);
-    assert_eq!(shipped.len(), 70 * 2 + 2, "70 bags, cell and manifest");
-    assert!(
-        shipped == fresh,
-        "datasets/paper-cell differs from `coworker synth --seed 1`; regenerate it"
+fn shipped_datasets_are_reproducible_from_their_commands() {
+    // The commands in datasets/README.md.
+    for (name, extra) in [
+        ("paper-cell", &[][..]),
+        (
+            "novice-cell",
+            &[
+                "--novice-spread",
+                "2",
+                "--novice-berth-m",
+                "0.25",
+                "--name",
+                "novice-cell",
+            ][..],
+        ),
+    ] {
+        let d = tempfile::tempdir().expect("tmp");
+        let out = d.path().join(name);
+        let mut args = vec![
+            "synth",
+            "--cell",
+            "datasets/paper-cell/cell.toml",
+            "--out",
+            out.to_str().expect("utf8"),
+            "--seed",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        let o = run(&args);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        let shipped = tree_bytes(&root().join("datasets").join(name));
+        let fresh = tree_bytes(&out);
+        assert_eq!(
+            shipped.len(),
+            70 * 2 + 2,
+            "{name}: 70 bags, cell and manifest"
+        );
+        assert!(
+            shipped == fresh,
+            "datasets/{name} differs from `coworker synth --seed 1 {extra:?}`; regenerate it"
+        );
+    }
+    // The two share the cell file and the practised draws; habituation
+    // changes the walks.
+    let a = tree_bytes(&root().join("datasets/paper-cell"));
+    let b = tree_bytes(&root().join("datasets/novice-cell"));
+    let file = |t: &[(String, Vec<u8>)], f: &str| t.iter().find(|(n, _)| n == f).cloned();
+    assert_eq!(file(&a, "cell.toml"), file(&b, "cell.toml"));
+    assert_ne!(
+        file(&a, "A/trial_01/trial_01_0.mcap"),
+        file(&b, "A/trial_01/trial_01_0.mcap")
     );
 }
 

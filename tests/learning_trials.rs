@@ -26,7 +26,14 @@ const PARTICIPANTS: [&str; 5] = ["A", "B", "C", "D", "E"];
 
 /// The shipped dataset's directory and cell.
 fn dataset() -> (PathBuf, Cell) {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/paper-cell");
+    dataset_named("paper-cell")
+}
+
+/// A shipped dataset's directory and cell.
+fn dataset_named(name: &str) -> (PathBuf, Cell) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("datasets")
+        .join(name);
     let cell = coworker::io::cell_file::load(&root.join("cell.toml")).expect("cell");
     (root, cell)
 }
@@ -205,4 +212,87 @@ fn prediction_error_falls_once_a_trial_is_learned_then_levels() {
         // position history predicts.
     }
     eprintln!("{}", rows.join("\n"));
+}
+
+/// Accuracy on `track` of the model after learning step `step`.
+fn held_out_under(
+    step: &LearnStep,
+    track: &Resampled,
+    t_p: usize,
+) -> coworker::predict::model::Accuracy {
+    let mut f = GmrForecaster {
+        compiled: step.model.gmr.compile(1e-9).expect("compile"),
+        mode: RolloutMode::MomentMatching,
+    };
+    evaluate(&mut f, track, t_p, 1)
+}
+
+#[test]
+fn on_the_novice_dataset_prediction_error_falls_as_trials_are_learned() {
+    // `datasets/novice-cell`: the same cell, participants and draws as
+    // paper-cell, but the workers are new to the task (habituation: trial
+    // k's per-trial variation is 1 + 2 exp(-k / 2) times a practised
+    // worker's, and their walks start bowed 0.15-0.35 m away from the arm,
+    // settling as exp(-k / 2)). The held-out trial 10 is predicted by the
+    // snapshots of trials 1..k: the model that has followed the worker's
+    // habit forming predicts the practised walk better.
+    let (root, cell) = dataset_named("novice-cell");
+    let t_p = cell.params().predictor.t_p_steps;
+    let mut rows = Vec::new();
+    let mut prequential_fell = 0;
+    for p in PARTICIPANTS {
+        let trials = tracks(&root, &cell, p, 1..=10);
+        let steps = learn(&cell, &trials[..9]);
+        let ade_under = |k: usize| {
+            let a = held_out_under(&steps[k - 1], &trials[9], t_p);
+            (a.ade(1.0), a.ade(2.0))
+        };
+        let curve: Vec<(usize, (f64, f64))> = [1, 3, 5, 9].map(|k| (k, ade_under(k))).into();
+        let (first, last) = (curve[0].1, curve[3].1);
+        // Trial k's prequential ADE@1s under the model of trials 1..k-1.
+        let preq: Vec<f64> = steps
+            .iter()
+            .filter_map(|st| st.prequential.map(|q| q.ade_1s))
+            .collect();
+        assert_eq!(preq.len(), 8);
+        let early = preq[..3].iter().sum::<f64>() / 3.0;
+        let late = preq[5..].iter().sum::<f64>() / 3.0;
+        prequential_fell += usize::from(late < early);
+        rows.push(format!(
+            "{p}: trial 10 ADE@1s/2s under snapshots {}; prequential ADE@1s trials 2-9 {} (mean 2-4 {early:.3}, 7-9 {late:.3})",
+            curve
+                .iter()
+                .map(|(k, (a1, a2))| format!("{k}: {a1:.3}/{a2:.3}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            preq.iter()
+                .map(|a| format!("{a:.3}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        ));
+        // For every participant: the model of nine trials beats the model of
+        // one on the held-out trial, by a fifth at 1 s.
+        assert!(last.0 < 0.8 * first.0, "{}", rows.join("\n"));
+        assert!(last.1 < first.1, "{}", rows.join("\n"));
+    }
+    eprintln!("{}", rows.join("\n"));
+    assert_eq!(prequential_fell, 5, "{}", rows.join("\n"));
+}
+
+#[test]
+fn on_the_practised_dataset_one_trial_teaches_the_walks() {
+    // The contrast (paper-cell, practised workers whose walks repeat within a
+    // few centimetres): the held-out trial 10 is predicted about as well by
+    // the model of trial 1 as by that of trials 1-9 - the learning curve is
+    // level after the first trial, which is why novice-cell exists.
+    let (root, cell) = dataset();
+    let t_p = cell.params().predictor.t_p_steps;
+    for p in PARTICIPANTS {
+        let trials = tracks(&root, &cell, p, 1..=10);
+        let steps = learn(&cell, &trials[..9]);
+        let ade = |k: usize| held_out_under(&steps[k - 1], &trials[9], t_p).ade(1.0);
+        let (a1, a9) = (ade(1), ade(9));
+        eprintln!("{p}: paper-cell trial 10 ADE@1s under snapshot 1 {a1:.3}, 9 {a9:.3}");
+        assert!((a9 - a1).abs() < 0.15 * a1, "{p}: {a1} {a9}");
+    }
 }

@@ -72,6 +72,18 @@ pub struct SynthParams {
     pub adapt_speed_per_trial: f64,
     /// Dwell decrease per trial (fraction).
     pub adapt_dwell_per_trial: f64,
+    /// Habituation: how much more a novice's walks vary from trial to trial
+    /// than a practised worker's. Trial k (from 0) scales every per-trial
+    /// variation (path bend, standing jitter, speed, time warp) by
+    /// 1 + `novice_spread` exp(-k / `habituation_trials`). 0: no habituation.
+    pub novice_spread: f64,
+    /// Habituation: a novice's extra berth, m. Each participant's walks start
+    /// bowed this far (times a per-participant factor in [0.6, 1.4]) away from
+    /// the arm and settle onto their practised path as exp(-k /
+    /// `habituation_trials`). 0: none.
+    pub novice_berth_m: f64,
+    /// Habituation time constant, trials.
+    pub habituation_trials: f64,
     /// Random seed.
     pub seed: u64,
 }
@@ -85,6 +97,9 @@ impl Default for SynthParams {
             noise_m: 0.01,
             adapt_speed_per_trial: 0.01,
             adapt_dwell_per_trial: 0.02,
+            novice_spread: 0.0,
+            novice_berth_m: 0.0,
+            habituation_trials: 2.0,
             seed: 1,
         }
     }
@@ -124,6 +139,17 @@ impl SynthParams {
             && (0.0..0.1).contains(&self.adapt_dwell_per_trial))
         {
             return bad("adapt_dwell_per_trial", "must be in [0, 0.1)");
+        }
+        if !(self.novice_spread.is_finite() && (0.0..=10.0).contains(&self.novice_spread)) {
+            return bad("novice_spread", "must be in [0, 10]");
+        }
+        if !(self.novice_berth_m.is_finite() && (0.0..=0.5).contains(&self.novice_berth_m)) {
+            return bad("novice_berth_m", "must be in [0, 0.5] m");
+        }
+        if !(self.habituation_trials.is_finite()
+            && (0.1..=1000.0).contains(&self.habituation_trials))
+        {
+            return bad("habituation_trials", "must be in [0.1, 1000]");
         }
         Ok(ValidSynthParams(self))
     }
@@ -263,6 +289,9 @@ struct Participant {
     curvature: f64,
     dwell: Vec<f64>,
     stand_offset: V2,
+    /// Factor on `novice_berth_m` (drawn from its own stream, so a dataset
+    /// without habituation is unchanged).
+    berth_factor: f64,
 }
 
 fn perp(a: V2, b: V2) -> V2 {
@@ -286,6 +315,10 @@ pub fn generate(cell: &Cell, params: &ValidSynthParams) -> Vec<SynthTrial> {
             curvature: prng.gen_range(-0.15..0.15),
             dwell: (0..n_pos).map(|_| prng.gen_range(2.0..4.5)).collect(),
             stand_offset: V2::new(prng.gen_range(-0.05..0.05), prng.gen_range(-0.04..0.04)),
+            berth_factor: rand::rngs::StdRng::seed_from_u64(
+                p.seed ^ 0x4841_4249_5455_4154 ^ (pi as u64 + 1),
+            )
+            .gen_range(0.6..1.4),
         };
         let total = p.regular + p.irregular;
         for k in 0..total {
@@ -321,7 +354,19 @@ fn one_trial(
     pattern: Option<&'static str>,
     rng: &mut rand::rngs::StdRng,
 ) -> TrialData {
-    let speed = part.speed * (1.0 + p.adapt_speed_per_trial * level) * rng.gen_range(0.93..1.07);
+    // Habituation: the per-trial variation (x spread) and the novice's berth
+    // (x novice) fade with practice; both are exactly 1 and 0 without it.
+    let novice = (-level / p.habituation_trials).exp();
+    let spread = 1.0 + p.novice_spread * novice;
+    let berth = p.novice_berth_m * part.berth_factor * novice;
+    let jitter: f64 = rng.gen_range(0.93..1.07);
+    // (Bit for bit the draw itself without habituation.)
+    let jitter = if spread == 1.0 {
+        jitter
+    } else {
+        (1.0 + (jitter - 1.0) * spread).max(0.5)
+    };
+    let speed = part.speed * (1.0 + p.adapt_speed_per_trial * level) * jitter;
     let dwell_scale = (1.0 - p.adapt_dwell_per_trial * level).max(0.5);
     let positions = cell.positions();
     let stand: Vec<V2> = positions
@@ -329,7 +374,7 @@ fn one_trial(
         .map(|w| {
             w.position
                 + part.stand_offset
-                + V2::new(rng.gen_range(-0.02..0.02), rng.gen_range(-0.02..0.02))
+                + V2::new(rng.gen_range(-0.02..0.02), rng.gen_range(-0.02..0.02)) * spread
         })
         .collect();
     let cycle = cell.cycle();
@@ -349,11 +394,17 @@ fn one_trial(
             Piece::Walk {
                 path,
                 duration,
-                warp: rng.gen_range(-0.25..0.25),
+                warp: (rng.gen_range(-0.25..0.25) * spread).clamp(-0.45, 0.45),
             }
         };
-        let bend = (part.curvature + rng.gen_range(-0.04..0.04)) * (b - a).norm().min(1.5) / 1.5;
-        let mid = 0.5 * (a + b) + perp(a, b) * bend;
+        let bend =
+            (part.curvature + rng.gen_range(-0.04..0.04) * spread) * (b - a).norm().min(1.5) / 1.5;
+        let mut mid = 0.5 * (a + b) + perp(a, b) * bend;
+        if berth > 0.0 {
+            // Away from the arm, scaled like the bend by the walk's length.
+            let away = (0.5 * (a + b) - base).normalize();
+            mid += away * berth * (b - a).norm().min(1.5) / 1.5;
+        }
         match (leg, pattern) {
             (0, Some("detour")) => {
                 // Through the arm's delivery area: pass 0.35-0.45 m from the base side.
@@ -541,6 +592,66 @@ mod tests {
         let regular = closest(&trials[0]);
         let detour = closest(&trials[3]);
         assert!(detour + 0.25 < regular, "detour {detour} regular {regular}");
+    }
+
+    #[test]
+    fn a_novice_walks_wider_and_settles_with_practice() {
+        let cell = CellParams::default().check().expect("cell");
+        let gen = |spread: f64, berth: f64| {
+            generate(
+                &cell,
+                &SynthParams {
+                    participants: 3,
+                    regular: 10,
+                    irregular: 0,
+                    novice_spread: spread,
+                    novice_berth_m: berth,
+                    ..SynthParams::default()
+                }
+                .check()
+                .expect("params"),
+            )
+        };
+        let base = cell.arm_base();
+        // Mean offset away from the arm of the Start -> Task 1 walk's middle
+        // stretch (within 0.3 m of the midpoint along the walk).
+        let (a, b) = (cell.positions()[0].position, cell.positions()[1].position);
+        let (mid, along) = (0.5 * (a + b), (b - a).normalize());
+        let away = (mid - base).normalize();
+        let berth = |t: &SynthTrial| {
+            let (from, to) = (t.dwells[0].end_s, t.dwells[1].start_s);
+            let offs: Vec<f64> = t
+                .truth
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| (from..to).contains(&(*i as f64 * cell.dt_s())))
+                .map(|(_, &(x, y))| V2::new(x, y) - mid)
+                .filter(|r| r.dot(&along).abs() < 0.3)
+                .map(|r| r.dot(&away))
+                .collect();
+            offs.iter().sum::<f64>() / offs.len() as f64
+        };
+        let practised = gen(0.0, 0.0);
+        let novice = gen(2.0, 0.25);
+        for p in 0..3 {
+            let (pr, nv) = (
+                &practised[p * 10..p * 10 + 10],
+                &novice[p * 10..p * 10 + 10],
+            );
+            // Trial 1 walks 0.15-0.35 m wider of the arm at the middle (the
+            // bow, give or take the bend's own scaled variation); by trial 10
+            // (exp(-4.5) of it left) the novice walks as the practised
+            // worker does.
+            let extra_first = berth(&nv[0]) - berth(&pr[0]);
+            let extra_last = berth(&nv[9]) - berth(&pr[9]);
+            assert!(extra_first > 0.1, "participant {p}: {extra_first}");
+            assert!(extra_last.abs() < 0.02, "participant {p}: {extra_last}");
+            // Same draws: the trial's timeline (dwells) is the practised one
+            // but for the speed, whose variation is scaled.
+            assert_eq!(nv[0].dwells.len(), pr[0].dwells.len());
+        }
+        // Without habituation the parameters change nothing.
+        assert_eq!(practised, gen(0.0, 0.0));
     }
 
     #[test]

@@ -167,6 +167,20 @@ pub struct SynthArgs {
     /// Tracker noise per axis, m.
     #[arg(long, default_value_t = 0.01)]
     pub noise_m: f64,
+    /// Habituation: trial k's per-trial variation is 1 + N exp(-k / T) times
+    /// a practised worker's (T = --habituation-trials). 0: none.
+    #[arg(long, default_value_t = 0.0)]
+    pub novice_spread: f64,
+    /// Habituation: a novice's extra berth away from the arm, m, fading as
+    /// exp(-k / T). 0: none.
+    #[arg(long, default_value_t = 0.0)]
+    pub novice_berth_m: f64,
+    /// Habituation time constant T, trials.
+    #[arg(long, default_value_t = 2.0)]
+    pub habituation_trials: f64,
+    /// Dataset name in the manifest (default: the cell's name).
+    #[arg(long)]
+    pub name: Option<String>,
     /// Replace an existing dataset in OUT.
     #[arg(long)]
     pub force: bool,

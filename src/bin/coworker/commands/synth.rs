@@ -20,6 +20,9 @@ pub fn run(a: SynthArgs) -> Result<Outcome> {
         regular: a.regular,
         irregular: a.irregular,
         noise_m: a.noise_m,
+        novice_spread: a.novice_spread,
+        novice_berth_m: a.novice_berth_m,
+        habituation_trials: a.habituation_trials,
         seed: a.seed,
         ..SynthParams::default()
     }
@@ -57,7 +60,7 @@ pub fn run(a: SynthArgs) -> Result<Outcome> {
     let mut parameters = toml::Table::new();
     parameters.insert("synth".into(), toml::Value::try_from(params.get())?);
     let mut manifest = Manifest::new(
-        &cell.params().name,
+        a.name.as_deref().unwrap_or(&cell.params().name),
         Provenance {
             command: "coworker synth".into(),
             seed: Some(a.seed),

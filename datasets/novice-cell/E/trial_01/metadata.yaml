@@ -1,0 +1,29 @@
+rosbag2_bagfile_information:
+  version: 9
+  storage_identifier: mcap
+  duration:
+    nanoseconds: 17400000000
+  starting_time:
+    nanoseconds_since_epoch: 1767610320000000000
+  message_count: 581
+  topics_with_message_count:
+    - topic_metadata:
+        name: /worker/position
+        type: geometry_msgs/msg/PointStamped
+        serialization_format: cdr
+        offered_qos_profiles: []
+        type_description_hash: ""
+      message_count: 581
+  compression_format: ""
+  compression_mode: ""
+  relative_file_paths:
+    - trial_01_0.mcap
+  files:
+    - path: trial_01_0.mcap
+      starting_time:
+        nanoseconds_since_epoch: 1767610320000000000
+      duration:
+        nanoseconds: 17400000000
+      message_count: 581
+  custom_data: ~
+  ros_distro: ""
