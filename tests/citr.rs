@@ -141,17 +141,14 @@ fn run(clips: &Clips, deletion: bool) -> Vec<(&'static str, Metrics)> {
     .expect("learn");
     let last = steps.last().expect("learned");
     let mdl = &last.model;
-    let scale = last.calibration.as_ref().expect("calibrated").scale.clone();
+    let calibration = last.calibration.as_ref().expect("calibrated");
     let mut cv = ConstantVelocity::fit(&clips.learn.iter().collect::<Vec<_>>(), t_p);
     let mut mm = moment_matching(mdl);
     let mut paper = GmrForecaster {
         compiled: mdl.gmr.compile(1e-9).expect("compile"),
         mode: RolloutMode::Paper,
     };
-    let mut cal = Calibrated {
-        inner: moment_matching(mdl),
-        scale,
-    };
+    let mut cal = Calibrated::new(moment_matching(mdl), Some(calibration));
     let title = format!(
         "CITR, unit deletion {deletion}: {} GMR units after {} learning tracks; 8 test tracks",
         mdl.gmr.components.len(),
@@ -192,13 +189,10 @@ fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static
         BATCH_FOLDS,
     )
     .expect("batch fit");
-    let scale = fit.calibration.expect("calibration").scale;
+    let calibration = fit.calibration.expect("calibration");
     let mut cv = ConstantVelocity::fit(&clips.learn.iter().collect::<Vec<_>>(), t_p);
     let mut g = moment_matching(&fit.model);
-    let mut cal = Calibrated {
-        inner: moment_matching(&fit.model),
-        scale,
-    };
+    let mut cal = Calibrated::new(moment_matching(&fit.model), Some(&calibration));
     let title = format!(
         "CITR, batch EM with {components} units over {} learning tracks, {frame:?} frame; 8 test tracks",
         clips.learn.len()
@@ -262,29 +256,30 @@ fn citr_gmr_against_constant_velocity() {
     assert!(cal.cov95_1s >= 0.9 && cal.cov95_2s >= 0.9, "{cal:?}");
     // More units fit the learning paths closer and generalise worse.
     assert!(batch12[0].1.ade_1s > g.ade_1s);
-    // The absolute frame's calibrated ellipses are conservative: fold models
-    // predict held-out +y walks as -y ones (README, Real walking), so the
-    // cross-validated scale is the failures'.
-    assert!(cal.cov50_1s > 0.85, "{cal:?}");
+    // The calibrated regions (one split-conformal radius per level and
+    // horizon, fitted by cross-validation) hold the 50 % level in the
+    // absolute frame too; its 90 and 95 % regions are conservative: fold
+    // models predict held-out +y walks as -y ones (README, Real walking), so
+    // the cross-validated tail is the failures'.
+    assert!((cal.cov50_1s - 0.5).abs() <= 0.05, "{cal:?}");
     // The velocity frame (displacements; translation invariant) beats the
     // absolute frame and constant velocity at 1 s and 2 s, and its
-    // cross-validated calibration holds the 90 and 95 % levels to within
-    // 0.05 at 1 s and 2 s; the 50 % ellipse still over-covers (heavy tails).
+    // cross-validated regions hold the 50, 90 and 95 % levels to within
+    // 0.05 at 1 s; at 2 s the 95 % region does not under-cover (it holds
+    // every test point: the folds' tail is heavier than the test clip's).
     let (vg, vcal) = (&vel6[0].1, &vel6[1].1);
     assert!(
         vg.ade_1s < g.ade_1s && vg.ade_2s < g.ade_2s,
         "{vg:?} vs {g:?}"
     );
     assert!(vcal.median_nll < cv.median_nll, "{vcal:?} vs {cv:?}");
+    eprintln!("velocity calibrated: {vcal:?}");
     for (got, want) in [
+        (vcal.cov50_1s, 0.50),
         (vcal.cov90_1s, 0.90),
         (vcal.cov95_1s, 0.95),
-        (vcal.cov95_2s, 0.95),
     ] {
         assert!((got - want).abs() <= 0.05, "{got} vs {want}: {vcal:?}");
     }
-    assert!(
-        vcal.cov50_1s < cal.cov50_1s - 0.15 && vcal.cov50_1s > 0.5,
-        "{vcal:?} vs {cal:?}"
-    );
+    assert!(vcal.cov95_2s >= 0.95, "{vcal:?}");
 }

@@ -48,6 +48,7 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("model-v1.json", "coworker.model", 1),
     ("model-v2.json", "coworker.model", 2),
     ("model-v3.json", "coworker.model", 3),
+    ("model-v4.json", "coworker.model", 4),
     ("learning-curve-v1.json", "coworker.learning-curve", 1),
     ("predict-metrics-v1.json", "coworker.predict-metrics", 1),
     ("simulate-summary-v1.json", "coworker.simulate-summary", 1),
@@ -107,10 +108,15 @@ fn every_json_golden_keeps_loading_with_its_format_and_version() {
         ("model-v1.json", false),
         ("model-v2.json", true),
         ("model-v3.json", true),
+        ("model-v4.json", true),
     ] {
         let p = golden().join(file);
         let m = ModelFile::read(&p).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(m.calibration.is_some(), calibrated, "{file}");
+        // Region radii from v4 on; older calibrations load without them.
+        if let Some(c) = &m.calibration {
+            assert_eq!(c.regions.is_empty(), file != "model-v4.json", "{file}");
+        }
         let text = serde_json::to_string_pretty(&m).expect("ser");
         assert_eq!(ModelFile::parse(&text, &p).expect("again"), m);
         let cell = CellParams::default().check().expect("cell");
@@ -260,8 +266,8 @@ fn regenerate() {
         }
         std::fs::copy(&src, g.join(name)).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
     };
-    // model-v1.json and model-v2.json are frozen; the current one is v3.
-    copy(out.join("models/B/model_trial_02.json"), "model-v3.json");
+    // model-v1.json to model-v3.json are frozen; the current one is v4.
+    copy(out.join("models/B/model_trial_02.json"), "model-v4.json");
     copy(
         out.join("models/B/learning_curve.json"),
         "learning-curve-v1.json",

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 /// The model file's `format`.
 pub const FORMAT: &str = "coworker.model";
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// The oldest schema this build reads. Migrations on read:
 /// - v1 -> v2: v2 added `calibration` (per-horizon covariance scales fitted
@@ -25,6 +25,10 @@ pub const SCHEMA_VERSION: u32 = 3;
 /// - v2 -> v3: v3 added `gmr.frame` and `predictor.gmr_frame` (the GMR's
 ///   joint vector of positions or of displacements); older files hold
 ///   positions and load as `absolute`.
+/// - v3 -> v4: v4 added `calibration.regions` (the 50/90/95 % region radii
+///   per horizon, split-conformal); older files load without them and their
+///   calibrated regions are the chi-square ellipses of the scaled
+///   covariance, as before.
 pub const OLDEST_SCHEMA_VERSION: u32 = 1;
 
 /// Why a model file could not be used.

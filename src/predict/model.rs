@@ -420,6 +420,10 @@ pub struct Accuracy {
     /// Every squared Mahalanobis distance of the truth, per horizon (index
     /// h-1), for quantiles (calibration).
     pub d2: Vec<Vec<f64>>,
+    /// Region radii the hits are counted against ([`Forecaster::regions`];
+    /// None: the chi-square radii of [`COVERAGE_LEVELS`]).
+    #[serde(skip)]
+    pub regions: Option<Vec<[f64; 3]>>,
 }
 
 impl Accuracy {
@@ -433,7 +437,15 @@ impl Accuracy {
             inside: vec![[0; 3]; t_p],
             nll_all: Vec::new(),
             d2: vec![Vec::new(); t_p],
+            regions: None,
         }
+    }
+
+    /// Counts region hits against `regions` (per horizon step, the last
+    /// holding beyond) instead of the chi-square radii.
+    pub fn with_regions(mut self, regions: Option<&[[f64; 3]]>) -> Self {
+        self.regions = regions.filter(|r| !r.is_empty()).map(<[_]>::to_vec);
+        self
     }
 
     /// Adds one predicted step against the truth.
@@ -449,8 +461,12 @@ impl Accuracy {
         self.count[h - 1] += 1;
         self.err_sum[h - 1] += e.norm();
         self.nll_sum[h - 1] += nll;
-        for (k, (_, q)) in COVERAGE_LEVELS.iter().enumerate() {
-            if m2 < *q {
+        let radii = match &self.regions {
+            Some(r) => r[(h - 1).min(r.len() - 1)],
+            None => COVERAGE_LEVELS.map(|(_, q)| q),
+        };
+        for (k, q) in radii.iter().enumerate() {
+            if m2 <= *q {
                 self.inside[h - 1][k] += 1;
             }
         }
@@ -588,6 +604,13 @@ pub trait Forecaster {
     fn inflation(&self) -> f64 {
         1.0
     }
+    /// Squared Mahalanobis radii of the forecaster's 50/90/95 % regions per
+    /// horizon step (index h-1; the last holds beyond), in units of the
+    /// covariances it returns. None: the Gaussian's own chi-square radii
+    /// ([`COVERAGE_LEVELS`]).
+    fn regions(&self) -> Option<&[[f64; 3]]> {
+        None
+    }
 }
 
 /// Per-horizon covariance scales that make a forecaster's ellipses hold
@@ -602,6 +625,14 @@ pub struct Calibration {
     pub scale: Vec<f64>,
     /// Prequential predictions per horizon the fit used (fewest over h).
     pub samples: usize,
+    /// Squared Mahalanobis radii of the 50/90/95 % regions per horizon step
+    /// (index h-1), under the scaled covariance: the split-conformal
+    /// quantiles of the fitting D_M^2, one per level, so every level holds
+    /// on the fitting data, however heavy the tail (one scale can match one
+    /// level only). Empty in models written before schema 4: the chi-square
+    /// radii are used.
+    #[serde(default)]
+    pub regions: Vec<[f64; 3]>,
 }
 
 /// Fewest predictions per horizon step to fit a scale from.
@@ -619,6 +650,7 @@ impl Calibration {
         let t_p = accs.iter().map(|a| a.d2.len()).max()?;
         let q2 = -2.0 * (1.0 - quantile).ln(); // 2-D chi-square quantile
         let mut scale = Vec::with_capacity(t_p);
+        let mut raw: Vec<Option<[f64; 3]>> = Vec::with_capacity(t_p);
         let mut samples = usize::MAX;
         let mut prev: Option<f64> = None;
         for h in 0..t_p {
@@ -632,21 +664,43 @@ impl Calibration {
             let s = if v.len() >= CALIBRATION_MIN_SAMPLES {
                 samples = samples.min(v.len());
                 v.sort_by(f64::total_cmp);
-                let k = ((quantile * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-                (v[k] / q2).clamp(1e-2, 1e6)
+                raw.push(Some(
+                    COVERAGE_LEVELS.map(|(a, _)| conformal_quantile(&v, a)),
+                ));
+                (conformal_quantile(&v, quantile) / q2).clamp(1e-2, 1e6)
             } else {
+                raw.push(None);
                 prev?
             };
             let s = prev.map_or(s, |p| s.max(p));
             scale.push(s);
             prev = Some(s);
         }
+        // Radii under the final (clamped, non-decreasing) scales; a horizon
+        // without enough samples keeps the previous one's.
+        let mut regions: Vec<[f64; 3]> = Vec::with_capacity(t_p);
+        for (h, r) in raw.iter().enumerate() {
+            let r = match r {
+                Some(q) => q.map(|x| x / scale[h]),
+                None => *regions.last()?,
+            };
+            regions.push(r);
+        }
         Some(Self {
             quantile,
             scale,
             samples,
+            regions,
         })
     }
+}
+
+/// The empirical `level` quantile of sorted `v` (not empty): its
+/// ceil(level n)-th smallest value, so at least that fraction of `v` lies at
+/// or below it.
+fn conformal_quantile(v: &[f64], level: f64) -> f64 {
+    let k = ((level * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    v[k]
 }
 
 /// A forecaster whose covariances are scaled by a [`Calibration`].
@@ -655,6 +709,20 @@ pub struct Calibrated<F> {
     pub inner: F,
     /// Scale per horizon step (the last one holds beyond).
     pub scale: Vec<f64>,
+    /// Region radii per horizon step ([`Calibration::regions`]; empty: the
+    /// chi-square radii).
+    pub regions: Vec<[f64; 3]>,
+}
+
+impl<F> Calibrated<F> {
+    /// `inner` with `c`'s scales and regions (None: unscaled).
+    pub fn new(inner: F, c: Option<&Calibration>) -> Self {
+        Self {
+            inner,
+            scale: c.map_or_else(|| vec![1.0], |c| c.scale.clone()),
+            regions: c.map(|c| c.regions.clone()).unwrap_or_default(),
+        }
+    }
 }
 
 impl<F: Forecaster> Forecaster for Calibrated<F> {
@@ -670,6 +738,9 @@ impl<F: Forecaster> Forecaster for Calibrated<F> {
     }
     fn inflation(&self) -> f64 {
         self.inner.inflation()
+    }
+    fn regions(&self) -> Option<&[[f64; 3]]> {
+        (!self.regions.is_empty()).then_some(self.regions.as_slice())
     }
 }
 
@@ -934,7 +1005,7 @@ fn causal_rollouts(
 
 /// Causal evaluation of a forecaster on a track (module header).
 pub fn evaluate(f: &mut dyn Forecaster, track: &Resampled, t_p: usize, stride: usize) -> Accuracy {
-    let mut acc = Accuracy::new(t_p, track.dt_s);
+    let mut acc = Accuracy::new(t_p, track.dt_s).with_regions(f.regions());
     causal_rollouts(f, track, t_p, stride, |p, t, out| {
         for (h, step) in (1..).zip(out) {
             acc.add(h, step, &Vector2::from(p[t + h]));
@@ -1135,6 +1206,74 @@ mod tests {
         assert!(Calibration::fit(&[&a], 0.9).is_none());
     }
 
+    /// Heavy-tailed D_M^2 (70 % of the predictions too confident by 0.3,
+    /// 30 % too narrow by 10; a departure tail): one scale fitted at 90 %
+    /// over-covers the 50 % ellipse, the per-level regions hold every
+    /// level, on the fitting data and on fresh draws of the same law, when
+    /// counted through [`Accuracy::with_regions`].
+    #[test]
+    fn calibration_regions_hold_every_level_where_one_scale_cannot() {
+        use rand::{Rng, SeedableRng};
+        let (t_p, n) = (3, 4000);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let mut draw = |h: usize| -> f64 {
+            let chi2 = -2.0 * (1.0 - rng.gen::<f64>()).ln();
+            let s = if rng.gen::<f64>() < 0.7 { 0.3 } else { 10.0 };
+            chi2 * s * (1.0 + h as f64)
+        };
+        let mut fit_on = Accuracy::new(t_p, 1.0);
+        for h in 0..t_p {
+            fit_on.d2[h] = (0..n).map(|_| draw(h)).collect();
+        }
+        let c = Calibration::fit(&[&fit_on], 0.9).expect("fit");
+        assert_eq!(c.regions.len(), t_p);
+        // Fresh predictions: unit covariance times the fitted scale, the truth
+        // at a D_M^2 (under the unit covariance) drawn from the same law.
+        let score = |regions: Option<&[[f64; 3]]>, draw: &mut dyn FnMut(usize) -> f64| {
+            let mut acc = Accuracy::new(t_p, 1.0).with_regions(regions);
+            for h in 1..=t_p {
+                for _ in 0..n {
+                    let d2 = draw(h - 1);
+                    let step = Step {
+                        mean: Vector2::zeros(),
+                        cov: Matrix2::identity() * c.scale[h - 1],
+                    };
+                    acc.add(h, &step, &Vector2::new(d2.sqrt(), 0.0));
+                }
+            }
+            acc
+        };
+        let with = score(Some(&c.regions), &mut draw);
+        let without = score(None, &mut draw);
+        for h in 1..=t_p {
+            for (k, (level, _)) in COVERAGE_LEVELS.iter().enumerate() {
+                let cov = with.coverage(k, h as f64);
+                assert!((cov - level).abs() < 0.025, "h {h} level {level}: {cov}");
+                // On the fitting data itself: at least the level, by at most 1/n more.
+                let inside = fit_on.d2[h - 1]
+                    .iter()
+                    .filter(|&&d| d / c.scale[h - 1] <= c.regions[h - 1][k])
+                    .count() as f64
+                    / n as f64;
+                assert!(
+                    inside >= *level && inside <= level + 1.5 / n as f64,
+                    "{inside}"
+                );
+            }
+            // One scale: right at 90 %, far over at 50 %.
+            assert!((without.coverage(1, h as f64) - 0.9).abs() < 0.025);
+            assert!(
+                without.coverage(0, h as f64) > 0.6,
+                "{}",
+                without.coverage(0, h as f64)
+            );
+        }
+        // The 90 % region is the scale's own chi-square ellipse.
+        for r in &c.regions {
+            assert!((r[1] / COVERAGE_LEVELS[1].1 - 1.0).abs() < 1e-12, "{r:?}");
+        }
+    }
+
     #[test]
     fn calibrated_forecaster_scales_each_horizon() {
         struct Unit;
@@ -1154,6 +1293,7 @@ mod tests {
         let mut f = Calibrated {
             inner: Unit,
             scale: vec![2.0, 3.0],
+            regions: Vec::new(),
         };
         let mut out = [Step::default(); 3];
         f.forecast(&[Vector2::zeros()], &mut out);

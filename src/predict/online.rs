@@ -194,7 +194,7 @@ pub fn run(
     table_stride: usize,
 ) -> OnlineRun {
     let t_p = cell.params().predictor.t_p_steps;
-    let mut acc = Accuracy::new(t_p, track.dt_s);
+    let mut acc = Accuracy::new(t_p, track.dt_s).with_regions(f.regions());
     let mut table = TrajectoryColumns::default();
     let mut op = OnlinePredictor::new(cell, f.history_len());
     let mut abnormality = Vec::new();

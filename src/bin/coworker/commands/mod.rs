@@ -151,10 +151,7 @@ pub fn forecaster(
         mode: RolloutMode::from(mode),
     };
     Ok(match mode {
-        ModeArg::Calibrated => Box::new(coworker::predict::model::Calibrated {
-            inner: g,
-            scale: calibration.map_or_else(|| vec![1.0], |c| c.scale.clone()),
-        }),
+        ModeArg::Calibrated => Box::new(coworker::predict::model::Calibrated::new(g, calibration)),
         ModeArg::Adaptive => Box::new(coworker::predict::model::Adaptive::new(g)),
         _ => Box::new(g),
     })
