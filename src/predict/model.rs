@@ -650,7 +650,7 @@ impl Calibration {
         let t_p = accs.iter().map(|a| a.d2.len()).max()?;
         let q2 = -2.0 * (1.0 - quantile).ln(); // 2-D chi-square quantile
         let mut scale = Vec::with_capacity(t_p);
-        let mut raw: Vec<Option<[f64; 3]>> = Vec::with_capacity(t_p);
+        let mut regions: Vec<[f64; 3]> = Vec::with_capacity(t_p);
         let mut samples = usize::MAX;
         let mut prev: Option<f64> = None;
         for h in 0..t_p {
@@ -661,30 +661,25 @@ impl Calibration {
                 .copied()
                 .filter(|x| x.is_finite())
                 .collect();
-            let s = if v.len() >= CALIBRATION_MIN_SAMPLES {
+            let quantiles = (v.len() >= CALIBRATION_MIN_SAMPLES).then(|| {
                 samples = samples.min(v.len());
                 v.sort_by(f64::total_cmp);
-                raw.push(Some(
-                    COVERAGE_LEVELS.map(|(a, _)| conformal_quantile(&v, a)),
-                ));
-                (conformal_quantile(&v, quantile) / q2).clamp(1e-2, 1e6)
-            } else {
-                raw.push(None);
-                prev?
+                COVERAGE_LEVELS.map(|(a, _)| conformal_quantile(&v, a))
+            });
+            let s = match quantiles {
+                Some(_) => (conformal_quantile(&v, quantile) / q2).clamp(1e-2, 1e6),
+                None => prev?,
             };
             let s = prev.map_or(s, |p| s.max(p));
-            scale.push(s);
-            prev = Some(s);
-        }
-        // Radii under the final (clamped, non-decreasing) scales; a horizon
-        // without enough samples keeps the previous one's.
-        let mut regions: Vec<[f64; 3]> = Vec::with_capacity(t_p);
-        for (h, r) in raw.iter().enumerate() {
-            let r = match r {
-                Some(q) => q.map(|x| x / scale[h]),
+            // Radii under this horizon's final (clamped, non-decreasing)
+            // scale; a horizon without enough samples keeps the previous one's.
+            let r = match quantiles {
+                Some(q) => q.map(|x| x / s),
                 None => *regions.last()?,
             };
+            scale.push(s);
             regions.push(r);
+            prev = Some(s);
         }
         Some(Self {
             quantile,

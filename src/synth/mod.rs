@@ -397,13 +397,14 @@ fn one_trial(
                 warp: (rng.gen_range(-0.25..0.25) * spread).clamp(-0.45, 0.45),
             }
         };
-        let bend =
-            (part.curvature + rng.gen_range(-0.04..0.04) * spread) * (b - a).norm().min(1.5) / 1.5;
+        // Bend and berth grow with the walk's length up to 1.5 m (written
+        // `* length / 1.5`, as the shipped bags were generated, bit for bit).
+        let length = (b - a).norm().min(1.5);
+        let bend = (part.curvature + rng.gen_range(-0.04..0.04) * spread) * length / 1.5;
         let mut mid = 0.5 * (a + b) + perp(a, b) * bend;
         if berth > 0.0 {
-            // Away from the arm, scaled like the bend by the walk's length.
             let away = (0.5 * (a + b) - base).normalize();
-            mid += away * berth * (b - a).norm().min(1.5) / 1.5;
+            mid += away * berth * length / 1.5;
         }
         match (leg, pattern) {
             (0, Some("detour")) => {
@@ -646,9 +647,18 @@ mod tests {
             let extra_last = berth(&nv[9]) - berth(&pr[9]);
             assert!(extra_first > 0.1, "participant {p}: {extra_first}");
             assert!(extra_last.abs() < 0.02, "participant {p}: {extra_last}");
-            // Same draws: the trial's timeline (dwells) is the practised one
-            // but for the speed, whose variation is scaled.
-            assert_eq!(nv[0].dwells.len(), pr[0].dwells.len());
+            // Same draws: habituation scales the walks only, so every dwell
+            // lasts as long as the practised worker's (to rounding: the
+            // dwells' times accumulate the walks' durations).
+            for k in [0, 9] {
+                for (x, y) in nv[k].dwells.iter().zip(&pr[k].dwells) {
+                    let (dx, dy) = (x.end_s - x.start_s, y.end_s - y.start_s);
+                    assert!(
+                        (dx - dy).abs() < 1e-9,
+                        "participant {p} trial {k}: {dx} {dy}"
+                    );
+                }
+            }
         }
         // Without habituation the parameters change nothing.
         assert_eq!(practised, gen(0.0, 0.0));
