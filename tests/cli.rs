@@ -299,7 +299,8 @@ fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
 
 /// The paper's findings that hold on the shipped dataset, as assertions
 /// (the one that does not - predicted variance keeping the larger distance
-/// on most irregular trials - is measured and reported in the README).
+/// over whole deliveries on most irregular trials - is measured and
+/// reported in the README; on the irregular walk itself it holds).
 fn check_paper_findings(rep: &Path) {
     let num = |r: &std::collections::BTreeMap<String, String>, k: &str| -> f64 {
         r[k].parse().unwrap_or_else(|_| panic!("{k}: {:?}", r[k]))
@@ -355,6 +356,29 @@ fn check_paper_findings(rep: &Path) {
     assert!(
         num(mv, "unfinished_deliveries") < 2.0 * num(pv, "unfinished_deliveries"),
         "the matched baseline delivers: {mv:?}"
+    );
+    // Fig. 18 on the irregular walk itself (Start -> Task 1 before the
+    // worker's arrival, the handover after it left out): the predicted
+    // variance holds the arm back from the irregularly walking worker on
+    // most irregular trials against the matched baseline (paper Fig. 15:
+    // "the robot moved away from the worker, and after the worker reached
+    // the target position, the robot approached"). Over whole deliveries it
+    // does not hold (the handover, the same in every mode, sets the minimum;
+    // see the README).
+    let fig18 = csv_rows(&rep.join("tables/min_distance_irregular.csv"));
+    let walk: Vec<bool> = fig18
+        .iter()
+        .map(|r| match r["predicted_larger_matched_walk"].as_str() {
+            "true" => true,
+            "false" => false,
+            other => panic!("walk comparison missing: {other:?} in {r:?}"),
+        })
+        .collect();
+    let held = walk.iter().filter(|b| **b).count();
+    assert!(
+        walk.len() >= 10 && 2 * held > walk.len(),
+        "predicted keeps the larger walk-phase distance on {held} of {}",
+        walk.len()
     );
     // Figs. 12-14: the last regular trial waits less than the first (run on
     // the untrained system) for most participants, on the deliveries both

@@ -53,6 +53,7 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("predict-metrics-v1.json", "coworker.predict-metrics", 1),
     ("simulate-summary-v1.json", "coworker.simulate-summary", 1),
     ("simulate-summary-v2.json", "coworker.simulate-summary", 2),
+    ("simulate-summary-v3.json", "coworker.simulate-summary", 3),
     ("plan-summary-v1.json", "coworker.plan-summary", 1),
     ("run-v1.json", "coworker.run", 1),
     ("run-v2.json", "coworker.run", 2),
@@ -276,10 +277,10 @@ fn regenerate() {
         find(&out.join("predict/B"), "metrics.json"),
         "predict-metrics-v1.json",
     );
-    // simulate-summary-v1.json is frozen (schema 1); the current one is v2.
+    // simulate-summary-v1.json and -v2.json are frozen; the current one is v3.
     copy(
         out.join("sim/B/test/simulate-summary.json"),
-        "simulate-summary-v2.json",
+        "simulate-summary-v3.json",
     );
     copy(find(&plan, "plan-summary.json"), "plan-summary-v1.json");
     copy(out.join("run.json"), "run-v2.json");

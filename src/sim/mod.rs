@@ -244,6 +244,12 @@ pub struct SegmentMetrics {
     pub waiting_s: Option<f64>,
     /// Minimum end-point distance to the worker during the delivery movement, m.
     pub min_distance_end_m: f64,
+    /// The same minimum over the part of the delivery movement before the
+    /// worker's arrival at `to` (eq. 3), i.e. while the worker was still on
+    /// the way, m; infinite when the worker was there before the delivery
+    /// started. With the handover after the arrival it makes up
+    /// `min_distance_end_m` (the smaller of the two phases).
+    pub min_distance_end_walking_m: f64,
     /// Minimum elbow distance to the worker during the delivery movement, m.
     pub min_distance_elbow_m: f64,
     /// Minimum distance of points along the links (1/3 and 2/3 of each) to
@@ -595,6 +601,7 @@ pub fn simulate(
                             to: n,
                             started_s: t_s,
                             min_distance_end_m: f64::INFINITY,
+                            min_distance_end_walking_m: f64::INFINITY,
                             min_distance_elbow_m: f64::INFINITY,
                             min_distance_links_m: f64::INFINITY,
                             ..SegmentMetrics::default()
@@ -723,6 +730,9 @@ pub fn simulate(
                 if let (RobotState::Delivering { .. }, Some(l)) = (state, live.as_mut()) {
                     if l.moving {
                         l.m.min_distance_end_m = l.m.min_distance_end_m.min(de);
+                        if l.m.worker_arrived_s.is_none() {
+                            l.m.min_distance_end_walking_m = l.m.min_distance_end_walking_m.min(de);
+                        }
                         l.m.min_distance_elbow_m = l.m.min_distance_elbow_m.min(dl);
                         let base = arm.base();
                         for fr in [1.0 / 3.0, 2.0 / 3.0] {
@@ -874,6 +884,32 @@ mod tests {
             s.min_distance_end_m.is_finite() && s.min_distance_end_m > 0.2,
             "{s:?}"
         );
+        // The walk phase is part of the movement: its minimum is never
+        // below the whole movement's. The worker walks from Start towards
+        // the arm's target, so the arm is farther from them on the way than
+        // at the handover.
+        assert!(
+            s.min_distance_end_walking_m.is_finite()
+                && s.min_distance_end_walking_m > s.min_distance_end_m,
+            "{s:?}"
+        );
+        let arrived = s.worker_arrived_s.expect("arrived");
+        let before = run
+            .table
+            .t_s
+            .iter()
+            .zip(&run.table.dist_end_m)
+            .filter(|(t, _)| (s.started_s..arrived).contains(*t))
+            .map(|(_, d)| *d)
+            .fold(f64::INFINITY, f64::min);
+        // The state table is decimated (every 10 ms): its minimum over the
+        // walk is the 1 kHz one to within 10 ms of arm motion.
+        assert!(
+            before >= s.min_distance_end_walking_m - 1e-12
+                && before - s.min_distance_end_walking_m < 0.02,
+            "table {before} vs {}",
+            s.min_distance_end_walking_m
+        );
         assert!(run.solver.solves > 50 && run.solver.converged * 100 >= run.solver.solves * 95);
         // Rows every 10 ms; joint limits never exceeded.
         assert!(run.table.t_s.len() > 300);
@@ -1017,6 +1053,8 @@ mod tests {
         assert_eq!(run.segments.len(), 1, "{:?}", run.segments);
         let s = run.segments[0];
         assert_eq!(s.to, 1);
+        // The worker was there before the delivery started: no walk phase.
+        assert_eq!(s.min_distance_end_walking_m, f64::INFINITY, "{s:?}");
         let w = s.waiting_s.expect("delivered");
         assert!(
             s.worker_arrived_s.is_some_and(|a| a < 0.5) && w > 0.0,

@@ -40,8 +40,30 @@ use serde::Serialize;
 
 type V2 = Vector2<f64>;
 
-/// The irregular patterns, in trial order.
+/// The default irregular patterns, in trial order (the shipped datasets').
 pub const PATTERNS: [&str; 4] = ["detour", "stop_and_go", "overshoot", "other_side"];
+
+/// Every irregular pattern the generator knows. All of them change only the
+/// walk Start -> first task (Sec. VI-B: "Irregular patterns were performed
+/// when the worker moved from the starting position to the position for
+/// Task 1") and end at the task:
+/// - `detour`: through the arm's side of the bench, 0.35-0.45 m from the
+///   regular path's middle towards the base;
+/// - `stop_and_go`: a 0.8-1.6 s stop halfway;
+/// - `overshoot`: 0.5-0.7 m past the task, 0.2-0.5 s there, back;
+/// - `other_side`: round behind the task, coming in from beyond it;
+/// - `reach_in`: the walk ends 0.12-0.22 m from the task's delivery target
+///   (eq. 43), reaching in for the parts before the arm is there (the paper's
+///   case 3 of participant B, Fig. 15, "approached the robot's endpoint
+///   before the robot reached the target position"), 0.6-1.2 s there, then
+///   steps back to the task.
+pub const KNOWN_PATTERNS: [&str; 5] = [
+    "detour",
+    "stop_and_go",
+    "overshoot",
+    "other_side",
+    "reach_in",
+];
 
 /// Why generation parameters are rejected.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -64,8 +86,11 @@ pub struct SynthParams {
     pub participants: usize,
     /// Regular trials per participant; the last is the held-back test trial.
     pub regular: usize,
-    /// Irregular trials per participant (cycle through [`PATTERNS`]).
+    /// Irregular trials per participant (cycle through `patterns`).
     pub irregular: usize,
+    /// Irregular patterns in trial order, each one of [`KNOWN_PATTERNS`]
+    /// (default [`PATTERNS`]); trial `regular + j` walks `patterns[j % len]`.
+    pub patterns: Vec<String>,
     /// Tracker noise, standard deviation per axis, m.
     pub noise_m: f64,
     /// Speed increase per trial (fraction).
@@ -94,6 +119,7 @@ impl Default for SynthParams {
             participants: 5,
             regular: 10,
             irregular: 4,
+            patterns: PATTERNS.iter().map(|s| s.to_string()).collect(),
             noise_m: 0.01,
             adapt_speed_per_trial: 0.01,
             adapt_dwell_per_trial: 0.02,
@@ -126,6 +152,25 @@ impl SynthParams {
         }
         if self.irregular > 1000 {
             return bad("irregular", "must be at most 1000");
+        }
+        if self.irregular > 0 && self.patterns.is_empty() {
+            return bad(
+                "patterns",
+                "must name at least one pattern for irregular trials",
+            );
+        }
+        if let Some(x) = self
+            .patterns
+            .iter()
+            .find(|x| !KNOWN_PATTERNS.contains(&x.as_str()))
+        {
+            return Err(SynthError::Invalid {
+                key: "patterns",
+                reason: format!(
+                    "unknown pattern `{x}` (known: {})",
+                    KNOWN_PATTERNS.join(", ")
+                ),
+            });
         }
         if !(self.noise_m.is_finite() && (0.0..=0.5).contains(&self.noise_m)) {
             return bad("noise_m", "must be in [0, 0.5] m");
@@ -323,7 +368,15 @@ pub fn generate(cell: &Cell, params: &ValidSynthParams) -> Vec<SynthTrial> {
         let total = p.regular + p.irregular;
         for k in 0..total {
             let index = k as u32 + 1;
-            let pattern = (k >= p.regular).then(|| PATTERNS[(k - p.regular) % PATTERNS.len()]);
+            let pattern = (k >= p.regular).then(|| {
+                let name = &p.patterns[(k - p.regular) % p.patterns.len()];
+                // Checked: one of the known names (kept 'static for the trials).
+                KNOWN_PATTERNS
+                    .iter()
+                    .copied()
+                    .find(|k| k == name)
+                    .unwrap_or("detour")
+            });
             let seed =
                 p.seed ^ ((pi as u64) << 32) ^ (index as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
             let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
@@ -406,6 +459,21 @@ fn one_trial(
             let away = (0.5 * (a + b) - base).normalize();
             mid += away * berth * length / 1.5;
         }
+        // Walk `way`, stand at its end (not a working position) for a
+        // duration drawn from `stand`, walk on to b (draws in that order).
+        let pause_on_the_way = |pieces: &mut Vec<Piece>,
+                                way: Vec<V2>,
+                                stand: std::ops::Range<f64>,
+                                rng: &mut rand::rngs::StdRng| {
+            let at = *way.last().expect("a way has an end");
+            pieces.push(walk(way, rng));
+            pieces.push(Piece::Stand {
+                at,
+                duration: rng.gen_range(stand),
+                position: None,
+            });
+            pieces.push(walk(vec![at, b], rng));
+        };
         match (leg, pattern) {
             (0, Some("detour")) => {
                 // Through the arm's delivery area: pass 0.35-0.45 m from the base side.
@@ -414,25 +482,24 @@ fn one_trial(
                 pieces.push(walk(vec![a, 0.5 * (a + w), w, b], rng));
             }
             (0, Some("stop_and_go")) => {
-                let m = mid;
-                pieces.push(walk(vec![a, m], rng));
-                pieces.push(Piece::Stand {
-                    at: m,
-                    duration: rng.gen_range(0.8..1.6),
-                    position: None,
-                });
-                pieces.push(walk(vec![m, b], rng));
+                pause_on_the_way(&mut pieces, vec![a, mid], 0.8..1.6, rng);
             }
             (0, Some("overshoot")) => {
                 let dir = (b - a).normalize();
                 let o = b + dir * rng.gen_range(0.5..0.7);
-                pieces.push(walk(vec![a, mid, o], rng));
-                pieces.push(Piece::Stand {
-                    at: o,
-                    duration: rng.gen_range(0.2..0.5),
-                    position: None,
-                });
-                pieces.push(walk(vec![o, b], rng));
+                pause_on_the_way(&mut pieces, vec![a, mid, o], 0.2..0.5, rng);
+            }
+            (0, Some("reach_in")) => {
+                // End the walk reaching in towards the delivery target, wait
+                // there for the parts, step back to the task.
+                let target = cell.delivery_target(ib).unwrap_or(b);
+                let back = b - target;
+                let r = if back.norm() > 1e-9 {
+                    target + back.normalize() * rng.gen_range(0.12..0.22)
+                } else {
+                    b
+                };
+                pause_on_the_way(&mut pieces, vec![a, mid, r], 0.6..1.2, rng);
             }
             (0, Some("other_side")) => {
                 // Loop round behind Task 1 (away from the robot) and come in from beyond it.
@@ -576,23 +643,67 @@ mod tests {
         assert_eq!(trials[3].pattern, Some("detour"));
     }
 
+    /// Closest approach of the noise-free track to `to` before the worker
+    /// starts working at the first task.
+    fn closest_before_task_1(cell: &Cell, t: &SynthTrial, to: V2) -> f64 {
+        let end = t.dwells[1].start_s;
+        t.truth
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| (*i as f64) * cell.dt_s() < end)
+            .map(|(_, &(x, y))| (V2::new(x, y) - to).norm())
+            .fold(f64::INFINITY, f64::min)
+    }
+
     #[test]
     fn detour_passes_closer_to_the_arm_than_regular() {
         let (cell, p) = small();
         let trials = generate(&cell, &p);
         let base = cell.arm_base();
-        let closest = |t: &SynthTrial| {
-            let end = t.dwells[1].start_s;
-            t.truth
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| (*i as f64) * cell.dt_s() < end)
-                .map(|(_, &(x, y))| (V2::new(x, y) - base).norm())
-                .fold(f64::INFINITY, f64::min)
-        };
-        let regular = closest(&trials[0]);
-        let detour = closest(&trials[3]);
+        let regular = closest_before_task_1(&cell, &trials[0], base);
+        let detour = closest_before_task_1(&cell, &trials[3], base);
         assert!(detour + 0.25 < regular, "detour {detour} regular {regular}");
+    }
+
+    #[test]
+    fn reach_in_waits_at_the_delivery_target_then_works_at_the_task() {
+        let cell = CellParams::default().check().expect("cell");
+        let gen = |patterns: &[&str]| {
+            generate(
+                &cell,
+                &SynthParams {
+                    participants: 2,
+                    regular: 3,
+                    irregular: 2,
+                    patterns: patterns.iter().map(|s| s.to_string()).collect(),
+                    ..SynthParams::default()
+                }
+                .check()
+                .expect("params"),
+            )
+        };
+        let trials = gen(&["reach_in", "detour"]);
+        let target = cell.delivery_target(1).expect("Task 1 has a target");
+        let closest = |t: &SynthTrial| closest_before_task_1(&cell, t, target);
+        for p in 0..2 {
+            let t = &trials[p * 5..p * 5 + 5];
+            assert_eq!(t[3].pattern, Some("reach_in"));
+            assert_eq!(t[4].pattern, Some("detour"), "patterns cycle in order");
+            let reach = closest(&t[3]);
+            // 0.12-0.22 m from the target, give or take the stand offset
+            // and the standing jitter (5 + 2 cm) and the sway.
+            assert!((0.04..0.3).contains(&reach), "reach-in {reach}");
+            // A regular worker stays near the task, 0.45 m off the target.
+            let regular = closest(&t[0]);
+            assert!(regular > reach + 0.15, "regular {regular} reach {reach}");
+            // ... and still visits every position in order.
+            let order: Vec<usize> = t[3].dwells.iter().map(|d| d.position).collect();
+            assert_eq!(order, cell.cycle());
+        }
+        // The default patterns generate what they always did.
+        let default = generate(&cell, &small().1);
+        assert_eq!(default[3].pattern, Some("detour"));
+        assert_eq!(default[4].pattern, Some("stop_and_go"));
     }
 
     #[test]
@@ -685,6 +796,20 @@ mod tests {
                 "noise_m",
                 SynthParams {
                     noise_m: -1.0,
+                    ..SynthParams::default()
+                },
+            ),
+            (
+                "patterns",
+                SynthParams {
+                    patterns: vec!["detour".into(), "moonwalk".into()],
+                    ..SynthParams::default()
+                },
+            ),
+            (
+                "patterns",
+                SynthParams {
+                    patterns: vec![],
                     ..SynthParams::default()
                 },
             ),

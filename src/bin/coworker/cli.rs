@@ -178,6 +178,14 @@ pub struct SynthArgs {
     /// Habituation time constant T, trials.
     #[arg(long, default_value_t = 2.0)]
     pub habituation_trials: f64,
+    /// Irregular patterns in trial order, comma-separated, cycled over the
+    /// irregular trials: detour, stop_and_go, overshoot, other_side, reach_in.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "detour,stop_and_go,overshoot,other_side"
+    )]
+    pub patterns: Vec<String>,
     /// Dataset name in the manifest (default: the cell's name).
     #[arg(long)]
     pub name: Option<String>,

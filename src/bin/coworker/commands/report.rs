@@ -64,6 +64,9 @@ pub(super) struct Seg {
     pub(super) started_s: f64,
     /// When the worker arrived at the delivery's position, s.
     pub(super) arrived_s: Option<f64>,
+    /// Minimum end-point distance before the worker's arrival (the walk
+    /// phase, summary schema 3); None without a walk phase or in older files.
+    pub(super) min_end_walking: Option<f64>,
 }
 
 /// (reason, start_s, at_rest_s, end_s, max_score) of a safe stop.
@@ -100,6 +103,13 @@ impl SimRow {
             .iter()
             .map(|s| s.min_end)
             .fold(f64::INFINITY, f64::min)
+    }
+    /// The end point's minimum distance on the trial's first delivery while
+    /// the worker was still walking to it (before the arrival, eq. 3): the
+    /// walk Start -> Task 1, where the paper's irregular patterns are
+    /// performed (Sec. VI-B) and the dataset's are generated.
+    pub(super) fn first_walk(&self) -> Option<f64> {
+        self.segments.first().and_then(|s| s.min_end_walking)
     }
 }
 
@@ -211,6 +221,7 @@ pub(super) fn load(dir: &Path) -> Result<Run> {
                     missed: g["missed"].as_bool().unwrap_or(false),
                     started_s: f(g, "started_s").unwrap_or(f64::NAN),
                     arrived_s: f(g, "worker_arrived_s"),
+                    min_end_walking: f(g, "min_distance_end_walking_m"),
                 })
                 .collect();
             sims.push(SimRow {
@@ -341,6 +352,13 @@ fn headline(run: &Run) -> Headline {
         .filter_map(|p| p.matched.map(|m| (p.predicted, m.0)))
         .collect();
     let larger_matched = with_matched.iter().filter(|(p, m)| p > m).count();
+    let walk_share = |matched: bool| {
+        let v: Vec<bool> = pairs
+            .iter()
+            .filter_map(|p| p.larger_walk(matched))
+            .collect();
+        (!v.is_empty()).then(|| v.iter().filter(|b| **b).count() as f64 / v.len() as f64)
+    };
     let with_matched_min = with_matched
         .iter()
         .map(|(_, m)| *m)
@@ -405,6 +423,16 @@ fn headline(run: &Run) -> Headline {
                     .then(|| larger_matched as f64 / with_matched.len() as f64),
             ),
             (
+                "irregular trials where predicted keeps the larger distance on the irregular walk (before arrival)"
+                    .into(),
+                walk_share(false),
+            ),
+            (
+                "irregular trials where predicted keeps the larger distance on the irregular walk, Sigma_const matched"
+                    .into(),
+                walk_share(true),
+            ),
+            (
                 "abnormality ROC AUC (mean D_M^2)".into(),
                 abnormality_auc(run),
             ),
@@ -454,6 +482,17 @@ struct Pair {
     /// regular-case variance (group `test-matched`), if run: (minimum
     /// distance m, deliveries finished, Sigma_const m).
     matched: Option<(f64, usize, f64)>,
+    /// [`SimRow::first_walk`] of the predicted, constant and matched runs.
+    walk: (Option<f64>, Option<f64>, Option<f64>),
+}
+
+impl Pair {
+    /// Predicted keeps the larger walk-phase distance than the cell's
+    /// (false) or the matched (true) baseline; None where either is missing.
+    fn larger_walk(&self, matched: bool) -> Option<bool> {
+        let other = if matched { self.walk.2 } else { self.walk.1 };
+        Some(self.walk.0? > other?)
+    }
 }
 
 fn irregular_pairs(run: &Run) -> Vec<Pair> {
@@ -471,17 +510,15 @@ fn irregular_pairs(run: &Run) -> Vec<Pair> {
                 && c.participant == r.participant
                 && c.trial == r.trial
         }) {
-            let matched = run
-                .sims
-                .iter()
-                .find(|m| {
-                    m.group == "test-matched"
-                        && m.avoidance == "constant-variance+matched"
-                        && m.w == w
-                        && m.participant == r.participant
-                        && m.trial == r.trial
-                })
-                .map(|m| (m.min_end(), done(m), m.sigma_const_m.unwrap_or(f64::NAN)));
+            let matched_run = run.sims.iter().find(|m| {
+                m.group == "test-matched"
+                    && m.avoidance == "constant-variance+matched"
+                    && m.w == w
+                    && m.participant == r.participant
+                    && m.trial == r.trial
+            });
+            let matched =
+                matched_run.map(|m| (m.min_end(), done(m), m.sigma_const_m.unwrap_or(f64::NAN)));
             out.push(Pair {
                 participant: r.participant.clone(),
                 trial: r.trial,
@@ -490,6 +527,11 @@ fn irregular_pairs(run: &Run) -> Vec<Pair> {
                 finished: (done(r), done(c)),
                 deliveries: r.segments.len(),
                 matched,
+                walk: (
+                    r.first_walk(),
+                    c.first_walk(),
+                    matched_run.and_then(SimRow::first_walk),
+                ),
             });
         }
     }
@@ -936,6 +978,11 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "constant_matched_m",
         "predicted_larger_matched",
         "matched_finished",
+        "predicted_walk_m",
+        "constant_walk_m",
+        "predicted_larger_walk",
+        "constant_matched_walk_m",
+        "predicted_larger_matched_walk",
     ]);
     for p in &pairs {
         let m = p.matched;
@@ -952,9 +999,15 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
             fmt_opt(m.map(|m| m.0), 4),
             m.map_or(String::new(), |m| (p.predicted > m.0).to_string()),
             m.map_or(String::new(), |m| format!("{}/{}", m.1, p.deliveries)),
+            fmt_opt(p.walk.0, 4),
+            fmt_opt(p.walk.1, 4),
+            p.larger_walk(false)
+                .map_or(String::new(), |b| b.to_string()),
+            fmt_opt(p.walk.2, 4),
+            p.larger_walk(true).map_or(String::new(), |b| b.to_string()),
         ]);
     }
-    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11). The matched columns repeat the baseline with Sigma_const matched to the predictor (`simulate --sigma-const-m matched`: the median predicted std of the rollout over the regular trials the snapshot learned, the paper's rule \"considering ... the predicted variance in regular cases\"). The finished columns count deliveries that reached the target: an arm that keeps away by never delivering also keeps a large distance.", run.cell.params().planner.sigma_const_m))?;
+    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11). The matched columns repeat the baseline with Sigma_const matched to the predictor (`simulate --sigma-const-m matched`: the median predicted std of the rollout over the regular trials the snapshot learned, the paper's rule \"considering ... the predicted variance in regular cases\"). The finished columns count deliveries that reached the target: an arm that keeps away by never delivering also keeps a large distance. The walk columns take the same minimum over the trial's first delivery (Start -> Task 1, where the irregular patterns are performed) before the worker's arrival at the task (eq. 3): the irregular walk itself, without the handover at the task that follows it and is the same in every mode.", run.cell.params().planner.sigma_const_m))?;
     o.plot("min_distance_irregular", &Chart {
         title: "Minimum distance, irregular trials (Fig. 18)".into(),
         x_label: "constant variance (m)".into(),
@@ -966,6 +1019,17 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         references: vec![Reference::Diagonal],
         y_from_zero: false,
     }, "Each point an irregular trial against a constant-variance baseline (the cell's Sigma_const, and Sigma_const matched to the predictor); above the diagonal the predicted variance kept the worker farther away.")?;
+    o.plot("min_distance_irregular_walk", &Chart {
+        title: "Minimum distance on the irregular walk, before the arrival (Fig. 18)".into(),
+        x_label: "constant variance (m)".into(),
+        y_label: "predicted variance (m)".into(),
+        series: vec![
+            Series { name: format!("Sigma_const {} m", run.cell.params().planner.sigma_const_m), points: pairs.iter().filter_map(|p| Some((p.walk.1?, p.walk.0?))).collect(), style: Style::Points },
+            Series { name: "Sigma_const matched".into(), points: pairs.iter().filter_map(|p| Some((p.walk.2?, p.walk.0?))).collect(), style: Style::Points },
+        ],
+        references: vec![Reference::Diagonal],
+        y_from_zero: false,
+    }, "As the plot before, over the trial's first delivery (Start -> Task 1, where the irregular patterns are performed) before the worker's arrival at the task: the irregular walk without the handover that follows it.")?;
 
     // The w trade-off (Fig. 10).
     let mut wtab = Table::new(&[
@@ -1545,6 +1609,7 @@ mod tests {
             missed: waiting_s.is_none(),
             started_s,
             arrived_s,
+            min_end_walking: None,
         }
     }
 

@@ -28,8 +28,11 @@ const SIM_SCHEMA: u32 = 1;
 /// Schema version of `simulate-summary.json` (`coworker.simulate-summary`).
 /// 2 added each run's `sigma_const_m` (constant-variance runs) and
 /// `sigma_const_from` (`cell`, `option` or `matched`); schema-1 files lack
-/// both and read as the cell's Sigma_const.
-pub const SUMMARY_SCHEMA: u64 = 2;
+/// both and read as the cell's Sigma_const. 3 added each segment's
+/// `min_distance_end_walking_m` (the end point's minimum distance before the
+/// worker's arrival; null when there was no walk phase); older files lack it
+/// and the report leaves its walk-phase columns empty.
+pub const SUMMARY_SCHEMA: u64 = 3;
 
 /// `--sigma-const-m matched`: the median predicted std of the simulation's
 /// rollout mode over the regular trials the snapshot learned (its
@@ -271,6 +274,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
                 format!("{:.6}", s.min_distance_end_m),
                 format!("{:.6}", s.min_distance_elbow_m),
                 format!("{:.6}", s.min_distance_links_m),
+                f6(Some(s.min_distance_end_walking_m).filter(|d| d.is_finite())),
                 format!("{:.3}", s.time_below_separation_s),
                 s.contacts.to_string(),
                 s.missed.to_string(),
@@ -281,6 +285,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
                 "waiting_s": s.waiting_s, "min_distance_end_m": s.min_distance_end_m,
                 "min_distance_elbow_m": s.min_distance_elbow_m,
                 "min_distance_links_m": s.min_distance_links_m,
+                "min_distance_end_walking_m": Some(s.min_distance_end_walking_m).filter(|d| d.is_finite()),
                 "time_below_separation_s": s.time_below_separation_s,
                 "contacts": s.contacts, "missed": s.missed,
             }));
@@ -342,6 +347,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         "min_distance_end_m",
         "min_distance_elbow_m",
         "min_distance_links_m",
+        "min_distance_end_walking_m",
         "time_below_separation_s",
         "contacts",
         "missed",

@@ -19,6 +19,7 @@ pub fn run(a: SynthArgs) -> Result<Outcome> {
         participants: a.participants,
         regular: a.regular,
         irregular: a.irregular,
+        patterns: a.patterns,
         noise_m: a.noise_m,
         novice_spread: a.novice_spread,
         novice_berth_m: a.novice_berth_m,
