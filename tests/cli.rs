@@ -363,8 +363,7 @@ fn check_paper_findings(rep: &Path) {
     // most irregular trials against the matched baseline (paper Fig. 15:
     // "the robot moved away from the worker, and after the worker reached
     // the target position, the robot approached"). Over whole deliveries it
-    // does not hold (the handover, the same in every mode, sets the minimum;
-    // see the README).
+    // does not hold (see the README).
     let fig18 = csv_rows(&rep.join("tables/min_distance_irregular.csv"));
     let walk: Vec<bool> = fig18
         .iter()
@@ -433,6 +432,7 @@ fn check_run_report(out: &Path) {
         "tables/min_distance_irregular.csv",
         "tables/abnormality.csv",
         "plots/w_distance.svg",
+        "plots/min_distance_irregular_walk.svg",
         "plots/waiting_segment_1.svg",
     ] {
         assert!(rep.join(f).is_file(), "report lacks {f}");

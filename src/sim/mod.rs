@@ -884,10 +884,10 @@ mod tests {
             s.min_distance_end_m.is_finite() && s.min_distance_end_m > 0.2,
             "{s:?}"
         );
-        // The walk phase is part of the movement: its minimum is never
-        // below the whole movement's. The worker walks from Start towards
-        // the arm's target, so the arm is farther from them on the way than
-        // at the handover.
+        // The walk phase is part of the movement, so its minimum is never
+        // below the whole movement's; here (the worker walks from Start to
+        // the task the arm delivers to) it is strictly above: the arm is
+        // farther from the worker on the way than at the handover.
         assert!(
             s.min_distance_end_walking_m.is_finite()
                 && s.min_distance_end_walking_m > s.min_distance_end_m,

@@ -41,7 +41,7 @@ use serde::Serialize;
 type V2 = Vector2<f64>;
 
 /// The default irregular patterns, in trial order (the shipped datasets').
-pub const PATTERNS: [&str; 4] = ["detour", "stop_and_go", "overshoot", "other_side"];
+pub const DEFAULT_PATTERNS: [&str; 4] = ["detour", "stop_and_go", "overshoot", "other_side"];
 
 /// Every irregular pattern the generator knows. All of them change only the
 /// walk Start -> first task (Sec. VI-B: "Irregular patterns were performed
@@ -89,7 +89,7 @@ pub struct SynthParams {
     /// Irregular trials per participant (cycle through `patterns`).
     pub irregular: usize,
     /// Irregular patterns in trial order, each one of [`KNOWN_PATTERNS`]
-    /// (default [`PATTERNS`]); trial `regular + j` walks `patterns[j % len]`.
+    /// (default [`DEFAULT_PATTERNS`]); trial `regular + j` walks `patterns[j % len]`.
     pub patterns: Vec<String>,
     /// Tracker noise, standard deviation per axis, m.
     pub noise_m: f64,
@@ -119,7 +119,7 @@ impl Default for SynthParams {
             participants: 5,
             regular: 10,
             irregular: 4,
-            patterns: PATTERNS.iter().map(|s| s.to_string()).collect(),
+            patterns: DEFAULT_PATTERNS.iter().map(|s| s.to_string()).collect(),
             noise_m: 0.01,
             adapt_speed_per_trial: 0.01,
             adapt_dwell_per_trial: 0.02,
@@ -133,7 +133,11 @@ impl Default for SynthParams {
 
 /// Checked generation parameters.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ValidSynthParams(SynthParams);
+pub struct ValidSynthParams {
+    p: SynthParams,
+    /// `p.patterns`, each resolved to its [`KNOWN_PATTERNS`] name.
+    patterns: Vec<&'static str>,
+}
 
 impl SynthParams {
     /// Validates the parameters.
@@ -159,18 +163,18 @@ impl SynthParams {
                 "must name at least one pattern for irregular trials",
             );
         }
-        if let Some(x) = self
-            .patterns
-            .iter()
-            .find(|x| !KNOWN_PATTERNS.contains(&x.as_str()))
-        {
-            return Err(SynthError::Invalid {
-                key: "patterns",
-                reason: format!(
-                    "unknown pattern `{x}` (known: {})",
-                    KNOWN_PATTERNS.join(", ")
-                ),
-            });
+        let mut patterns = Vec::with_capacity(self.patterns.len());
+        for x in &self.patterns {
+            let Some(known) = KNOWN_PATTERNS.iter().copied().find(|k| k == x) else {
+                return Err(SynthError::Invalid {
+                    key: "patterns",
+                    reason: format!(
+                        "unknown pattern `{x}` (known: {})",
+                        KNOWN_PATTERNS.join(", ")
+                    ),
+                });
+            };
+            patterns.push(known);
         }
         if !(self.noise_m.is_finite() && (0.0..=0.5).contains(&self.noise_m)) {
             return bad("noise_m", "must be in [0, 0.5] m");
@@ -196,14 +200,14 @@ impl SynthParams {
         {
             return bad("habituation_trials", "must be in [0.1, 1000]");
         }
-        Ok(ValidSynthParams(self))
+        Ok(ValidSynthParams { p: self, patterns })
     }
 }
 
 impl ValidSynthParams {
     /// The parameters.
     pub fn get(&self) -> &SynthParams {
-        &self.0
+        &self.p
     }
 }
 
@@ -368,15 +372,8 @@ pub fn generate(cell: &Cell, params: &ValidSynthParams) -> Vec<SynthTrial> {
         let total = p.regular + p.irregular;
         for k in 0..total {
             let index = k as u32 + 1;
-            let pattern = (k >= p.regular).then(|| {
-                let name = &p.patterns[(k - p.regular) % p.patterns.len()];
-                // Checked: one of the known names (kept 'static for the trials).
-                KNOWN_PATTERNS
-                    .iter()
-                    .copied()
-                    .find(|k| k == name)
-                    .unwrap_or("detour")
-            });
+            let pattern =
+                (k >= p.regular).then(|| params.patterns[(k - p.regular) % params.patterns.len()]);
             let seed =
                 p.seed ^ ((pi as u64) << 32) ^ (index as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
             let mut rng = rand::rngs::StdRng::seed_from_u64(seed);

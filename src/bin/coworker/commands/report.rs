@@ -104,12 +104,16 @@ impl SimRow {
             .map(|s| s.min_end)
             .fold(f64::INFINITY, f64::min)
     }
-    /// The end point's minimum distance on the trial's first delivery while
-    /// the worker was still walking to it (before the arrival, eq. 3): the
-    /// walk Start -> Task 1, where the paper's irregular patterns are
-    /// performed (Sec. VI-B) and the dataset's are generated.
-    pub(super) fn first_walk(&self) -> Option<f64> {
-        self.segments.first().and_then(|s| s.min_end_walking)
+    /// The end point's minimum distance on the trial's first delivery, if
+    /// it is `from` -> `to`, while the worker was still walking to it (the
+    /// arm moving, the worker not yet arrived, eq. 3): the walk Start ->
+    /// Task 1, where the paper's irregular patterns are performed (Sec.
+    /// VI-B) and the dataset's are generated.
+    pub(super) fn first_walk(&self, from: &str, to: &str) -> Option<f64> {
+        self.segments
+            .first()
+            .filter(|s| s.from == from && s.to == to)
+            .and_then(|s| s.min_end_walking)
     }
 }
 
@@ -497,6 +501,14 @@ impl Pair {
 
 fn irregular_pairs(run: &Run) -> Vec<Pair> {
     let w = run.cell.params().planner.w;
+    // The irregular walk: the cycle's first leg (Start -> Task 1).
+    let cycle = run.cell.cycle();
+    let name = |i: Option<&usize>| {
+        i.map(|&i| run.cell.positions()[i].name.clone())
+            .unwrap_or_default()
+    };
+    let (from, to) = (name(cycle.first()), name(cycle.get(1)));
+    let walk = |r: &SimRow| r.first_walk(&from, &to);
     let done = |r: &SimRow| r.segments.iter().filter(|s| s.waiting_s.is_some()).count();
     let mut out = Vec::new();
     for r in run
@@ -527,11 +539,7 @@ fn irregular_pairs(run: &Run) -> Vec<Pair> {
                 finished: (done(r), done(c)),
                 deliveries: r.segments.len(),
                 matched,
-                walk: (
-                    r.first_walk(),
-                    c.first_walk(),
-                    matched_run.and_then(SimRow::first_walk),
-                ),
+                walk: (walk(r), walk(c), matched_run.and_then(walk)),
             });
         }
     }
@@ -1007,7 +1015,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
             p.larger_walk(true).map_or(String::new(), |b| b.to_string()),
         ]);
     }
-    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11). The matched columns repeat the baseline with Sigma_const matched to the predictor (`simulate --sigma-const-m matched`: the median predicted std of the rollout over the regular trials the snapshot learned, the paper's rule \"considering ... the predicted variance in regular cases\"). The finished columns count deliveries that reached the target: an arm that keeps away by never delivering also keeps a large distance. The walk columns take the same minimum over the trial's first delivery (Start -> Task 1, where the irregular patterns are performed) before the worker's arrival at the task (eq. 3): the irregular walk itself, without the handover at the task that follows it and is the same in every mode.", run.cell.params().planner.sigma_const_m))?;
+    o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11). The matched columns repeat the baseline with Sigma_const matched to the predictor (`simulate --sigma-const-m matched`: the median predicted std of the rollout over the regular trials the snapshot learned, the paper's rule \"considering ... the predicted variance in regular cases\"). The finished columns count deliveries that reached the target: an arm that keeps away by never delivering also keeps a large distance. The walk columns take the same minimum over the trial's first delivery (Start -> Task 1, where the irregular patterns are performed) before the worker's arrival at the task (eq. 3): while the arm moves towards the task: the irregular walk itself, without the handover at the task that follows it (whose target and pose are the same in every mode); empty where the first delivery is not Start -> Task 1 or had no walk phase.", run.cell.params().planner.sigma_const_m))?;
     o.plot("min_distance_irregular", &Chart {
         title: "Minimum distance, irregular trials (Fig. 18)".into(),
         x_label: "constant variance (m)".into(),

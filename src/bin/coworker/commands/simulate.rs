@@ -274,10 +274,10 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
                 format!("{:.6}", s.min_distance_end_m),
                 format!("{:.6}", s.min_distance_elbow_m),
                 format!("{:.6}", s.min_distance_links_m),
-                f6(Some(s.min_distance_end_walking_m).filter(|d| d.is_finite())),
                 format!("{:.3}", s.time_below_separation_s),
                 s.contacts.to_string(),
                 s.missed.to_string(),
+                f6(Some(s.min_distance_end_walking_m).filter(|d| d.is_finite())),
             ]);
             seg_json.push(serde_json::json!({
                 "from": names[s.from], "to": names[s.to], "started_s": s.started_s,
@@ -347,10 +347,10 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         "min_distance_end_m",
         "min_distance_elbow_m",
         "min_distance_links_m",
-        "min_distance_end_walking_m",
         "time_below_separation_s",
         "contacts",
         "missed",
+        "min_distance_end_walking_m",
     ];
     write_csv(&a.out.join("segments.csv"), &header, &rows)?;
     let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": SUMMARY_SCHEMA, "written_by": coworker::WRITTEN_BY, "model": model_ref, "model_trials_seen": inp.model.trials_seen.len(), "runs": summary});
