@@ -1604,6 +1604,54 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
 mod tests {
     use super::{censored_waits, Seg};
 
+    /// A run directory built from the goldens, with `simulate-summary.json`
+    /// of schema `v`: a schema-2 file (before the walk phase) loads with no
+    /// walk minima, a schema-3 file with them.
+    #[test]
+    fn older_simulate_summaries_load_without_the_walk_phase() {
+        let g = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/golden");
+        let d = tempfile::tempdir().expect("tmp");
+        let dir = d.path();
+        let copy = |from: &str, to: &str| {
+            let to = dir.join(to);
+            std::fs::create_dir_all(to.parent().expect("parent")).expect("mkdir");
+            std::fs::copy(g.join(from), &to).expect("copy golden");
+        };
+        copy("run-v2.json", "run.json");
+        copy("cell-v0.toml", "cell.toml");
+        for p in ["A", "B", "C", "D", "E"] {
+            copy(
+                "learning-curve-v1.json",
+                &format!("models/{p}/learning_curve.json"),
+            );
+            copy(
+                "predict-metrics-v1.json",
+                &format!("predict/{p}/metrics.json"),
+            );
+        }
+        for (v, has_walk) in [(2, false), (3, true)] {
+            copy(
+                &format!("simulate-summary-v{v}.json"),
+                "sim/B/test/simulate-summary.json",
+            );
+            let run = super::load(dir).unwrap_or_else(|e| panic!("v{v}: {e:#}"));
+            let segs: Vec<&Seg> = run.sims.iter().flat_map(|r| &r.segments).collect();
+            assert!(segs.len() > 10, "v{v}: {} segments", segs.len());
+            let walks: Vec<f64> = segs.iter().filter_map(|s| s.min_end_walking).collect();
+            if has_walk {
+                assert!(walks.len() * 2 > segs.len(), "v{v}: {} walks", walks.len());
+                // The walk phase is part of the delivery movement.
+                for s in &segs {
+                    if let Some(w) = s.min_end_walking {
+                        assert!(w.is_finite() && w >= s.min_end, "v{v}: {w} < {}", s.min_end);
+                    }
+                }
+            } else {
+                assert!(walks.is_empty(), "v{v}: {walks:?}");
+            }
+        }
+    }
+
     fn seg(started_s: f64, arrived_s: Option<f64>, waiting_s: Option<f64>) -> Seg {
         Seg {
             from: String::new(),
