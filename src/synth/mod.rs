@@ -665,21 +665,18 @@ mod tests {
     #[test]
     fn reach_in_waits_at_the_delivery_target_then_works_at_the_task() {
         let cell = CellParams::default().check().expect("cell");
-        let gen = |patterns: &[&str]| {
-            generate(
-                &cell,
-                &SynthParams {
-                    participants: 2,
-                    regular: 3,
-                    irregular: 2,
-                    patterns: patterns.iter().map(|s| s.to_string()).collect(),
-                    ..SynthParams::default()
-                }
-                .check()
-                .expect("params"),
-            )
-        };
-        let trials = gen(&["reach_in", "detour"]);
+        let trials = generate(
+            &cell,
+            &SynthParams {
+                participants: 2,
+                regular: 3,
+                irregular: 2,
+                patterns: vec!["reach_in".into(), "detour".into()],
+                ..SynthParams::default()
+            }
+            .check()
+            .expect("params"),
+        );
         let target = cell.delivery_target(1).expect("Task 1 has a target");
         let closest = |t: &SynthTrial| closest_before_task_1(&cell, t, target);
         for p in 0..2 {
@@ -697,7 +694,8 @@ mod tests {
             let order: Vec<usize> = t[3].dwells.iter().map(|d| d.position).collect();
             assert_eq!(order, cell.cycle());
         }
-        // The default patterns generate what they always did.
+        // The default patterns keep the shipped trial order (the bytes are
+        // checked against the shipped datasets in tests/cli.rs).
         let default = generate(&cell, &small().1);
         assert_eq!(default[3].pattern, Some("detour"));
         assert_eq!(default[4].pattern, Some("stop_and_go"));

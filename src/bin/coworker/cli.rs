@@ -183,7 +183,7 @@ pub struct SynthArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "detour,stop_and_go,overshoot,other_side"
+        default_values_t = coworker::synth::DEFAULT_PATTERNS.map(String::from)
     )]
     pub patterns: Vec<String>,
     /// Dataset name in the manifest (default: the cell's name).

@@ -487,8 +487,12 @@ struct Pair {
     /// distance m, deliveries finished, Sigma_const m).
     matched: Option<(f64, usize, f64)>,
     /// [`SimRow::first_walk`] of the predicted, constant and matched runs.
-    walk: (Option<f64>, Option<f64>, Option<f64>),
+    walk: ModeDistances,
 }
+
+/// One irregular trial's distance, m, under predicted variance, the cell's
+/// Sigma_const and the matched one (None where not run or not defined).
+type ModeDistances = (Option<f64>, Option<f64>, Option<f64>);
 
 impl Pair {
     /// Predicted keeps the larger walk-phase distance than the cell's
@@ -1016,28 +1020,41 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         ]);
     }
     o.table("min_distance_irregular", "Minimum distance per irregular trial: predicted against constant variance (Fig. 18)", &md, &format!("Minimum distance between the robot's end point and the worker's observed position during the delivery movements of each irregular test trial, at w = {w_cell}; constant variance is Sigma_const = ({} m)^2 I (PAPER-NOTES 11). The matched columns repeat the baseline with Sigma_const matched to the predictor (`simulate --sigma-const-m matched`: the median predicted std of the rollout over the regular trials the snapshot learned, the paper's rule \"considering ... the predicted variance in regular cases\"). The finished columns count deliveries that reached the target: an arm that keeps away by never delivering also keeps a large distance. The walk columns take the same minimum over the trial's first delivery (Start -> Task 1, where the irregular patterns are performed) before the worker's arrival at the task (eq. 3): while the arm moves towards the task: the irregular walk itself, without the handover at the task that follows it (whose target and pose are the same in every mode); empty where the first delivery is not Start -> Task 1 or had no walk phase.", run.cell.params().planner.sigma_const_m))?;
-    o.plot("min_distance_irregular", &Chart {
-        title: "Minimum distance, irregular trials (Fig. 18)".into(),
+    // Each point an irregular trial: (baseline, predicted) against the
+    // cell's Sigma_const and the matched one.
+    let fig18 = |title: &str, points: &dyn Fn(&Pair) -> ModeDistances| Chart {
+        title: title.into(),
         x_label: "constant variance (m)".into(),
         y_label: "predicted variance (m)".into(),
         series: vec![
-            Series { name: format!("Sigma_const {} m", run.cell.params().planner.sigma_const_m), points: pairs.iter().map(|p| (p.constant, p.predicted)).collect(), style: Style::Points },
-            Series { name: "Sigma_const matched".into(), points: pairs.iter().filter_map(|p| p.matched.map(|m| (m.0, p.predicted))).collect(), style: Style::Points },
+            Series {
+                name: format!("Sigma_const {} m", run.cell.params().planner.sigma_const_m),
+                points: pairs
+                    .iter()
+                    .filter_map(|p| {
+                        let (pv, c, _) = points(p);
+                        Some((c?, pv?))
+                    })
+                    .collect(),
+                style: Style::Points,
+            },
+            Series {
+                name: "Sigma_const matched".into(),
+                points: pairs
+                    .iter()
+                    .filter_map(|p| {
+                        let (pv, _, m) = points(p);
+                        Some((m?, pv?))
+                    })
+                    .collect(),
+                style: Style::Points,
+            },
         ],
         references: vec![Reference::Diagonal],
         y_from_zero: false,
-    }, "Each point an irregular trial against a constant-variance baseline (the cell's Sigma_const, and Sigma_const matched to the predictor); above the diagonal the predicted variance kept the worker farther away.")?;
-    o.plot("min_distance_irregular_walk", &Chart {
-        title: "Minimum distance on the irregular walk, before the arrival (Fig. 18)".into(),
-        x_label: "constant variance (m)".into(),
-        y_label: "predicted variance (m)".into(),
-        series: vec![
-            Series { name: format!("Sigma_const {} m", run.cell.params().planner.sigma_const_m), points: pairs.iter().filter_map(|p| Some((p.walk.1?, p.walk.0?))).collect(), style: Style::Points },
-            Series { name: "Sigma_const matched".into(), points: pairs.iter().filter_map(|p| Some((p.walk.2?, p.walk.0?))).collect(), style: Style::Points },
-        ],
-        references: vec![Reference::Diagonal],
-        y_from_zero: false,
-    }, "As the plot before, over the trial's first delivery (Start -> Task 1, where the irregular patterns are performed) before the worker's arrival at the task: the irregular walk without the handover that follows it.")?;
+    };
+    o.plot("min_distance_irregular", &fig18("Minimum distance, irregular trials (Fig. 18)", &|p| (Some(p.predicted), Some(p.constant), p.matched.map(|m| m.0))), "Each point an irregular trial against a constant-variance baseline (the cell's Sigma_const, and Sigma_const matched to the predictor); above the diagonal the predicted variance kept the worker farther away.")?;
+    o.plot("min_distance_irregular_walk", &fig18("Minimum distance on the irregular walk, before the arrival (Fig. 18)", &|p| p.walk), "As the plot before, over the trial's first delivery (Start -> Task 1, where the irregular patterns are performed) before the worker's arrival at the task: the irregular walk without the handover that follows it.")?;
 
     // The w trade-off (Fig. 10).
     let mut wtab = Table::new(&[

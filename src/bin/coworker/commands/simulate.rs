@@ -259,6 +259,8 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         let label = format!("{:?}", t.label).to_lowercase();
         let mut seg_json = Vec::new();
         for s in &r.segments {
+            // Infinite (no walk phase) is written as empty / null.
+            let walking = Some(s.min_distance_end_walking_m).filter(|d| d.is_finite());
             rows.push(vec![
                 av.name().to_string(),
                 format!("{w}"),
@@ -277,7 +279,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
                 format!("{:.3}", s.time_below_separation_s),
                 s.contacts.to_string(),
                 s.missed.to_string(),
-                f6(Some(s.min_distance_end_walking_m).filter(|d| d.is_finite())),
+                f6(walking),
             ]);
             seg_json.push(serde_json::json!({
                 "from": names[s.from], "to": names[s.to], "started_s": s.started_s,
@@ -285,7 +287,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
                 "waiting_s": s.waiting_s, "min_distance_end_m": s.min_distance_end_m,
                 "min_distance_elbow_m": s.min_distance_elbow_m,
                 "min_distance_links_m": s.min_distance_links_m,
-                "min_distance_end_walking_m": Some(s.min_distance_end_walking_m).filter(|d| d.is_finite()),
+                "min_distance_end_walking_m": walking,
                 "time_below_separation_s": s.time_below_separation_s,
                 "contacts": s.contacts, "missed": s.missed,
             }));
