@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Independent reference for the GMR frames on CITR (README, Real walking):
+"""Independent reference for the GMR frames on CITR (docs/findings.md, Real walking):
 scikit-learn's GaussianMixture as the trajectory GMR in the absolute frame
 (positions) or the velocity frame (per-step displacements), a numpy moment-
 matching rollout, per-horizon covariance scales from 4-fold cross-validation

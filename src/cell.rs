@@ -4,8 +4,8 @@
 //! User-written TOML is parsed into [`CellParams`] (unknown keys are errors),
 //! then [`CellParams::check`] validates every value and returns the checked
 //! [`Cell`] that algorithms take. Defaults are the paper's values where it gives
-//! them and documented, plausible values where it does not (see the README's
-//! "Cell file" section).
+//! them and documented, plausible values where it does not (see the "Cell file"
+//! section of docs/formats.md).
 
 use crate::predict::gmr::GmrFrame;
 use nalgebra::Vector2;
@@ -248,9 +248,9 @@ pub struct PlannerParams {
     pub max_acceleration_rad_s2: [f64; 2],
     /// Gradient-norm stop rule epsilon (Table II: 0.001).
     pub epsilon: f64,
-    /// Constant-variance baseline: standard deviation per axis, m (PAPER-NOTES 11).
+    /// Constant-variance baseline: standard deviation per axis, m (docs/model.md, reading 11).
     pub sigma_const_m: f64,
-    /// Lower bound on D_M in the potential 1/max(D_M, d_min) (PAPER-NOTES 8).
+    /// Lower bound on D_M in the potential 1/max(D_M, d_min) (docs/model.md, reading 8).
     pub d_min: f64,
     /// Floor on the optimisation length T_o when the worker is at the task, steps.
     pub t_o_floor_steps: usize,
@@ -276,7 +276,7 @@ impl Default for PlannerParams {
     }
 }
 
-/// The robot's delivery task (Sec. VI-A, PAPER-NOTES 12-13).
+/// The robot's delivery task (Sec. VI-A, docs/model.md, readings 12-13).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TaskParams {

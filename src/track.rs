@@ -1,7 +1,7 @@
 //! Worker tracks: raw samples as recorded, data-quality findings, and
 //! resampling onto the cell's sensor grid (pure; no I/O).
 //!
-//! # Handling (documented in the README, "Data quality")
+//! # Handling (documented in docs/formats.md, "Data quality")
 //!
 //! [`clean`] walks the raw samples in recorded order and
 //! - drops samples with a NaN or infinite coordinate or time (warning);

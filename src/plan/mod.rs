@@ -14,11 +14,11 @@
 //! B(v; m)  = max(|v| - m, 0)^2
 //! (beyond the paper) + 1/2 sum_j r_j [max(th_j - th_max,j, 0)^2 + max(th_min,j - th_j, 0)^2]
 //!            at states 1..N: the joint-position limits, which eq. 26 ignores
-//! L2_k     = w sum_{points p} 1 / max(D_M(p(th^(k)); mu_k, Sigma_k), d_min)      (eq. 29, PAPER-NOTES 8)
+//! L2_k     = w sum_{points p} 1 / max(D_M(p(th^(k)); mu_k, Sigma_k), d_min)      (eq. 29, docs/model.md, reading 8)
 //! ```
 //!
 //! K(x) is the end point's position and velocity, x_target the delivery
-//! target with zero velocity (PAPER-NOTES 9). The k = 0 terms of eq. 26 do not
+//! target with zero velocity (docs/model.md, reading 9). The k = 0 terms of eq. 26 do not
 //! depend on u and are left out. N(mu_k, Sigma_k) is the worker prediction k
 //! steps ahead. The points are the elbow and the end point (the base does not
 //! move) plus optional points along the links. D_M is the Mahalanobis distance
@@ -28,7 +28,7 @@
 //! # Gradient
 //!
 //! The exact gradient of that J is the discrete adjoint (co-state) recursion
-//! (PAPER-NOTES 4; eq. 38 and 40 as printed have sign slips):
+//! (docs/model.md, reading 4; eq. 38 and 40 as printed have sign slips):
 //!
 //! ```text
 //! lambda_N = d l_N / d x_N
@@ -156,7 +156,7 @@ impl CostParams {
 pub enum Avoidance {
     /// The predicted covariance of every step (the paper's method).
     Predicted,
-    /// The predicted mean with Sigma_const (the paper's baseline, PAPER-NOTES 11).
+    /// The predicted mean with Sigma_const (the paper's baseline, docs/model.md, reading 11).
     ConstantVariance,
     /// w = 0: no avoidance.
     None,

@@ -1,6 +1,6 @@
 //! The receding-horizon step (Sec. IV-A, Fig. 6): given the worker's
 //! predicted Gaussians, the target (eq. 43), T_o (eq. 42 with the rules of
-//! PAPER-NOTES 10) and the arm's current state, solve for the optimal
+//! docs/model.md, reading 10) and the arm's current state, solve for the optimal
 //! trajectory, warm-started from the previous solve shifted by one step.
 //!
 //! Warm start: the previous solution's joint accelerations move one step

@@ -7,7 +7,7 @@
 //! Which target (the robot's task of Sec. VI-A, open loop; `simulate` adds
 //! the delivery state machine): while the worker is at a working position
 //! with a delivery (Task i), the target is that task's eq. 43 target and
-//! T_o is the floor (PAPER-NOTES 10); otherwise the target is the next
+//! T_o is the floor (docs/model.md, reading 10); otherwise the target is the next
 //! working position's target, with T_o = T_a (eq. 42; T_p when no arrival is
 //! predicted). Where the next position has no delivery (the Goal), the arm
 //! plans back to its home pose over T_p. Targets use the learned task means

@@ -3,7 +3,7 @@
 //! default).
 //!
 //! Every solve ends with a [`Termination`] saying which stop rule fired
-//! (PAPER-NOTES 5). Time budgets come in through [`Budget`] so this module
+//! (docs/model.md, reading 5). Time budgets come in through [`Budget`] so this module
 //! never reads a clock itself.
 //!
 //! # The Newton method

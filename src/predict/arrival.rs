@@ -1,5 +1,5 @@
 //! Predicted arrival T_a at the next working position (eq. 42), the delivery
-//! target (eq. 43) and the optimisation length T_o (PAPER-NOTES 10), pure.
+//! target (eq. 43) and the optimisation length T_o (docs/model.md, reading 10), pure.
 
 use super::gmr::Step;
 use super::working::WorkingPositionModel;
@@ -8,7 +8,7 @@ use nalgebra::Vector2;
 
 /// Eq. 42: the first step k in 1..=T_p whose predicted mean satisfies the
 /// arrival condition of working position `task`: D_M^2(mu_k; mu_task,
-/// Sigma_task) < a_th,2(alpha) (a_M, PAPER-NOTES 10) and the predicted speed
+/// Sigma_task) < a_th,2(alpha) (a_M, docs/model.md, reading 10) and the predicted speed
 /// |mu_k - mu_{k-1}| / dt < v_th, with mu_0 the current observed position.
 pub fn predicted_arrival(
     working: &WorkingPositionModel,
@@ -40,7 +40,7 @@ pub fn delivery_target(
     Some(working.components().get(task)?.gauss.mean() + offset)
 }
 
-/// T_o (PAPER-NOTES 10): T_a when an arrival is predicted, never below the
+/// T_o (docs/model.md, reading 10): T_a when an arrival is predicted, never below the
 /// floor; the floor when the worker is already at the task; T_p when no arrival
 /// is predicted within the horizon.
 pub fn optimisation_length(

@@ -3,7 +3,7 @@
 //!
 //! # History length
 //!
-//! `d` is the number of positions in the joint vector (PAPER-NOTES 3): the
+//! `d` is the number of positions in the joint vector (docs/model.md, reading 3): the
 //! joint vector is `z = [x_{t-1}, x_{t-2}, ..., x_{t-d+1}, x_t]` (most recent
 //! past first, current last), 2d-dimensional (8-D for d = 4), and the GMR
 //! predicts `x_t` from the `d-1` previous positions. Unit addition and
@@ -20,7 +20,7 @@
 //! # Rollout modes
 //!
 //! - [`RolloutMode::Paper`] (Alg. 1): feeds back the conditional mean; each
-//!   step's covariance is the one-step covariance of eq. 8 (PAPER-NOTES 7).
+//!   step's covariance is the one-step covariance of eq. 8 (docs/model.md, reading 7).
 //! - [`RolloutMode::MomentMatching`]: also propagates the covariance of the
 //!   fed-back history through each component's local linear map
 //!   (`x = A h + b + e`, `e ~ N(0, S')`), with the responsibilities evaluated at
@@ -337,7 +337,7 @@ impl Gmr {
     }
 
     /// k-means++ seeding and a few Lloyd iterations: the initial mixture of the
-    /// first trial (documented in the README: the paper does not say how the
+    /// first trial (documented in docs/model.md: the paper does not say how the
     /// first model is made). Deterministic for a seed.
     pub fn init_kmeans(
         d: usize,
@@ -479,7 +479,7 @@ impl Gmr {
 
     /// Alg. 2: unit addition, E-step, unit deletion, M-step, and the
     /// forgetting-factor blend eta(k) = (k+2)^-beta (with the errata of
-    /// PAPER-NOTES 1-3). `k` counts the updates before this one.
+    /// docs/model.md, readings 1-3). `k` counts the updates before this one.
     pub fn online_update(
         &mut self,
         data: &DMatrix<f64>,

@@ -836,7 +836,7 @@ impl Forecaster for GmrForecaster {
 /// ([`Predictor::untrained`]): the worker stays where last seen, with the
 /// covariance of a new GMR unit (`predictor.gmr_sigma_ini_m`^2 I, Alg. 2's
 /// prior) at every step. It never predicts an arrival, so the planner plans
-/// over T_p towards the next task (PAPER-NOTES 10) and the potential sits on
+/// over T_p towards the next task (docs/model.md, reading 10) and the potential sits on
 /// the worker's current position.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Untrained {

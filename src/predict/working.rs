@@ -1,6 +1,6 @@
 //! The working-position model (Sec. III-A): a 2-D GMM with one component per
 //! working position, task estimation by eq. 3, and the after-cycle online EM
-//! update of Sec. III-C (eq. 14-22) with the errata of PAPER-NOTES 1-2.
+//! update of Sec. III-C (eq. 14-22) with the errata of docs/model.md, readings 1-2.
 //!
 //! - Initialisation (step 1): means at the cell's scheduled positions,
 //!   covariance sigma_ini^2 I, equal weights. The Goal is a working position

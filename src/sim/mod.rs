@@ -20,14 +20,14 @@
 //! - The worker's position between sensor samples is interpolated linearly
 //!   for the distances (the sensor, and so the predictor, sees only samples).
 //!
-//! # The robot's task (Sec. VI-A, PAPER-NOTES 12-13)
+//! # The robot's task (Sec. VI-A, docs/model.md, readings 12-13)
 //!
 //! Idle at home. When the worker, having been seen at a working position,
 //! has *left* it (eq. 3 fails and the observed position is outside that
 //! position's gate: a speed flicker while working does not count) and the
 //! next working position in the cycle has a delivery not yet made, the robot
 //! delivers to that position's eq. 43 target, T_o = T_a (eq. 42, floor/cap of
-//! PAPER-NOTES 10), avoiding the worker. Once the worker has arrived, T_o is
+//! docs/model.md, reading 10), avoiding the worker. Once the worker has arrived, T_o is
 //! the floor: they wait for the parts (the replayed worker may walk on
 //! regardless). The delivery *movement* ends when the end point is within
 //! `task.target_tolerance_m` of the target at an end-point speed below
@@ -46,7 +46,7 @@
 //!
 //! # Metrics, per delivery segment (Start -> Task 1, Task 1 -> Task 2, ...)
 //!
-//! - Waiting time (PAPER-NOTES 12): from the worker's arrival at the position
+//! - Waiting time (docs/model.md, reading 12): from the worker's arrival at the position
 //!   (eq. 3 holds on the observed position) to the end of the robot's
 //!   delivery movement; zero when the robot is there first.
 //! - Minimum distance between the end point (also the elbow) and the worker's
@@ -240,7 +240,7 @@ pub struct SegmentMetrics {
     pub worker_arrived_s: Option<f64>,
     /// End of the robot's delivery movement, s.
     pub robot_reached_s: Option<f64>,
-    /// Waiting time, s (PAPER-NOTES 12); None if the delivery never finished.
+    /// Waiting time, s (docs/model.md, reading 12); None if the delivery never finished.
     pub waiting_s: Option<f64>,
     /// Minimum end-point distance to the worker during the delivery movement, m.
     pub min_distance_end_m: f64,

@@ -259,7 +259,7 @@ fn citr_gmr_against_constant_velocity() {
     // The calibrated regions (one split-conformal radius per level and
     // horizon, fitted by cross-validation) hold the 50 % level in the
     // absolute frame too; its 90 and 95 % regions are conservative: fold
-    // models predict held-out +y walks as -y ones (README, Real walking), so
+    // models predict held-out +y walks as -y ones (docs/findings.md, Real walking), so
     // the cross-validated tail is the failures'.
     assert!((cal.cov50_1s - 0.5).abs() <= 0.05, "{cal:?}");
     // The velocity frame (displacements; translation invariant) beats the

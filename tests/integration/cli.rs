@@ -300,7 +300,7 @@ fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
 /// The paper's findings that hold on the shipped dataset, as assertions
 /// (the one that does not - predicted variance keeping the larger distance
 /// over whole deliveries on most irregular trials - is measured and
-/// reported in the README; on the irregular walk itself it holds).
+/// reported in docs/findings.md; on the irregular walk itself it holds).
 fn check_paper_findings(rep: &Path) {
     let num = |r: &std::collections::BTreeMap<String, String>, k: &str| -> f64 {
         r[k].parse().unwrap_or_else(|_| panic!("{k}: {:?}", r[k]))
@@ -346,7 +346,7 @@ fn check_paper_findings(rep: &Path) {
     // variance keeps the larger smallest irregular distance, and the matched
     // baseline has separation findings where it has none (Fig. 18 in its
     // worst case; on most irregular trials the two end at the same delivery
-    // pose, see the README).
+    // pose, see docs/findings.md).
     let mv = m("constant-variance+matched");
     assert!(
         num(pv, "min_end_distance_irregular_m") > num(mv, "min_end_distance_irregular_m"),
@@ -363,7 +363,7 @@ fn check_paper_findings(rep: &Path) {
     // most irregular trials against the matched baseline (paper Fig. 15:
     // "the robot moved away from the worker, and after the worker reached
     // the target position, the robot approached"). Over whole deliveries it
-    // does not hold (see the README).
+    // does not hold (see docs/findings.md).
     let fig18 = csv_rows(&rep.join("tables/min_distance_irregular.csv"));
     let walk: Vec<bool> = fig18
         .iter()
