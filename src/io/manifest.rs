@@ -5,6 +5,7 @@
 //! Readers probe `{format, schema_version}` first: another kind of file, or a
 //! newer schema, is a clear error.
 
+use super::untrusted::{check_id, check_relative, resolve_inside, PathPolicy};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -222,6 +223,16 @@ pub struct Manifest {
     pub trials: Vec<Trial>,
 }
 
+/// The 1-based line of the `i`-th `[[trial]]` table header in `text`, when
+/// the manifest is written with table headers (as coworker writes it).
+fn trial_line(text: &str, i: usize) -> Option<usize> {
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| l.trim_start().starts_with("[[trial]]"))
+        .nth(i)
+        .map(|(n, _)| n + 1)
+}
+
 fn default_cell() -> String {
     "cell.toml".into()
 }
@@ -287,8 +298,16 @@ impl Manifest {
         }
     }
 
-    /// Parses manifest text, probing format and version first.
+    /// Parses manifest text, probing format and version first; trial paths
+    /// must stay inside the dataset.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ManifestError> {
+        Self::parse_with(text, path, PathPolicy::default())
+    }
+
+    /// [`Manifest::parse`] under a path policy (`--allow-outside-paths`).
+    /// Participant ids always follow [`super::untrusted::ID_RULE`]: they become directory
+    /// names and partition keys.
+    pub fn parse_with(text: &str, path: &Path, policy: PathPolicy) -> Result<Self, ManifestError> {
         let parse = |e: toml::de::Error| ManifestError::Parse {
             path: path.to_owned(),
             message: e.to_string().trim_end().to_owned(),
@@ -321,14 +340,20 @@ impl Manifest {
                 index: i,
                 reason,
             };
-            if t.participant.is_empty() {
-                return Err(bad("empty participant".into()));
-            }
-            if Path::new(&t.path).is_absolute() || t.path.split('/').any(|c| c == "..") {
+            if let Err(why) = check_id(&t.participant) {
                 return Err(bad(format!(
-                    "path {:?} must stay inside the dataset",
-                    t.path
+                    "{}participant id {why}",
+                    trial_line(text, i).map_or(String::new(), |l| format!("line {l}: "))
                 )));
+            }
+            if !policy.allow_outside {
+                if let Err(why) = check_relative(&t.path) {
+                    return Err(bad(format!(
+                        "{}path {:?} must stay inside the dataset: {why} (pass --allow-outside-paths to read it anyway)",
+                        trial_line(text, i).map_or(String::new(), |l| format!("line {l}: ")),
+                        t.path
+                    )));
+                }
             }
             if m.trials[..i]
                 .iter()
@@ -348,8 +373,15 @@ impl Manifest {
         Ok(m)
     }
 
-    /// Reads `manifest.toml` from a dataset directory (or a manifest path).
+    /// Reads `manifest.toml` from a dataset directory (or a manifest path);
+    /// every trial path must resolve inside the dataset directory (symlinks
+    /// followed).
     pub fn load(path: &Path) -> Result<(Self, PathBuf), ManifestError> {
+        Self::load_with(path, PathPolicy::default())
+    }
+
+    /// [`Manifest::load`] under a path policy (`--allow-outside-paths`).
+    pub fn load_with(path: &Path, policy: PathPolicy) -> Result<(Self, PathBuf), ManifestError> {
         let file = if path.is_dir() {
             path.join("manifest.toml")
         } else {
@@ -359,7 +391,18 @@ impl Manifest {
             path: file.clone(),
             source,
         })?;
-        let m = Self::parse(&text, &file)?;
+        let m = Self::parse_with(&text, &file, policy)?;
+        let root = file.parent().map(PathBuf::from).unwrap_or_default();
+        for (i, t) in m.trials.iter().enumerate() {
+            resolve_inside(&root, &t.path, policy).map_err(|e| ManifestError::BadEntry {
+                path: file.clone(),
+                index: i,
+                reason: format!(
+                    "{}{e}",
+                    trial_line(&text, i).map_or(String::new(), |l| format!("line {l}: "))
+                ),
+            })?;
+        }
         Ok((m, file))
     }
 

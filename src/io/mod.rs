@@ -13,6 +13,7 @@ pub mod recording;
 pub mod rosbag2;
 pub mod table;
 pub mod thrift_check;
+pub mod untrusted;
 pub mod viz_mcap;
 
 use std::path::PathBuf;

@@ -267,6 +267,13 @@ impl ModelFile {
                 });
             }
         }
+        // The participant names output directories (`simulate`, `plan`).
+        if let Err(why) = super::untrusted::check_id(&m.participant) {
+            return Err(ModelFileError::Parse {
+                path: path.to_owned(),
+                message: format!("participant id {why}"),
+            });
+        }
         // The untrained snapshot (`model_trial_00.json`: no trial seen,
         // k = 0) holds no GMR units; every other model must.
         let untrained = m.k == 0 && m.trials_seen.is_empty() && m.gmr.components.is_empty();

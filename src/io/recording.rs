@@ -35,6 +35,8 @@ pub struct ReadOptions {
     pub record_length_limit: usize,
     /// CSV column layout.
     pub csv: CsvSpec,
+    /// Whether a bag's data files may lie outside its directory.
+    pub paths: super::untrusted::PathPolicy,
 }
 
 impl ReadOptions {
@@ -46,6 +48,7 @@ impl ReadOptions {
             worker_type: s.worker_type,
             record_length_limit: s.record_length_limit_bytes as usize,
             csv: CsvSpec::default(),
+            paths: super::untrusted::PathPolicy::default(),
         }
     }
 }
@@ -74,6 +77,7 @@ fn for_each_message(
     path: &Path,
     kind: Kind,
     limit: usize,
+    policy: super::untrusted::PathPolicy,
     mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
 ) -> Result<Scans, RecordingError> {
     match kind {
@@ -90,7 +94,7 @@ fn for_each_message(
             Ok((vec![(path.to_owned(), s)], Vec::new()))
         }
         Kind::Rosbag2 => {
-            let (files, compression, warnings) = rosbag2::bag_files(path)?;
+            let (files, compression, warnings) = rosbag2::bag_files_with(path, policy)?;
             let mut out = Vec::new();
             for f in files {
                 if std::fs::metadata(&f).map(|m| m.len() == 0).unwrap_or(false) {
@@ -318,8 +322,12 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
     let mut topics: BTreeMap<String, ()> = BTreeMap::new();
     let mut checked: Option<u16> = None;
     let mut others: Vec<u16> = Vec::new();
-    let (scans, warnings) =
-        for_each_message(path, kind, opts.record_length_limit, |ch, log_ns, data| {
+    let (scans, warnings) = for_each_message(
+        path,
+        kind,
+        opts.record_length_limit,
+        opts.paths,
+        |ch, log_ns, data| {
             // Compare channel ids first; topic strings only once per channel.
             if checked != Some(ch.id) {
                 if others.contains(&ch.id) {
@@ -338,7 +346,8 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
             let t = if stamp == 0 { log_ns as i64 } else { stamp };
             raw.push((t, x, y));
             Ok(())
-        })?;
+        },
+    )?;
     check_profile(&scans)?;
     if !found_topic {
         let available = if topics.is_empty() {
@@ -419,8 +428,12 @@ pub fn inspect(
     let mut worker: Vec<Sample> = Vec::new();
     let mut worker_origin: Option<i64> = None;
     let mut bad_worker: Option<RecordingError> = None;
-    let (scans, warnings) =
-        for_each_message(path, kind, opts.record_length_limit, |ch, log_ns, data| {
+    let (scans, warnings) = for_each_message(
+        path,
+        kind,
+        opts.record_length_limit,
+        opts.paths,
+        |ch, log_ns, data| {
             let e = topics.entry(ch.topic.clone()).or_insert_with(|| T {
                 type_name: ch.schema_name.clone(),
                 encoding: ch.message_encoding.clone(),
@@ -450,7 +463,8 @@ pub fn inspect(
                 }
             }
             Ok(())
-        })?;
+        },
+    )?;
     check_profile(&scans)?;
     if let Some(e) = bad_worker {
         return Err(e);
@@ -517,22 +531,28 @@ pub fn worker_messages(
     let kind = kind_of(path)?;
     let mut out = Vec::new();
     let mut checked: Option<u16> = None;
-    for_each_message(path, kind, opts.record_length_limit, |ch, log_ns, data| {
-        if ch.topic != opts.worker_topic {
-            return Ok(());
-        }
-        if checked != Some(ch.id) {
-            check_worker_channel(path, ch)?;
-            checked = Some(ch.id);
-        }
-        let (stamp, x, y, z) = decode_worker(path, ch, out.len(), log_ns, data)?;
-        out.push(WorkerMessage {
-            log_time_ns: log_ns,
-            stamp_ns: stamp,
-            xyz: [x, y, z],
-        });
-        Ok(())
-    })?;
+    for_each_message(
+        path,
+        kind,
+        opts.record_length_limit,
+        opts.paths,
+        |ch, log_ns, data| {
+            if ch.topic != opts.worker_topic {
+                return Ok(());
+            }
+            if checked != Some(ch.id) {
+                check_worker_channel(path, ch)?;
+                checked = Some(ch.id);
+            }
+            let (stamp, x, y, z) = decode_worker(path, ch, out.len(), log_ns, data)?;
+            out.push(WorkerMessage {
+                log_time_ns: log_ns,
+                stamp_ns: stamp,
+                xyz: [x, y, z],
+            });
+            Ok(())
+        },
+    )?;
     Ok(out)
 }
 
@@ -544,6 +564,6 @@ pub fn for_each_topic_message(
     mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
 ) -> Result<Vec<Issue>, RecordingError> {
     let kind = kind_of(path)?;
-    let (scans, warnings) = for_each_message(path, kind, limit, &mut visit)?;
+    let (scans, warnings) = for_each_message(path, kind, limit, Default::default(), &mut visit)?;
     Ok(end_issues(&scans, warnings))
 }

@@ -5,6 +5,7 @@
 
 use super::atomic;
 use super::mcap_scan::{scan, ChannelInfo, ScanSummary};
+use super::untrusted::{check_relative, resolve_inside, PathPolicy};
 use super::RecordingError;
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -54,8 +55,17 @@ struct Info {
     compression_mode: Option<String>,
 }
 
-/// Parses `metadata.yaml` text.
+/// Parses `metadata.yaml` text; data file paths must stay inside the bag.
 pub fn parse_metadata(text: &str, path: &Path) -> Result<Metadata, RecordingError> {
+    parse_metadata_with(text, path, PathPolicy::default())
+}
+
+/// [`parse_metadata`] under a path policy (`--allow-outside-paths`).
+pub fn parse_metadata_with(
+    text: &str,
+    path: &Path,
+    policy: PathPolicy,
+) -> Result<Metadata, RecordingError> {
     let meta = |reason: String| RecordingError::Metadata {
         path: path.to_owned(),
         reason,
@@ -84,9 +94,13 @@ pub fn parse_metadata(text: &str, path: &Path) -> Result<Metadata, RecordingErro
     if info.relative_file_paths.is_empty() {
         return Err(meta("no relative_file_paths".into()));
     }
-    for f in &info.relative_file_paths {
-        if Path::new(f).is_absolute() || f.contains("..") {
-            return Err(meta(format!("file path {f:?} leaves the bag directory")));
+    if !policy.allow_outside {
+        for f in &info.relative_file_paths {
+            if let Err(why) = check_relative(f) {
+                return Err(meta(format!(
+                    "file path {f:?} leaves the bag directory: {why} (pass --allow-outside-paths to read it anyway)"
+                )));
+            }
         }
     }
     Ok(Metadata {
@@ -101,6 +115,15 @@ pub fn parse_metadata(text: &str, path: &Path) -> Result<Metadata, RecordingErro
 /// no `metadata.yaml` (a recorder killed before writing it) falls back to its
 /// `*.mcap` files in name order, with a warning.
 pub fn bag_files(dir: &Path) -> Result<(Vec<PathBuf>, Compression, Vec<String>), RecordingError> {
+    bag_files_with(dir, PathPolicy::default())
+}
+
+/// [`bag_files`] under a path policy: by default every data file must
+/// resolve inside the bag directory (symlinks followed).
+pub fn bag_files_with(
+    dir: &Path,
+    policy: PathPolicy,
+) -> Result<(Vec<PathBuf>, Compression, Vec<String>), RecordingError> {
     let meta_path = dir.join("metadata.yaml");
     let mut warnings = Vec::new();
     if meta_path.is_file() {
@@ -108,8 +131,17 @@ pub fn bag_files(dir: &Path) -> Result<(Vec<PathBuf>, Compression, Vec<String>),
             path: meta_path.clone(),
             source,
         })?;
-        let m = parse_metadata(&text, &meta_path)?;
-        let files = m.relative_file_paths.iter().map(|f| dir.join(f)).collect();
+        let m = parse_metadata_with(&text, &meta_path, policy)?;
+        let files = m
+            .relative_file_paths
+            .iter()
+            .map(|f| {
+                resolve_inside(dir, f, policy).map_err(|e| RecordingError::Metadata {
+                    path: meta_path.clone(),
+                    reason: e.to_string(),
+                })
+            })
+            .collect::<Result<_, _>>()?;
         return Ok((files, m.compression, warnings));
     }
     let rd = std::fs::read_dir(dir).map_err(|source| RecordingError::Io {

@@ -4,6 +4,7 @@
 //! the `report` command reads the run's files and writes what these build.
 
 pub mod chart;
+pub mod html;
 
 use std::fmt::Write as _;
 
@@ -74,12 +75,9 @@ impl Table {
     }
 }
 
-/// Escapes `& < > "` for HTML text and attributes.
+/// Escapes `& < > " '` for HTML text and attributes ([`html::escape`]).
 pub fn escape_html(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
+    html::escape(s)
 }
 
 /// ROC AUC of `score` separating positives from negatives: the probability

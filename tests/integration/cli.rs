@@ -472,7 +472,7 @@ fn check_run_report(out: &Path) {
     );
     assert!(html.matches("<svg ").count() >= 8, "plots inline");
     assert!(html.contains("Overall: PASS") || html.contains("Overall: FAIL"));
-    chromium_renders(&rep.join("index.html"));
+    common::chromium_renders(&rep.join("index.html"));
     // Snapshots of the Markdown tables that carry no paths or times of day
     // (the run is deterministic: same seed, same numbers, on any thread count).
     for t in [
@@ -581,69 +581,6 @@ fn check_run_report(out: &Path) {
     let o = run(&["report", out.to_str().expect("utf-8")]);
     assert_eq!(code(&o), 1);
     assert!(stderr(&o).contains("newer"), "{}", stderr(&o));
-}
-
-/// Loads the report page in headless Chromium (Debian's `chromium`, which
-/// `.ci/run` installs): it must lay out every plot at a visible size and log
-/// no console error. Skipped with a message where Chromium is absent, unless
-/// COWORKER_REQUIRE_CHROMIUM is set (CI).
-fn chromium_renders(page: &Path) {
-    let bin = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
-        .into_iter()
-        .find(|p| Path::new(p).is_file());
-    let Some(bin) = bin else {
-        assert!(
-            std::env::var_os("COWORKER_REQUIRE_CHROMIUM").is_none(),
-            "COWORKER_REQUIRE_CHROMIUM is set but chromium is not installed"
-        );
-        eprintln!(
-            "chromium not installed: skipping the headless render check of {}",
-            page.display()
-        );
-        return;
-    };
-    let profile = tempfile::tempdir().expect("profile dir");
-    let url = format!(
-        "file://{}",
-        page.canonicalize().expect("page path").display()
-    );
-    let o = Command::new(bin)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--enable-logging=stderr",
-            "--v=0",
-            "--dump-dom",
-        ])
-        .arg(format!("--user-data-dir={}", profile.path().display()))
-        .arg(&url)
-        .output()
-        .expect("run chromium");
-    let dom = String::from_utf8_lossy(&o.stdout);
-    let log = String::from_utf8_lossy(&o.stderr);
-    let figures = std::fs::read_to_string(page)
-        .expect("page")
-        .matches("<figure")
-        .count();
-    let want = format!("data-plots-rendered=\"{figures}/{figures}\"");
-    assert!(
-        figures >= 8 && dom.contains(&want),
-        "chromium did not lay out every plot (want {want}); DOM head: {}",
-        &dom[..dom.len().min(400)]
-    );
-    let errors: Vec<&str> = log
-        .lines()
-        .filter(|l| {
-            (l.contains("CONSOLE") && !l.contains(":INFO:CONSOLE")) || l.contains("Uncaught")
-        })
-        .collect();
-    assert!(errors.is_empty(), "console errors: {errors:?}");
 }
 
 /// The whole chain is deterministic: the same dataset and seed give

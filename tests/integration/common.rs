@@ -8,6 +8,7 @@ use polars::prelude::*;
 use serde_json::Value;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 /// The golden directory.
 pub fn golden_dir() -> PathBuf {
@@ -158,4 +159,69 @@ pub fn assert_run_matches_goldens(out: &Path) {
     ] {
         assert_schema_matches_golden(&fresh, golden);
     }
+}
+
+/// Loads the report page in headless Chromium (Debian's `chromium`, which
+/// `.ci/run` installs): it must lay out every plot at a visible size and log
+/// no console error. Skipped with a message where Chromium is absent, unless
+/// COWORKER_REQUIRE_CHROMIUM is set (CI). Returns Chromium's log (None
+/// when skipped).
+pub fn chromium_renders(page: &Path) -> Option<String> {
+    let bin = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+        .into_iter()
+        .find(|p| Path::new(p).is_file());
+    let Some(bin) = bin else {
+        assert!(
+            std::env::var_os("COWORKER_REQUIRE_CHROMIUM").is_none(),
+            "COWORKER_REQUIRE_CHROMIUM is set but chromium is not installed"
+        );
+        eprintln!(
+            "chromium not installed: skipping the headless render check of {}",
+            page.display()
+        );
+        return None;
+    };
+    let profile = tempfile::tempdir().expect("profile dir");
+    let url = format!(
+        "file://{}",
+        page.canonicalize().expect("page path").display()
+    );
+    let o = Command::new(bin)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--dump-dom",
+        ])
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .arg(&url)
+        .output()
+        .expect("run chromium");
+    let dom = String::from_utf8_lossy(&o.stdout);
+    let log = String::from_utf8_lossy(&o.stderr);
+    let figures = std::fs::read_to_string(page)
+        .expect("page")
+        .matches("<figure")
+        .count();
+    let want = format!("data-plots-rendered=\"{figures}/{figures}\"");
+    assert!(
+        figures >= 8 && dom.contains(&want),
+        "chromium did not lay out every plot (want {want}); DOM head: {}",
+        &dom[..dom.len().min(400)]
+    );
+    let errors: Vec<&str> = log
+        .lines()
+        .filter(|l| {
+            (l.contains("CONSOLE") && !l.contains(":INFO:CONSOLE")) || l.contains("Uncaught")
+        })
+        .collect();
+    assert!(errors.is_empty(), "console errors: {errors:?}");
+    Some(log.into_owned())
 }

@@ -19,3 +19,4 @@ mod planner_reference;
 mod predictor;
 mod recordings;
 mod simulate;
+mod untrusted;

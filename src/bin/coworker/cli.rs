@@ -63,6 +63,11 @@ pub struct RunArgs {
     /// Use --out even if it is not a run directory.
     #[arg(long)]
     pub force: bool,
+    /// Read trial paths (manifest) and bag data files that lie outside the
+    /// dataset or bag directory (`..`, absolute paths, symlinks leaving it);
+    /// refused by default.
+    #[arg(long)]
+    pub allow_outside_paths: bool,
 }
 
 /// `coworker report`.
@@ -141,6 +146,11 @@ pub struct InspectArgs {
     /// CSV layout.
     #[command(flatten)]
     pub csv: CsvArgs,
+    /// Read trial paths (manifest) and bag data files that lie outside the
+    /// dataset or bag directory (`..`, absolute paths, symlinks leaving it);
+    /// refused by default.
+    #[arg(long)]
+    pub allow_outside_paths: bool,
 }
 
 /// `coworker synth`.
@@ -227,6 +237,11 @@ pub struct LearnArgs {
     /// Replace existing snapshots.
     #[arg(long)]
     pub force: bool,
+    /// Read trial paths (manifest) and bag data files that lie outside the
+    /// dataset or bag directory (`..`, absolute paths, symlinks leaving it);
+    /// refused by default.
+    #[arg(long)]
+    pub allow_outside_paths: bool,
 }
 
 /// Rollout mode flag.
@@ -283,6 +298,11 @@ pub struct ModelRunArgs {
     /// Cell file (default: the dataset's cell.toml).
     #[arg(long)]
     pub cell: Option<PathBuf>,
+    /// Read trial paths (manifest) and bag data files that lie outside the
+    /// dataset or bag directory (`..`, absolute paths, symlinks leaving it);
+    /// refused by default.
+    #[arg(long)]
+    pub allow_outside_paths: bool,
 }
 
 /// `coworker plan`.

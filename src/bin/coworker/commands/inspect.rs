@@ -17,7 +17,8 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
     let mut items: Vec<(PathBuf, Option<PathBuf>)> = Vec::new();
     for p in &a.paths {
         if p.is_dir() && p.join("manifest.toml").is_file() {
-            let (m, mpath) = Manifest::load(p).context("reading the dataset manifest")?;
+            let (m, mpath) = Manifest::load_with(p, super::path_policy(a.allow_outside_paths))
+                .context("reading the dataset manifest")?;
             let root = mpath.parent().map(PathBuf::from).unwrap_or_default();
             let cell = dataset_cell(a.cell.as_deref(), Some(&root));
             for t in &m.trials {
@@ -42,6 +43,7 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
             }
         };
         let mut opts = ReadOptions::from_cell(&cell);
+        opts.paths = super::path_policy(a.allow_outside_paths);
         if let Some(t) = &a.topic {
             opts.worker_topic = t.clone();
         }

@@ -9,13 +9,15 @@ use anyhow::{Context, Result};
 use coworker::io::manifest::{parse_indices, InputRef, Manifest, Provenance, Role, Selection};
 use coworker::io::model_file::ModelFile;
 use coworker::io::recording::{read_worker, ReadOptions};
+use coworker::io::untrusted::out_path;
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{learn_sequence, LearnSettings};
 use coworker::track::prepare;
 use std::fmt::Write as _;
 
 pub fn run(a: LearnArgs) -> Result<Outcome> {
-    let (m, mpath) = Manifest::load(&a.dataset).context("reading the dataset manifest")?;
+    let (m, mpath) = Manifest::load_with(&a.dataset, super::path_policy(a.allow_outside_paths))
+        .context("reading the dataset manifest")?;
     let root = mpath
         .parent()
         .map(std::path::PathBuf::from)
@@ -36,7 +38,8 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
         Some(p) => vec![p.clone()],
         None => m.participants(),
     };
-    let (s, opts) = (&cell.params().sensor, ReadOptions::from_cell(&cell));
+    let (s, mut opts) = (&cell.params().sensor, ReadOptions::from_cell(&cell));
+    opts.paths = super::path_policy(a.allow_outside_paths);
     let mut warned = false;
     for p in participants {
         let sel = Selection {
@@ -85,7 +88,7 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
             e => e.into(),
         })?;
         bar.finish();
-        let dir = a.out.join(&p);
+        let dir = out_path(&a.out, &[&p])?;
         let mut csv = String::from("participant,trial,k,components,added,deleted,eta,joint_samples,prequential_joint_ll,prequential_ade_1s_m,prequential_ade_2s_m,prequential_median_nll,prequential_coverage95_1s\n");
         let mut seen = Vec::new();
         let mut curve_json = Vec::new();
@@ -240,7 +243,7 @@ fn learn_batch(
         fit.stats,
         fit.calibration.clone(),
     );
-    let path = a.out.join(p).join("model_batch.json");
+    let path = out_path(&a.out, &[p, "model_batch.json"])?;
     file.write(&path, a.force)?;
     println!(
         "{p}: one model of {} trials ({} joint samples, {} units), calibration {} -> {}",

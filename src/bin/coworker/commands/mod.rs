@@ -19,6 +19,7 @@ use coworker::cell::Cell;
 use coworker::io::manifest::{parse_indices, Manifest, Role, Selection, Trial};
 use coworker::io::model_file::ModelFile;
 use coworker::io::recording::{read_worker, ReadOptions};
+use coworker::io::untrusted::PathPolicy;
 use coworker::plan::Avoidance;
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::Predictor;
@@ -62,6 +63,8 @@ pub struct ModelInputs {
     pub cell: Cell,
     /// Selected trials: `--trials` indices, else the participant's test trials.
     pub trials: Vec<Trial>,
+    /// `--allow-outside-paths`.
+    pub paths: PathPolicy,
 }
 
 impl ModelInputs {
@@ -70,7 +73,8 @@ impl ModelInputs {
         let (model, dataset, cell, trials) =
             (&a.model, &a.dataset, a.cell.as_deref(), a.trials.as_deref());
         let mf = ModelFile::read(model)?;
-        let (m, mpath) = Manifest::load(dataset).context("reading the dataset manifest")?;
+        let (m, mpath) = Manifest::load_with(dataset, path_policy(a.allow_outside_paths))
+            .context("reading the dataset manifest")?;
         let root = mpath.parent().map(PathBuf::from).unwrap_or_default();
         let cell = load_cell(dataset_cell(cell, Some(&root)).as_deref())?;
         let predictor = mf.predictor(&cell, model)?;
@@ -94,6 +98,7 @@ impl ModelInputs {
             root,
             cell,
             trials,
+            paths: path_policy(a.allow_outside_paths),
         })
     }
 
@@ -101,8 +106,10 @@ impl ModelInputs {
     /// true when reading or cleaning warned.
     pub fn track(&self, rel: &str) -> Result<(Resampled, bool)> {
         let s = &self.cell.params().sensor;
-        let w = read_worker(&self.root.join(rel), &ReadOptions::from_cell(&self.cell))
-            .with_context(|| format!("reading {rel}"))?;
+        let mut opts = ReadOptions::from_cell(&self.cell);
+        opts.paths = self.paths;
+        let w =
+            read_worker(&self.root.join(rel), &opts).with_context(|| format!("reading {rel}"))?;
         let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
         Ok((r, issues.iter().chain(&w.issues).any(|i| i.is_warning())))
     }
@@ -164,6 +171,13 @@ pub fn load_cell(path: Option<&Path>) -> Result<Cell> {
             coworker::io::cell_file::load(p).with_context(|| "loading the cell file".to_string())
         }
         None => Ok(coworker::cell::CellParams::default().check()?),
+    }
+}
+
+/// The path policy of `--allow-outside-paths`.
+pub fn path_policy(allow_outside_paths: bool) -> PathPolicy {
+    PathPolicy {
+        allow_outside: allow_outside_paths,
     }
 }
 

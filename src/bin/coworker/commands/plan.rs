@@ -55,7 +55,7 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
     let mut summary = Vec::new();
     let mut warned = false;
     for (i, t) in inp.trials.iter().enumerate() {
-        let base = a.out.join(&t.participant);
+        let base = coworker::io::untrusted::out_path(&a.out, &[&t.participant])?;
         let plan_path = base.join(format!("trial_{:02}.plan.parquet", t.index));
         let solves_path = base.join(format!("trial_{:02}.solves.parquet", t.index));
         for p in [&plan_path, &solves_path] {

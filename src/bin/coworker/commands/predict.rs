@@ -96,10 +96,13 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
             Column::new("abnormality_d2".into(), &tb.abnormality_d2),
         ];
         let prov = serde_json::json!({"command": "coworker predict", "model": InputRef::of(&a.run.model)?, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "forecaster": if untrained { "untrained" } else { "gmr" }, "participant": t.participant, "trial": t.index, "label": t.label});
-        let out = a.out.join(format!(
-            "{}/trial_{:02}.trajectory.parquet",
-            t.participant, t.index
-        ));
+        let out = coworker::io::untrusted::out_path(
+            &a.out,
+            &[
+                &t.participant,
+                &format!("trial_{:02}.trajectory.parquet", t.index),
+            ],
+        )?;
         write_parquet(
             &out,
             cols,

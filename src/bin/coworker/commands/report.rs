@@ -9,6 +9,7 @@ use anyhow::{bail, Context, Result};
 use coworker::cell::Cell;
 use coworker::io::table::{read_parquet, write_parquet};
 use coworker::report::chart::{Chart, Reference, Series, Style};
+use coworker::report::html::{csp_meta, csv_cell, Ids};
 use coworker::report::{escape_html, fmt_opt, intervals_below, mean, roc_auc, Table};
 use polars::prelude::{Column, DataType};
 use serde_json::Value;
@@ -687,20 +688,18 @@ struct Out {
     dir: PathBuf,
     html: String,
     md: String,
+    ids: Ids,
 }
 
 impl Out {
     fn table(&mut self, name: &str, title: &str, t: &Table, note: &str) -> Result<()> {
         let tdir = self.dir.join("tables");
+        // Table and plot names can carry dataset names: one slug for the
+        // file names and the element id.
+        let name = &self.ids.id(name);
         let csv = {
             let mut w = String::new();
-            let q = |c: &str| {
-                if c.contains([',', '"', '\n']) {
-                    format!("\"{}\"", c.replace('"', "\"\""))
-                } else {
-                    c.to_string()
-                }
-            };
+            let q = |c: &str| csv_cell(c);
             let _ = writeln!(
                 w,
                 "{}",
@@ -761,6 +760,8 @@ impl Out {
     }
 
     fn plot(&mut self, name: &str, c: &Chart, caption: &str) -> Result<()> {
+        let name = &self.ids.id(&format!("plot-{name}"));
+        let name = name.strip_prefix("plot-").unwrap_or(name);
         let svg = c.svg()?;
         coworker::io::atomic::write_file(
             &self.dir.join(format!("plots/{name}.svg")),
@@ -782,6 +783,11 @@ impl Out {
     }
 }
 
+/// The page's one script (allowed by the Content-Security-Policy by its
+/// hash): a self-check for headless review, how many plots laid out at a
+/// visible size.
+const PAGE_SCRIPT: &str = "\n// Self-check for headless review: how many plots laid out at a visible size.\nvar figs = document.querySelectorAll('figure svg'), shown = 0;\nfigs.forEach(function (s) { var b = s.getBoundingClientRect(); if (b.width > 100 && b.height > 100) shown++; });\ndocument.body.setAttribute('data-plots-rendered', shown + '/' + figs.length);\n";
+
 pub fn run(a: ReportArgs) -> Result<Outcome> {
     let run = load(&a.run_dir)?;
     let out_dir = a.out.clone().unwrap_or_else(|| run.dir.join("report"));
@@ -793,6 +799,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         dir: out_dir.clone(),
         html: String::new(),
         md: String::from("# coworker safety-review report\n\n"),
+        ids: Ids::new(),
     };
     let mut head = headline(&run);
 
@@ -1599,7 +1606,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         "FAIL"
     };
     let html = format!(
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>coworker safety review: {title}</title>\n<style>\nbody{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}\ntable{{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:13px}}\nth,td{{border:1px solid #ccc;padding:3px 7px;text-align:left}}\nth{{background:#f0f0f0}}\nfigure{{margin:1em 0}}\n.verdict{{font-size:1.4em;font-weight:bold}}\npre{{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}}\n</style>\n</head>\n<body>\n<h1>coworker safety review: {title}</h1>\n<p class=\"verdict\">Overall: {verdict}</p>\n<p>Written by {by}. Every number below is read from the run directory's versioned files; the tables are also in <code>tables/</code> (CSV, Markdown, Parquet) and the plots in <code>plots/</code> (SVG and PNG).</p>\n<h2>Definitions</h2>\n<ul>\n<li><b>Waiting time</b>: from the worker's arrival at the next working position (eq. 3 holds on the observed position) to the end of the robot's delivery movement (end point within {tol} m of the eq. 43 target and slower than {rest} m/s); 0 when the robot is there first.</li>\n<li><b>Minimum distance</b>: between the robot's end point (also the elbow) and the worker's observed position during the delivery movement.</li>\n<li><b>Separation finding</b>: an interval where the end point or elbow is closer than {sep} m to the worker while the robot moves.</li>\n<li><b>Missed delivery</b>: the worker reached a later working position before the delivery ended (no waiting time).</li>\n<li><b>Abnormality score</b>: squared Mahalanobis distance of the observed position under the one-step-ahead prediction.</li>\n<li><b>Predicted / constant variance</b>: the planner's potential uses the predictor's covariance, or Sigma_const = ({sc} m)^2 I on the predicted mean (the paper's baseline).</li>\n</ul>\n{body}\n<h2>What was run</h2>\n<pre>{prov}</pre>\n<script>\n// Self-check for headless review: how many plots laid out at a visible size.\nvar figs = document.querySelectorAll('figure svg'), shown = 0;\nfigs.forEach(function (s) {{ var b = s.getBoundingClientRect(); if (b.width > 100 && b.height > 100) shown++; }});\ndocument.body.setAttribute('data-plots-rendered', shown + '/' + figs.length);\n</script>\n</body>\n</html>\n",
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n{csp}\n<title>coworker safety review: {title}</title>\n<style>\nbody{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}\ntable{{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:13px}}\nth,td{{border:1px solid #ccc;padding:3px 7px;text-align:left}}\nth{{background:#f0f0f0}}\nfigure{{margin:1em 0}}\n.verdict{{font-size:1.4em;font-weight:bold}}\npre{{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}}\n</style>\n</head>\n<body>\n<h1>coworker safety review: {title}</h1>\n<p class=\"verdict\">Overall: {verdict}</p>\n<p>Written by {by}. Every number below is read from the run directory's versioned files; the tables are also in <code>tables/</code> (CSV, Markdown, Parquet) and the plots in <code>plots/</code> (SVG and PNG).</p>\n<h2>Definitions</h2>\n<ul>\n<li><b>Waiting time</b>: from the worker's arrival at the next working position (eq. 3 holds on the observed position) to the end of the robot's delivery movement (end point within {tol} m of the eq. 43 target and slower than {rest} m/s); 0 when the robot is there first.</li>\n<li><b>Minimum distance</b>: between the robot's end point (also the elbow) and the worker's observed position during the delivery movement.</li>\n<li><b>Separation finding</b>: an interval where the end point or elbow is closer than {sep} m to the worker while the robot moves.</li>\n<li><b>Missed delivery</b>: the worker reached a later working position before the delivery ended (no waiting time).</li>\n<li><b>Abnormality score</b>: squared Mahalanobis distance of the observed position under the one-step-ahead prediction.</li>\n<li><b>Predicted / constant variance</b>: the planner's potential uses the predictor's covariance, or Sigma_const = ({sc} m)^2 I on the predicted mean (the paper's baseline).</li>\n</ul>\n{body}\n<h2>What was run</h2>\n<pre>{prov}</pre>\n<script>{script}</script>\n</body>\n</html>\n",
         title = escape_html(&run.dir.display().to_string()),
         by = escape_html(coworker::WRITTEN_BY),
         tol = tp.target_tolerance_m,
@@ -1608,6 +1615,8 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         sc = run.cell.params().planner.sigma_const_m,
         body = o.html,
         prov = escape_html(&prov),
+        script = PAGE_SCRIPT,
+        csp = csp_meta(PAGE_SCRIPT),
     );
     coworker::io::atomic::write_file(&out_dir.join("index.html"), html.as_bytes())?;
     coworker::io::atomic::write_file(&out_dir.join("report.md"), o.md.as_bytes())?;

@@ -12,6 +12,7 @@ use crate::cli::{
 use crate::Outcome;
 use anyhow::{bail, Context, Result};
 use coworker::io::manifest::{InputRef, Label, Manifest, Role};
+use coworker::io::untrusted::out_path;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -20,7 +21,8 @@ use std::path::{Path, PathBuf};
 pub const RUN_SCHEMA: u32 = 2;
 
 pub fn run(a: RunArgs) -> Result<Outcome> {
-    let (m, mpath) = Manifest::load(&a.dataset).context("reading the dataset manifest")?;
+    let (m, mpath) = Manifest::load_with(&a.dataset, super::path_policy(a.allow_outside_paths))
+        .context("reading the dataset manifest")?;
     let root = mpath.parent().map(PathBuf::from).unwrap_or_default();
     let name = root
         .file_name()
@@ -72,6 +74,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         init_components: 12,
         batch: false,
         force: true,
+        allow_outside_paths: a.allow_outside_paths,
     })?);
     let participants = m.participants();
     let mut sims = Vec::new();
@@ -90,7 +93,8 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
                 mpath.display()
             );
         };
-        let snap = |i: u32| out.join(format!("models/{p}/model_trial_{i:02}.json"));
+        let models_dir = out_path(&out, &["models", p])?;
+        let snap = |i: u32| models_dir.join(format!("model_trial_{i:02}.json"));
         let last_ref = InputRef::of(&snap(last.index))?;
         model_refs.push(serde_json::json!({
             "participant": p,
@@ -102,18 +106,20 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
             dataset: a.dataset.clone(),
             trials,
             cell: Some(cell_path.clone()),
+            allow_outside_paths: a.allow_outside_paths,
         };
         predicts.push(PredictArgs {
             run: model(snap(last.index), None),
-            out: out.join(format!("predict/{p}")),
+            out: out_path(&out, &["predict", p])?,
             mode: ModeArg::MomentMatching,
             table_stride: 10,
         });
+        let sim_dir = out_path(&out, &["sim", p])?;
         let sim =
             |run: ModelRunArgs, dir: String, avoidance: Vec<AvoidanceArg>, w: Option<String>| {
                 SimulateArgs {
                     run,
-                    out: out.join(format!("sim/{p}/{dir}")),
+                    out: sim_dir.join(dir),
                     avoidance,
                     w,
                     mode: ModeArg::Adaptive,

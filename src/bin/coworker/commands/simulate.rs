@@ -127,10 +127,10 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         for w in ws_of(av) {
             let dir = a.out.join(format!("{}_w{w}", av.name()));
             for t in &inp.trials {
-                let path = dir.join(format!(
-                    "{}/trial_{:02}.sim.parquet",
-                    t.participant, t.index
-                ));
+                let path = coworker::io::untrusted::out_path(
+                    &dir,
+                    &[&t.participant, &format!("trial_{:02}.sim.parquet", t.index)],
+                )?;
                 if path.exists() && !a.force {
                     bail!(
                         "{} already exists; pass --force to replace it",
