@@ -264,6 +264,20 @@ fn readme_commands_work() {
         stderr(&o)
     );
     assert!(!o.stdout.is_empty());
+    // Piped, the main job ends with a short summary; the stages' lines are
+    // in run.log.
+    let printed = String::from_utf8_lossy(&o.stdout).lines().count()
+        + String::from_utf8_lossy(&o.stderr).lines().count();
+    assert!(printed <= 30, "the main job printed {printed} lines");
+    assert!(String::from_utf8_lossy(&o.stdout).starts_with("Overall: "));
+    let log = std::fs::read_to_string(out.join("run.log")).expect("run.log");
+    assert!(
+        log.lines()
+            .filter(|l| l.starts_with("predicted w="))
+            .count()
+            > 20,
+        "run.log holds every simulation's line"
+    );
     // What this build writes has the schemas of the frozen goldens (before
     // check_run_report edits run.json to test refusals).
     common::assert_run_matches_goldens(&out);
@@ -635,7 +649,8 @@ fn run_is_byte_identical_across_thread_counts() {
         for p in e {
             if p.is_dir() {
                 collect(&p, out);
-            } else {
+            } else if p.file_name().is_some_and(|n| n != "run.log") {
+                // run.log holds the stages' lines in completion order.
                 out.push(p);
             }
         }

@@ -1,5 +1,6 @@
 //! Command-line interface (clap derive).
 
+use crate::commands::Lines;
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -63,6 +64,10 @@ pub struct RunArgs {
     /// Use --out even if it is not a run directory.
     #[arg(long)]
     pub force: bool,
+    /// Also print every stage's detail lines (per trial, per run) to stderr;
+    /// they are always in <out>/run.log.
+    #[arg(short, long)]
+    pub verbose: bool,
     /// Read trial paths (manifest) and bag data files that lie outside the
     /// dataset or bag directory (`..`, absolute paths, symlinks leaving it);
     /// refused by default.
@@ -81,6 +86,9 @@ pub struct ReportArgs {
     /// A second run directory to compare against, side by side.
     #[arg(long)]
     pub compare: Option<PathBuf>,
+    /// Where detail lines go (set by `run`).
+    #[arg(skip)]
+    pub lines: Lines,
 }
 
 /// `coworker tune`.
@@ -237,6 +245,9 @@ pub struct LearnArgs {
     /// Replace existing snapshots.
     #[arg(long)]
     pub force: bool,
+    /// Where detail lines go (set by `run`).
+    #[arg(skip)]
+    pub lines: Lines,
     /// Read trial paths (manifest) and bag data files that lie outside the
     /// dataset or bag directory (`..`, absolute paths, symlinks leaving it);
     /// refused by default.
@@ -303,6 +314,9 @@ pub struct ModelRunArgs {
     /// refused by default.
     #[arg(long)]
     pub allow_outside_paths: bool,
+    /// Where detail lines go (set by `run`).
+    #[arg(skip)]
+    pub lines: Lines,
 }
 
 /// `coworker plan`.

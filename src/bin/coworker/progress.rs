@@ -10,9 +10,15 @@ pub struct Bar(ProgressBar);
 impl Bar {
     /// A bar of `total` units labelled `what`.
     pub fn new(total: u64, what: &str) -> Self {
+        Self::shown_if(true, total, what)
+    }
+
+    /// A bar that draws only when `show` and stderr is a terminal (a stage
+    /// inside `run` leaves the terminal to `run`'s own bar).
+    pub fn shown_if(show: bool, total: u64, what: &str) -> Self {
         let pb = ProgressBar::with_draw_target(
             Some(total),
-            if std::io::stderr().is_terminal() {
+            if show && std::io::stderr().is_terminal() {
                 ProgressDrawTarget::stderr()
             } else {
                 ProgressDrawTarget::hidden()
@@ -25,6 +31,10 @@ impl Bar {
         }
         pb.set_prefix(what.to_string());
         Self(pb)
+    }
+    /// One more unit done.
+    pub fn inc(&self) {
+        self.0.inc(1);
     }
     /// Clears the bar.
     pub fn finish(&self) {

@@ -59,7 +59,8 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
             let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
             for i in issues.iter().chain(&w.issues).filter(|i| i.is_warning()) {
                 warned = true;
-                eprintln!("warning: {}: {}", path.display(), i.message);
+                a.lines
+                    .err(&format!("warning: {}: {}", path.display(), i.message));
             }
             tracks.push(r);
         }
@@ -67,7 +68,7 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
             warned |= learn_batch(&a, &cell, &settings, &root, &p, &trials, &tracks)?;
             continue;
         }
-        let bar = Bar::new(tracks.len() as u64, &format!("learn {p}"));
+        let bar = Bar::shown_if(a.lines.bars(), tracks.len() as u64, &format!("learn {p}"));
         let steps = learn_sequence(
             &tracks,
             &cell,
@@ -179,7 +180,7 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
         let curve_j = dir.join("learning_curve.json");
         coworker::io::atomic::write_file(&curve_j, serde_json::to_string_pretty(&doc)?.as_bytes())
             .with_context(|| format!("writing {}", curve_j.display()))?;
-        print!("{csv}");
+        a.lines.out(csv.trim_end());
     }
     Ok(if warned {
         Outcome::Warnings

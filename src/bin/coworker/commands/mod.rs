@@ -65,6 +65,8 @@ pub struct ModelInputs {
     pub trials: Vec<Trial>,
     /// `--allow-outside-paths`.
     pub paths: PathPolicy,
+    /// Where detail lines go.
+    pub lines: Lines,
 }
 
 impl ModelInputs {
@@ -99,6 +101,7 @@ impl ModelInputs {
             cell,
             trials,
             paths: path_policy(a.allow_outside_paths),
+            lines: a.lines.clone(),
         })
     }
 
@@ -171,6 +174,61 @@ pub fn load_cell(path: Option<&Path>) -> Result<Cell> {
             coworker::io::cell_file::load(p).with_context(|| "loading the cell file".to_string())
         }
         None => Ok(coworker::cell::CellParams::default().check()?),
+    }
+}
+
+/// Where a handler's detail lines go. Run alone, a command prints them
+/// (results to stdout, notes and warnings to stderr); called by `run`, they
+/// go to the run directory's `run.log`, and to stderr too with `-v`, so the
+/// main job ends with a short summary instead of pages of lines.
+#[derive(Debug, Clone, Default)]
+pub struct Lines {
+    log: Option<std::sync::Arc<std::sync::Mutex<std::fs::File>>>,
+    verbose: bool,
+}
+
+impl Lines {
+    /// Lines into `path` (created or truncated), echoed to stderr when `verbose`.
+    pub fn to_log(path: &Path, verbose: bool) -> Result<Self> {
+        let f =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(Self {
+            log: Some(std::sync::Arc::new(std::sync::Mutex::new(f))),
+            verbose,
+        })
+    }
+
+    fn logged(&self, s: &str) -> bool {
+        let Some(log) = &self.log else {
+            return false;
+        };
+        if let Ok(mut f) = log.lock() {
+            // A log line that cannot be written is not worth failing a run.
+            let _ = std::io::Write::write_all(&mut *f, format!("{s}\n").as_bytes());
+        }
+        if self.verbose {
+            eprintln!("{s}");
+        }
+        true
+    }
+
+    /// Whether the command draws its own progress bars (not inside `run`).
+    pub fn bars(&self) -> bool {
+        self.log.is_none()
+    }
+
+    /// A result line (stdout when run alone).
+    pub fn out(&self, s: &str) {
+        if !self.logged(s) {
+            println!("{s}");
+        }
+    }
+
+    /// A note or warning (stderr when run alone).
+    pub fn err(&self, s: &str) {
+        if !self.logged(s) {
+            eprintln!("{s}");
+        }
     }
 }
 

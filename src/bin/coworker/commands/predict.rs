@@ -183,9 +183,9 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         &a.out.join("metrics.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
     )?;
-    println!("{}", header[..10].join("  "));
+    a.run.lines.out(&header[..10].join("  "));
     for r in rows.iter().filter(|r| r[0] == "all" || trials.len() <= 5) {
-        println!("{}", r[..10].join("  "));
+        a.run.lines.out(&r[..10].join("  "));
     }
     Ok(if warned {
         Outcome::Warnings

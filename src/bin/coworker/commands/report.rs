@@ -1620,9 +1620,16 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     );
     coworker::io::atomic::write_file(&out_dir.join("index.html"), html.as_bytes())?;
     coworker::io::atomic::write_file(&out_dir.join("report.md"), o.md.as_bytes())?;
-    println!("{}", pf.markdown());
-    println!("{}", hl.markdown());
-    println!("report written to {}", out_dir.join("index.html").display());
+    // The verdict, the requirements and the headline are the summary `run`
+    // ends with.
+    println!("Overall: {verdict}");
+    println!("{}", pf.markdown().trim_end());
+    println!();
+    println!("{}", hl.markdown().trim_end());
+    a.lines.out(&format!(
+        "report written to {}",
+        out_dir.join("index.html").display()
+    ));
     Ok(Outcome::Ok)
 }
 

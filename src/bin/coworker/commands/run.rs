@@ -62,8 +62,18 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         .collect();
     let mut warned = false;
     let mut note = |o: Outcome| warned |= o == Outcome::Warnings;
+    // Every stage's detail lines go to run.log (and stderr with -v); the
+    // terminal shows the stages and the summary.
+    let log_path = out.join("run.log");
+    let lines = super::Lines::to_log(&log_path, a.verbose)?;
+    let stage = |what: &str| {
+        lines.out(&format!("== {what}"));
+        if !a.verbose && std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+            eprintln!("== {what}");
+        }
+    };
 
-    eprintln!("== learn");
+    stage("learn");
     note(super::learn::run(LearnArgs {
         dataset: a.dataset.clone(),
         participant: None,
@@ -75,6 +85,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         batch: false,
         force: true,
         allow_outside_paths: a.allow_outside_paths,
+        lines: lines.clone(),
     })?);
     let participants = m.participants();
     let mut sims = Vec::new();
@@ -107,6 +118,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
             trials,
             cell: Some(cell_path.clone()),
             allow_outside_paths: a.allow_outside_paths,
+            lines: lines.clone(),
         };
         predicts.push(PredictArgs {
             run: model(snap(last.index), None),
@@ -226,12 +238,21 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
             ));
         }
     }
-    eprintln!("== predict");
+    stage("predict");
     for pa in predicts {
         note(super::predict::run(pa)?);
     }
-    eprintln!("== simulate ({} runs)", sims.len());
-    let outcomes: Vec<Result<Outcome>> = sims.into_par_iter().map(simulate::run).collect();
+    stage(&format!("simulate ({} runs in parallel)", sims.len()));
+    let bar = crate::progress::Bar::new(sims.len() as u64, "simulate");
+    let outcomes: Vec<Result<Outcome>> = sims
+        .into_par_iter()
+        .map(|s| {
+            let o = simulate::run(s);
+            bar.inc();
+            o
+        })
+        .collect();
+    bar.finish();
     for o in outcomes {
         note(o?);
     }
@@ -255,17 +276,19 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         &out.join("run.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
     )?;
-    eprintln!("== report");
+    stage("report");
     note(report::run(ReportArgs {
         run_dir: out.clone(),
         out: None,
         compare: None,
+        lines: lines.clone(),
     })?);
     println!(
         "run written to {} (report: {})",
         out.display(),
         out.join("report/index.html").display()
     );
+    println!("every stage's lines: {}", log_path.display());
     Ok(if warned {
         Outcome::Warnings
     } else {

@@ -56,10 +56,10 @@ fn matched_sigma_const(inp: &ModelInputs, mode: ModeArg) -> Result<f64> {
     let t_p = inp.cell.params().predictor.t_p_steps;
     let s = median_predicted_std(f.as_mut(), &tracks.iter().collect::<Vec<_>>(), t_p)
         .context("--sigma-const-m matched: the learned trials give no forecast")?;
-    eprintln!(
+    inp.lines.err(&format!(
         "Sigma_const matched: {s:.4} m (median predicted std, {mode:?} rollout, over the {} learned trials)",
         tracks.len()
-    );
+    ));
     Ok(s)
 }
 
@@ -142,7 +142,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         }
     }
     let total = jobs.len() as u64;
-    let bar = Bar::new(total, "simulate");
+    let bar = Bar::shown_if(inp.lines.bars(), total, "simulate");
     let done = AtomicU64::new(0);
     let model_ref = InputRef::of(&a.run.model)?;
     // With --learn-online the trials of one (mode, w) run in order, the
@@ -303,12 +303,12 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
             .iter()
             .filter_map(|s| s.waiting_s)
             .fold(0.0, |a, b| a + b);
-        println!(
+        inp.lines.out(&format!(
             "{} w={w} {}/{:02} {:?}: {} deliveries ({} unfinished), waiting {:.2} s over the finished ones, end point >= {:.3} m from the worker while delivering, {} solves ({} converged){}",
             av.name(), t.participant, t.index, t.label, r.segments.len(), unfinished, wait, min_d,
             r.solver.solves, r.solver.converged,
             if a.safe_stop { format!(", {} safe stops", r.safe_stops.len()) } else { String::new() }
-        );
+        ));
         let rel = path.strip_prefix(&a.out).unwrap_or(path);
         summary.push(serde_json::json!({
             "avoidance": av.name(), "w": w, "participant": t.participant, "trial": t.index,
