@@ -182,7 +182,7 @@ mod tests {
         ] {
             assert!(check_id(bad).is_err(), "{bad}");
         }
-        assert!(check_id("a/b").unwrap_err().contains(ID_RULE));
+        assert!(check_id("a/b").expect_err("refused").contains(ID_RULE));
     }
 
     #[test]
@@ -206,7 +206,7 @@ mod tests {
         std::os::unix::fs::symlink(&outside, base.join("link")).expect("symlink");
         std::fs::create_dir_all(base.join("real")).expect("mkdir");
         let strict = PathPolicy::default();
-        let e = resolve_inside(&base, "link", strict).unwrap_err();
+        let e = resolve_inside(&base, "link", strict).expect_err("refused");
         assert!(e.to_string().contains("symlink"), "{e}");
         assert!(resolve_inside(&base, "real", strict).is_ok());
         assert!(resolve_inside(&base, "missing/file", strict).is_ok());
