@@ -56,14 +56,14 @@
 pub mod viz;
 
 use crate::arm::{Arm, State};
-use crate::cell::Cell;
+use crate::cell::{Cell, TaskParams};
 use crate::plan::receding::Planner;
 use crate::plan::solver::Unlimited;
 use crate::plan::PlanError;
 use crate::predict::arrival::{delivery_target, optimisation_length};
 use crate::predict::model::{Forecaster, Predictor};
 use crate::predict::online::OnlinePredictor;
-use crate::track::Resampled;
+use crate::track::{Resampled, Segment};
 use nalgebra::{Vector2, Vector4};
 
 /// What the robot is doing.
@@ -368,456 +368,761 @@ pub fn simulate(
     planner: &mut Planner,
     settings: &SimSettings,
 ) -> Result<SimRun, PlanError> {
-    let params = cell.params();
-    let (t_p, floor) = (params.predictor.t_p_steps, params.planner.t_o_floor_steps);
-    let task_p = &params.task;
-    let dt = track.dt_s;
-    let dt_fb = params.planner.dt_fb_s;
-    let sub = ((dt / dt_fb).round() as usize).max(1);
-    let h = dt / sub as f64;
-    let kp = params.planner.kp;
-    let kv = params.arm.servo_gain_1_s;
-    let arm: Arm = *planner.arm();
-    let (jmin, jmax) = arm.joint_limits();
-    let tau_max = arm.torque_limit();
-    let home = arm.home();
-    let home_end = arm.end_point(&home);
-    let mut q = State::new(home.x, home.y, 0.0, 0.0);
-    let mut op = OnlinePredictor::new(cell, f.history_len());
-    let mut run = SimRun::default();
-    let mut state = RobotState::Idle;
-    let mut delivered_upto: Option<usize> = None;
-    let mut live: Option<Live> = None;
-    let mut last_position = 0usize;
-    // No delivery starts before the worker has been seen at a working position.
-    let mut seen_position = false;
-    let mut step_count = 0usize;
-    let end_speed =
-        |q: &State| (arm.jacobian(&Vector2::new(q[0], q[1])) * Vector2::new(q[2], q[3])).norm();
-    let ss = settings.safe_stop;
-    let amax = ss.map_or([f64::INFINITY; 2], |s| s.max_acceleration);
-    let (mut above_since, mut below_since): (Option<f64>, Option<f64>) = (None, None);
-    let mut stopped: Option<SafeStopEvent> = None;
-    let mut prev_end: Option<f64> = None;
+    let mut lp = Loop::new(predictor, f, cell, planner, settings, track.dt_s);
     for seg in &track.segments {
-        planner.reset();
-        let p = &seg.points;
-        // A gap in the track: the tracker lost the worker. With safe stop the
-        // arm brakes to rest and holds until the worker is seen again.
-        if let (Some(ss), Some(t_end)) = (ss, prev_end) {
-            let n = ((seg.t0_s - t_end) / h).round().max(0.0) as usize;
-            if n > 1 {
-                if let Some(mut ev) = stopped.take() {
-                    ev.end_s = Some(t_end);
-                    run.safe_stops.push(ev);
-                }
-                if settings.viz {
-                    run.events.push(viz::VizEvent {
-                        t_s: t_end,
-                        level: 3,
-                        message: format!(
-                            "safe stop: tracker lost the worker for {:.2} s",
-                            seg.t0_s - t_end
-                        ),
-                    });
-                }
-                let mut ev = SafeStopEvent {
-                    reason: StopReason::TrackingLost,
-                    start_s: t_end,
-                    end_s: Some(seg.t0_s),
-                    at_rest_s: None,
-                    max_score: f64::NAN,
-                };
-                for i in 1..n {
-                    let acc = brake_acc(&q, kv, &ss.max_acceleration);
-                    let mut tau = arm.inverse_dynamics(&q, &acc);
-                    for j in 0..2 {
-                        tau[j] = tau[j].clamp(-tau_max[j], tau_max[j]);
-                    }
-                    q = arm.rk4_step(&q, &tau, h);
-                    for j in 0..2 {
-                        q[j] = q[j].clamp(jmin[j], jmax[j]);
-                    }
-                    let ts = t_end + i as f64 * h;
-                    if ev.at_rest_s.is_none() && q[2].abs().max(q[3].abs()) < 1e-3 {
-                        ev.at_rest_s = Some(ts);
-                    }
-                    step_count += 1;
-                    if step_count % settings.decimate.max(1) == 0 {
-                        let end = arm.end_point_at(&q);
-                        let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
-                        let nan = Vector2::new(f64::NAN, f64::NAN);
-                        run.table.push_row(
-                            ts,
-                            &q,
-                            &tau,
-                            [end, elbow, nan],
-                            (None, None),
-                            state,
-                            (f64::NAN, f64::NAN),
-                            (true, None),
-                        );
-                    }
-                }
-                run.safe_stops.push(ev);
-                (above_since, below_since) = (None, None);
-            }
+        lp.segment(seg)?;
+    }
+    Ok(lp.finish())
+}
+
+/// One sensor period as the stages of [`Loop`] see it.
+#[derive(Debug, Clone, Copy)]
+struct Period {
+    /// Time of the sensor sample, s.
+    t_s: f64,
+    /// Eq. 3 on the observed position: the working position the worker is at.
+    task: Option<usize>,
+    /// This step's forecast exists (the segment's history is full).
+    have: bool,
+    /// Safe stop active (braking or held) for this period.
+    braking: bool,
+    /// One-step-ahead abnormality score D_M^2 of this observation.
+    score: Option<f64>,
+    /// The worker at this sample, m.
+    w0: Vector2<f64>,
+    /// The worker at the next sample (this one at a segment's end), m.
+    w1: Vector2<f64>,
+}
+
+/// The closed loop of [`simulate`]: its fixed parameters, the per-step state,
+/// and the [`SimRun`] being built. Each stage of a sensor period is a method.
+struct Loop<'a> {
+    /// The learned predictor (working positions, eq. 3).
+    predictor: &'a Predictor,
+    /// The forecaster the online predictor rolls out.
+    f: &'a mut dyn Forecaster,
+    /// The cell (positions, parameters).
+    cell: &'a Cell,
+    /// The receding-horizon planner.
+    planner: &'a mut Planner,
+    /// Simulation settings.
+    settings: &'a SimSettings,
+    /// The cell's task parameters.
+    task_p: &'a TaskParams,
+    /// The arm.
+    arm: Arm,
+    /// Prediction horizon T_p, steps.
+    t_p: usize,
+    /// Floor of the optimisation length T_o, steps.
+    floor: usize,
+    /// Sensor period, s.
+    dt: f64,
+    /// Control sub-steps per sensor period.
+    sub: usize,
+    /// Control step, s (dt / sub).
+    h: f64,
+    /// Reference gain Kp of eq. 47, 1/s.
+    kp: f64,
+    /// Servo gain Kv, 1/s.
+    kv: f64,
+    /// Lower joint limits, rad.
+    jmin: [f64; 2],
+    /// Upper joint limits, rad.
+    jmax: [f64; 2],
+    /// Torque limits, N m.
+    tau_max: Vector2<f64>,
+    /// End point at home, m.
+    home_end: Vector2<f64>,
+    /// Safe stop parameters, when enabled.
+    ss: Option<SafeStopParams>,
+    /// Braking deceleration limits (infinite without safe stop), rad/s^2.
+    amax: [f64; 2],
+    /// Arm state (theta, dtheta).
+    q: State,
+    /// The online predictor on what the sensor has seen.
+    op: OnlinePredictor,
+    /// What the robot is doing.
+    state: RobotState,
+    /// Last cycle step whose delivery was made (or missed).
+    delivered_upto: Option<usize>,
+    /// The open delivery's bookkeeping.
+    live: Option<Live>,
+    /// The last working position the worker was seen at.
+    last_position: usize,
+    /// No delivery starts before the worker has been seen at a working position.
+    seen_position: bool,
+    /// Control steps so far (for the decimation of the table).
+    step_count: usize,
+    /// The score above its threshold since, s.
+    above_since: Option<f64>,
+    /// The score back below its threshold since (while stopped), s.
+    below_since: Option<f64>,
+    /// The safe stop in progress.
+    stopped: Option<SafeStopEvent>,
+    /// Time of the previous segment's last sample, s.
+    prev_end: Option<f64>,
+    /// What the run has produced so far.
+    run: SimRun,
+}
+
+impl<'a> Loop<'a> {
+    /// The loop at its start: the arm at rest at home, idle, at a sensor
+    /// period of `dt` s.
+    fn new(
+        predictor: &'a Predictor,
+        f: &'a mut dyn Forecaster,
+        cell: &'a Cell,
+        planner: &'a mut Planner,
+        settings: &'a SimSettings,
+        dt: f64,
+    ) -> Self {
+        let params = cell.params();
+        let dt_fb = params.planner.dt_fb_s;
+        let sub = ((dt / dt_fb).round() as usize).max(1);
+        let arm: Arm = *planner.arm();
+        let (jmin, jmax) = arm.joint_limits();
+        let home = arm.home();
+        let op = OnlinePredictor::new(cell, f.history_len());
+        let ss = settings.safe_stop;
+        Self {
+            predictor,
+            f,
+            cell,
+            planner,
+            settings,
+            task_p: &params.task,
+            arm,
+            t_p: params.predictor.t_p_steps,
+            floor: params.planner.t_o_floor_steps,
+            dt,
+            sub,
+            h: dt / sub as f64,
+            kp: params.planner.kp,
+            kv: params.arm.servo_gain_1_s,
+            jmin,
+            jmax,
+            tau_max: arm.torque_limit(),
+            home_end: arm.end_point(&home),
+            ss,
+            amax: ss.map_or([f64::INFINITY; 2], |s| s.max_acceleration),
+            q: State::new(home.x, home.y, 0.0, 0.0),
+            op,
+            state: RobotState::Idle,
+            delivered_upto: None,
+            live: None,
+            last_position: 0,
+            seen_position: false,
+            step_count: 0,
+            above_since: None,
+            below_since: None,
+            stopped: None,
+            prev_end: None,
+            run: SimRun::default(),
         }
-        prev_end = Some(seg.t0_s + p.len().saturating_sub(1) as f64 * dt);
+    }
+
+    /// One segment of the track: braking through the gap before it, then
+    /// its sensor periods.
+    fn segment(&mut self, seg: &Segment) -> Result<(), PlanError> {
+        self.planner.reset();
+        let p = &seg.points;
+        self.brake_through_gap(seg.t0_s);
+        self.prev_end = Some(seg.t0_s + p.len().saturating_sub(1) as f64 * self.dt);
         let mut have_prev = false;
         for t in 0..p.len() {
-            let t_s = seg.t0_s + t as f64 * dt;
-            // Abnormality: the observation under the previous step's one-step
-            // prediction (before this step's forecast replaces it).
-            let score = (have_prev && t > 0)
-                .then(|| {
-                    let s0 = op.rollout()[0];
-                    let d = Vector2::from(p[t]) - s0.mean;
-                    // Without an adaptive inflation (Forecaster::inflation).
-                    s0.cov
-                        .try_inverse()
-                        .map(|ci| (d.transpose() * ci * d)[(0, 0)] * f.inflation())
-                })
-                .flatten();
-            if let Some(ss) = ss {
-                match score {
-                    Some(d2) if d2 > ss.threshold_d2 => {
-                        below_since = None;
-                        let since = *above_since.get_or_insert(t_s);
-                        if let Some(ev) = stopped.as_mut() {
-                            ev.max_score = ev.max_score.max(d2);
-                        } else if t_s - since >= ss.after_s {
-                            if settings.viz {
-                                run.events.push(viz::VizEvent { t_s, level: 3, message: format!("safe stop: abnormality D_M^2 = {d2:.1} above {:.2} for {:.2} s", ss.threshold_d2, t_s - since) });
-                            }
-                            stopped = Some(SafeStopEvent {
-                                reason: StopReason::Abnormality,
-                                start_s: t_s,
-                                end_s: None,
-                                at_rest_s: None,
-                                max_score: d2,
-                            });
-                        }
-                    }
-                    _ => {
-                        above_since = None;
-                        if stopped.is_some() {
-                            let since = *below_since.get_or_insert(t_s);
-                            if t_s - since >= ss.resume_s {
-                                if let Some(mut ev) = stopped.take() {
-                                    ev.end_s = Some(t_s);
-                                    run.safe_stops.push(ev);
-                                    if settings.viz {
-                                        run.events.push(viz::VizEvent {
-                                            t_s,
-                                            level: 2,
-                                            message: "safe stop ended: abnormality normal again"
-                                                .into(),
-                                        });
-                                    }
-                                }
-                                below_since = None;
-                                planner.reset();
-                            }
-                        }
-                    }
-                }
+            have_prev = self.sensor_step(seg.t0_s, p, t, have_prev)?;
+        }
+        Ok(())
+    }
+
+    /// One sensor period at step `t` of a segment starting at `t0_s`, the
+    /// previous step having forecast (`have_prev`): the stages in order.
+    /// Returns whether this step forecast.
+    fn sensor_step(
+        &mut self,
+        t0_s: f64,
+        p: &[[f64; 2]],
+        t: usize,
+        have_prev: bool,
+    ) -> Result<bool, PlanError> {
+        let t_s = t0_s + t as f64 * self.dt;
+        let score = self.abnormality(p, t, have_prev);
+        self.safe_stop_update(t_s, score);
+        let braking = self.stopped.is_some();
+        let task = self.op.observe(self.predictor, p, t);
+        if let Some(i) = task {
+            self.last_position = i;
+            self.seen_position = true;
+        }
+        let have = self.op.forecast(self.predictor, &mut *self.f, p, t);
+        let w0 = Vector2::from(p[t]);
+        let per = Period {
+            t_s,
+            task,
+            have,
+            braking,
+            score,
+            w0,
+            w1: p.get(t + 1).map_or(w0, |v| Vector2::from(*v)),
+        };
+        self.task_logic(&per);
+        let (x0, x1) = self.plan(&per)?;
+        if self.settings.viz {
+            self.viz_frame(&per);
+        }
+        self.control(&per, &x0, &x1);
+        self.finish_delivery(t_s);
+        self.return_home();
+        Ok(have)
+    }
+
+    /// A gap in the track before a segment starting at `t0_s`: the tracker
+    /// lost the worker. With safe stop the arm brakes to rest within the
+    /// acceleration limits and holds until the worker is seen again.
+    fn brake_through_gap(&mut self, t0_s: f64) {
+        let (Some(ss), Some(t_end)) = (self.ss, self.prev_end) else {
+            return;
+        };
+        let n = ((t0_s - t_end) / self.h).round().max(0.0) as usize;
+        if n <= 1 {
+            return;
+        }
+        if let Some(mut ev) = self.stopped.take() {
+            ev.end_s = Some(t_end);
+            self.run.safe_stops.push(ev);
+        }
+        if self.settings.viz {
+            self.run.events.push(viz::VizEvent {
+                t_s: t_end,
+                level: 3,
+                message: format!(
+                    "safe stop: tracker lost the worker for {:.2} s",
+                    t0_s - t_end
+                ),
+            });
+        }
+        let mut ev = SafeStopEvent {
+            reason: StopReason::TrackingLost,
+            start_s: t_end,
+            end_s: Some(t0_s),
+            at_rest_s: None,
+            max_score: f64::NAN,
+        };
+        let arm = self.arm;
+        for i in 1..n {
+            let acc = brake_acc(&self.q, self.kv, &ss.max_acceleration);
+            let mut tau = arm.inverse_dynamics(&self.q, &acc);
+            for j in 0..2 {
+                tau[j] = tau[j].clamp(-self.tau_max[j], self.tau_max[j]);
             }
-            let braking = stopped.is_some();
-            let task = op.observe(predictor, p, t);
-            if let Some(i) = task {
-                last_position = i;
-                seen_position = true;
+            self.q = arm.rk4_step(&self.q, &tau, self.h);
+            for j in 0..2 {
+                self.q[j] = self.q[j].clamp(self.jmin[j], self.jmax[j]);
             }
-            let have = op.forecast(predictor, f, p, t);
-            have_prev = have;
-            let with_delivery = |i: usize| cell.positions()[i].delivery_offset.is_some();
-            // Robot task logic at the sensor rate.
-            let next = op.next_position();
-            // The worker has *left* the last position: eq. 3 fails and the
-            // observed position is outside that position's gate (a speed
-            // flicker while working at a task does not count as leaving).
-            let x_now = Vector2::from(p[t]);
-            let departed =
-                task.is_none() && predictor.working.nearest_within(&x_now) != Some(last_position);
-            // A delivery still open when the worker reaches a *later* position
-            // is closed as missed (no waiting time) and the next one is due.
-            if let (RobotState::Delivering { cycle_index, .. }, Some(l)) = (state, live) {
-                if op.cycle_index() > cycle_index {
-                    let mut m = l.m;
-                    m.missed = true;
-                    if settings.viz {
-                        run.events.push(viz::VizEvent {
+            let q = self.q;
+            let ts = t_end + i as f64 * self.h;
+            if ev.at_rest_s.is_none() && q[2].abs().max(q[3].abs()) < 1e-3 {
+                ev.at_rest_s = Some(ts);
+            }
+            self.step_count += 1;
+            if self.step_count % self.settings.decimate.max(1) == 0 {
+                let end = arm.end_point_at(&q);
+                let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
+                let nan = Vector2::new(f64::NAN, f64::NAN);
+                self.run.table.push_row(
+                    ts,
+                    &q,
+                    &tau,
+                    [end, elbow, nan],
+                    (None, None),
+                    self.state,
+                    (f64::NAN, f64::NAN),
+                    (true, None),
+                );
+            }
+        }
+        self.run.safe_stops.push(ev);
+        (self.above_since, self.below_since) = (None, None);
+    }
+
+    /// Abnormality: the observation at step `t` under the previous step's
+    /// one-step prediction (before this step's forecast replaces it); none
+    /// when the previous step did not forecast.
+    fn abnormality(&self, p: &[[f64; 2]], t: usize, have_prev: bool) -> Option<f64> {
+        (have_prev && t > 0)
+            .then(|| {
+                let s0 = self.op.rollout()[0];
+                let d = Vector2::from(p[t]) - s0.mean;
+                // Without an adaptive inflation (Forecaster::inflation).
+                s0.cov
+                    .try_inverse()
+                    .map(|ci| (d.transpose() * ci * d)[(0, 0)] * self.f.inflation())
+            })
+            .flatten()
+    }
+
+    /// Safe stop on the score at `t_s`: stop once it has stayed above its
+    /// threshold for `after_s`, resume once it has been normal for
+    /// `resume_s` (then the planner restarts cold).
+    fn safe_stop_update(&mut self, t_s: f64, score: Option<f64>) {
+        let Some(ss) = self.ss else {
+            return;
+        };
+        match score {
+            Some(d2) if d2 > ss.threshold_d2 => {
+                self.below_since = None;
+                let since = *self.above_since.get_or_insert(t_s);
+                if let Some(ev) = self.stopped.as_mut() {
+                    ev.max_score = ev.max_score.max(d2);
+                } else if t_s - since >= ss.after_s {
+                    if self.settings.viz {
+                        self.run.events.push(viz::VizEvent {
                             t_s,
                             level: 3,
                             message: format!(
-                                "delivery to {} missed: the worker reached a later position",
-                                cell.positions()[m.to].name
+                                "safe stop: abnormality D_M^2 = {d2:.1} above {:.2} for {:.2} s",
+                                ss.threshold_d2,
+                                t_s - since
                             ),
                         });
                     }
-                    run.segments.push(m);
-                    delivered_upto = Some(cycle_index);
-                    live = None;
-                    state = RobotState::Returning;
-                }
-            }
-            let cidx = op.cycle_index() + 1;
-            let undelivered = |c: usize| delivered_upto.is_none_or(|d| d < c);
-            let cur = op.cycle_index();
-            // Due: the next position's delivery once the worker has left; or,
-            // when a delivery was missed, the one of the position the worker
-            // is already at (waiting from now).
-            let due = match task {
-                Some(i)
-                    if cur > 0
-                        && i == op.last_position()
-                        && with_delivery(i)
-                        && undelivered(cur) =>
-                {
-                    Some((i, cur))
-                }
-                _ => next
-                    .filter(|&n| with_delivery(n) && undelivered(cidx) && departed)
-                    .map(|n| (n, cidx)),
-            };
-            if let (Some((n, c)), true) = (due, seen_position) {
-                if !matches!(state, RobotState::Delivering { .. }) {
-                    state = RobotState::Delivering {
-                        position: n,
-                        cycle_index: c,
-                    };
-                    if settings.viz {
-                        run.events.push(viz::VizEvent {
-                            t_s,
-                            level: 2,
-                            message: format!("delivery to {} started", cell.positions()[n].name),
-                        });
-                    }
-                    let target = delivery_target(&predictor.working, cell, n).unwrap_or(home_end);
-                    live = Some(Live {
-                        m: SegmentMetrics {
-                            from: op.cycle_position(c - 1).unwrap_or(last_position),
-                            to: n,
-                            started_s: t_s,
-                            min_distance_end_m: f64::INFINITY,
-                            min_distance_end_walking_m: f64::INFINITY,
-                            min_distance_elbow_m: f64::INFINITY,
-                            min_distance_links_m: f64::INFINITY,
-                            ..SegmentMetrics::default()
-                        },
-                        target,
-                        worker_since: None,
-                        in_contact: false,
-                        moving: true,
+                    self.stopped = Some(SafeStopEvent {
+                        reason: StopReason::Abnormality,
+                        start_s: t_s,
+                        end_s: None,
+                        at_rest_s: None,
+                        max_score: d2,
                     });
                 }
             }
-            if let (RobotState::Delivering { position, .. }, Some(l)) = (state, live.as_mut()) {
-                if task == Some(position) {
-                    let since = *l.worker_since.get_or_insert(t_s);
-                    l.m.worker_arrived_s.get_or_insert(since);
-                } else {
-                    l.worker_since = None;
-                }
-            }
-            // Plan (or hold) for this sensor period.
-            let (x0, x1) = match (state, have && !braking) {
-                (RobotState::Idle, _) | (_, false) => (q, State::new(q[0], q[1], 0.0, 0.0)),
-                (RobotState::Delivering { position, .. }, true) => {
-                    let target = live.map_or(home_end, |l| l.target);
-                    // Once the worker has arrived, they wait for the parts
-                    // (the replayed worker may walk on): the floor horizon.
-                    let at = task == Some(position)
-                        || live.is_some_and(|l| l.m.worker_arrived_s.is_some());
-                    let arrival = if at { None } else { op.arrival() };
-                    let t_o = optimisation_length(arrival, at, floor, t_p);
-                    solve(planner, &q, &target, t_o, op.rollout(), &mut run.solver)?
-                }
-                (RobotState::Returning, true) => {
-                    solve(planner, &q, &home_end, t_p, op.rollout(), &mut run.solver)?
-                }
-            };
-            if settings.viz {
-                let th = Vector2::new(q[0], q[1]);
-                let solved = have && !braking && !matches!(state, RobotState::Idle);
-                run.viz.push(viz::VizFrame {
-                    t_s,
-                    worker: Vector2::from(p[t]),
-                    prediction: if have {
-                        op.rollout()
-                            .iter()
-                            .step_by(5)
-                            .map(|s| (s.mean, s.cov))
-                            .collect()
-                    } else {
-                        Vec::new()
-                    },
-                    plan: if solved {
-                        planner
-                            .states()
-                            .iter()
-                            .map(|x| arm.end_point_at(x))
-                            .collect()
-                    } else {
-                        Vec::new()
-                    },
-                    arm: [arm.base(), arm.elbow(&th), arm.end_point(&th)],
-                    target: match state {
-                        RobotState::Delivering { .. } => live.map(|l| l.target),
-                        RobotState::Returning => Some(home_end),
-                        RobotState::Idle => None,
-                    },
-                    state: state.name(),
-                    safe_stop: braking,
-                });
-            }
-            let pred = have.then(|| op.rollout()[0].mean);
-            let sigma = have.then(|| {
-                op.rollout()
-                    .iter()
-                    .map(|s| s.cov.symmetric_eigenvalues().max().max(0.0).sqrt())
-                    .fold(0.0, f64::max)
-            });
-            let w0 = Vector2::from(p[t]);
-            let w1 = p.get(t + 1).map_or(w0, |v| Vector2::from(*v));
-            let a_ff = (Vector2::new(x1[2], x1[3]) - Vector2::new(x0[2], x0[3])) / dt;
-            for i in 0..sub {
-                let frac = i as f64 / sub as f64;
-                let des: Vector4<f64> = x0 + (x1 - x0) * frac;
-                let th = Vector2::new(q[0], q[1]);
-                let dth = Vector2::new(q[2], q[3]);
-                let dth_ref =
-                    Vector2::new(des[2], des[3]) + kp * (Vector2::new(des[0], des[1]) - th);
-                let acc = if braking {
-                    brake_acc(&q, kv, &amax)
-                } else {
-                    a_ff + kv * (dth_ref - dth)
-                };
-                let mut tau = arm.inverse_dynamics(&q, &acc);
-                let mut clipped = false;
-                for j in 0..2 {
-                    if tau[j].abs() > tau_max[j] {
-                        tau[j] = tau[j].clamp(-tau_max[j], tau_max[j]);
-                        clipped = true;
-                    }
-                }
-                run.torque_limit_steps += u64::from(clipped);
-                q = arm.rk4_step(&q, &tau, h);
-                let mut held = false;
-                for j in 0..2 {
-                    if q[j] < jmin[j] {
-                        q[j] = jmin[j];
-                        q[2 + j] = q[2 + j].max(0.0);
-                        held = true;
-                    } else if q[j] > jmax[j] {
-                        q[j] = jmax[j];
-                        q[2 + j] = q[2 + j].min(0.0);
-                        held = true;
-                    }
-                }
-                run.joint_limit_steps += u64::from(held);
-                let ts = t_s + (i + 1) as f64 * h;
-                if let Some(ev) = stopped.as_mut().filter(|e| e.at_rest_s.is_none()) {
-                    if q[2].abs().max(q[3].abs()) < 1e-3 {
-                        ev.at_rest_s = Some(ts);
-                    }
-                }
-                let worker = w0 + (w1 - w0) * ((i + 1) as f64 / sub as f64);
-                let end = arm.end_point_at(&q);
-                let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
-                let (de, dl) = ((end - worker).norm(), (elbow - worker).norm());
-                if let (RobotState::Delivering { .. }, Some(l)) = (state, live.as_mut()) {
-                    if l.moving {
-                        l.m.min_distance_end_m = l.m.min_distance_end_m.min(de);
-                        if l.m.worker_arrived_s.is_none() {
-                            l.m.min_distance_end_walking_m = l.m.min_distance_end_walking_m.min(de);
-                        }
-                        l.m.min_distance_elbow_m = l.m.min_distance_elbow_m.min(dl);
-                        let base = arm.base();
-                        for fr in [1.0 / 3.0, 2.0 / 3.0] {
-                            for pt in [base + (elbow - base) * fr, elbow + (end - elbow) * fr] {
-                                l.m.min_distance_links_m =
-                                    l.m.min_distance_links_m.min((pt - worker).norm());
+            _ => {
+                self.above_since = None;
+                if self.stopped.is_some() {
+                    let since = *self.below_since.get_or_insert(t_s);
+                    if t_s - since >= ss.resume_s {
+                        if let Some(mut ev) = self.stopped.take() {
+                            ev.end_s = Some(t_s);
+                            self.run.safe_stops.push(ev);
+                            if self.settings.viz {
+                                self.run.events.push(viz::VizEvent {
+                                    t_s,
+                                    level: 2,
+                                    message: "safe stop ended: abnormality normal again".into(),
+                                });
                             }
                         }
-                        if de.min(dl) < task_p.min_separation_m {
-                            l.m.time_below_separation_s += h;
-                        }
-                        let inside = de.min(dl) < task_p.body_radius_m;
-                        if inside && !l.in_contact {
-                            l.m.contacts += 1;
-                        }
-                        l.in_contact = inside;
-                        if (end - l.target).norm() < task_p.target_tolerance_m
-                            && end_speed(&q) < task_p.rest_speed_m_s
-                        {
-                            l.moving = false;
-                            l.m.robot_reached_s = Some(ts);
-                        }
+                        self.below_since = None;
+                        self.planner.reset();
                     }
                 }
-                step_count += 1;
-                if step_count % settings.decimate.max(1) == 0 {
-                    run.table.push_row(
-                        ts,
-                        &q,
-                        &tau,
-                        [end, elbow, worker],
-                        (pred, sigma),
-                        state,
-                        (de, dl),
-                        (braking, score),
-                    );
-                }
-            }
-            // Delivery complete: the movement ended and the worker has dwelt.
-            if let (RobotState::Delivering { cycle_index, .. }, Some(l)) = (state, live) {
-                let dwelt = l
-                    .worker_since
-                    .is_some_and(|s| t_s + dt - s >= task_p.dwell_s);
-                // The replayed worker may have left while waiting: then the
-                // delivery completes when the movement ends.
-                let left = l.worker_since.is_none() && l.m.worker_arrived_s.is_some();
-                if !l.moving && (dwelt || left) {
-                    let mut m = l.m;
-                    m.waiting_s = match (m.worker_arrived_s, m.robot_reached_s) {
-                        (Some(a), Some(r)) => Some((r - a).max(0.0)),
-                        _ => None,
-                    };
-                    if settings.viz {
-                        run.events.push(viz::VizEvent {
-                            t_s,
-                            level: 2,
-                            message: format!(
-                                "delivery to {} complete, waiting {} s",
-                                cell.positions()[m.to].name,
-                                m.waiting_s.map_or("-".to_string(), |w| format!("{w:.2}"))
-                            ),
-                        });
-                    }
-                    run.segments.push(m);
-                    delivered_upto = Some(cycle_index);
-                    live = None;
-                    state = RobotState::Returning;
-                }
-            }
-            if state == RobotState::Returning
-                && (arm.end_point_at(&q) - home_end).norm() < task_p.target_tolerance_m
-                && end_speed(&q) < task_p.rest_speed_m_s
-            {
-                state = RobotState::Idle;
             }
         }
     }
-    if let Some(ev) = stopped.take() {
-        run.safe_stops.push(ev);
+
+    /// The robot's task logic at the sensor rate: a missed delivery closed,
+    /// a due delivery started, the worker's arrival at the delivery's
+    /// position recorded.
+    fn task_logic(&mut self, per: &Period) {
+        self.close_missed(per.t_s);
+        let due = self.due(per);
+        if let (Some((n, c)), true) = (due, self.seen_position) {
+            if !matches!(self.state, RobotState::Delivering { .. }) {
+                self.start_delivery(per.t_s, n, c);
+            }
+        }
+        if let (RobotState::Delivering { position, .. }, Some(l)) = (self.state, self.live.as_mut())
+        {
+            if per.task == Some(position) {
+                let since = *l.worker_since.get_or_insert(per.t_s);
+                l.m.worker_arrived_s.get_or_insert(since);
+            } else {
+                l.worker_since = None;
+            }
+        }
     }
-    // A delivery still open at the end of the recording is reported unfinished.
-    if let Some(l) = live {
-        run.segments.push(l.m);
+
+    /// A delivery still open when the worker reaches a *later* position is
+    /// closed as missed (no waiting time) and the next one is due.
+    fn close_missed(&mut self, t_s: f64) {
+        let (RobotState::Delivering { cycle_index, .. }, Some(l)) = (self.state, self.live) else {
+            return;
+        };
+        if self.op.cycle_index() > cycle_index {
+            let mut m = l.m;
+            m.missed = true;
+            if self.settings.viz {
+                self.run.events.push(viz::VizEvent {
+                    t_s,
+                    level: 3,
+                    message: format!(
+                        "delivery to {} missed: the worker reached a later position",
+                        self.cell.positions()[m.to].name
+                    ),
+                });
+            }
+            self.run.segments.push(m);
+            self.delivered_upto = Some(cycle_index);
+            self.live = None;
+            self.state = RobotState::Returning;
+        }
     }
-    Ok(run)
+
+    /// The delivery due (working position, cycle step): the next position's
+    /// once the worker has *left* the last one (eq. 3 fails and the observed
+    /// position is outside that position's gate: a speed flicker while
+    /// working at a task does not count as leaving); or, when a delivery was
+    /// missed, the one of the position the worker is already at (waiting
+    /// from now).
+    fn due(&self, per: &Period) -> Option<(usize, usize)> {
+        let positions = self.cell.positions();
+        let with_delivery = |i: usize| positions[i].delivery_offset.is_some();
+        let next = self.op.next_position();
+        let departed = per.task.is_none()
+            && self.predictor.working.nearest_within(&per.w0) != Some(self.last_position);
+        let cidx = self.op.cycle_index() + 1;
+        let undelivered = |c: usize| self.delivered_upto.is_none_or(|d| d < c);
+        let cur = self.op.cycle_index();
+        match per.task {
+            Some(i)
+                if cur > 0
+                    && i == self.op.last_position()
+                    && with_delivery(i)
+                    && undelivered(cur) =>
+            {
+                Some((i, cur))
+            }
+            _ => next
+                .filter(|&n| with_delivery(n) && undelivered(cidx) && departed)
+                .map(|n| (n, cidx)),
+        }
+    }
+
+    /// Starts the delivery to position `n` for cycle step `c` at `t_s`: to
+    /// its eq. 43 target (home's end point when it has none).
+    fn start_delivery(&mut self, t_s: f64, n: usize, c: usize) {
+        self.state = RobotState::Delivering {
+            position: n,
+            cycle_index: c,
+        };
+        if self.settings.viz {
+            self.run.events.push(viz::VizEvent {
+                t_s,
+                level: 2,
+                message: format!("delivery to {} started", self.cell.positions()[n].name),
+            });
+        }
+        let target =
+            delivery_target(&self.predictor.working, self.cell, n).unwrap_or(self.home_end);
+        self.live = Some(Live {
+            m: SegmentMetrics {
+                from: self.op.cycle_position(c - 1).unwrap_or(self.last_position),
+                to: n,
+                started_s: t_s,
+                min_distance_end_m: f64::INFINITY,
+                min_distance_end_walking_m: f64::INFINITY,
+                min_distance_elbow_m: f64::INFINITY,
+                min_distance_links_m: f64::INFINITY,
+                ..SegmentMetrics::default()
+            },
+            target,
+            worker_since: None,
+            in_contact: false,
+            moving: true,
+        });
+    }
+
+    /// Plan (or hold) for this sensor period: the reference's first two
+    /// states q^(t), q^(t+1) (eq. 46). Idle, braking or without a forecast
+    /// the arm holds where it is; delivering, the planner solves towards the
+    /// target with T_o from the predicted arrival (eq. 42); returning,
+    /// towards home with T_o = T_p.
+    fn plan(&mut self, per: &Period) -> Result<(State, State), PlanError> {
+        let q = self.q;
+        Ok(match (self.state, per.have && !per.braking) {
+            (RobotState::Idle, _) | (_, false) => (q, State::new(q[0], q[1], 0.0, 0.0)),
+            (RobotState::Delivering { position, .. }, true) => {
+                let target = self.live.map_or(self.home_end, |l| l.target);
+                // Once the worker has arrived, they wait for the parts
+                // (the replayed worker may walk on): the floor horizon.
+                let at = per.task == Some(position)
+                    || self.live.is_some_and(|l| l.m.worker_arrived_s.is_some());
+                let arrival = if at { None } else { self.op.arrival() };
+                let t_o = optimisation_length(arrival, at, self.floor, self.t_p);
+                let rollout = self.op.rollout();
+                solve(
+                    self.planner,
+                    &q,
+                    &target,
+                    t_o,
+                    rollout,
+                    &mut self.run.solver,
+                )?
+            }
+            (RobotState::Returning, true) => {
+                let rollout = self.op.rollout();
+                solve(
+                    self.planner,
+                    &q,
+                    &self.home_end,
+                    self.t_p,
+                    rollout,
+                    &mut self.run.solver,
+                )?
+            }
+        })
+    }
+
+    /// The replay frame of this sensor period (for viz.mcap).
+    fn viz_frame(&mut self, per: &Period) {
+        let (arm, q, state, have) = (self.arm, self.q, self.state, per.have);
+        let th = Vector2::new(q[0], q[1]);
+        let solved = have && !per.braking && !matches!(state, RobotState::Idle);
+        let frame = viz::VizFrame {
+            t_s: per.t_s,
+            worker: per.w0,
+            prediction: if have {
+                self.op
+                    .rollout()
+                    .iter()
+                    .step_by(5)
+                    .map(|s| (s.mean, s.cov))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            plan: if solved {
+                self.planner
+                    .states()
+                    .iter()
+                    .map(|x| arm.end_point_at(x))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            arm: [arm.base(), arm.elbow(&th), arm.end_point(&th)],
+            target: match state {
+                RobotState::Delivering { .. } => self.live.map(|l| l.target),
+                RobotState::Returning => Some(self.home_end),
+                RobotState::Idle => None,
+            },
+            state: state.name(),
+            safe_stop: per.braking,
+        };
+        self.run.viz.push(frame);
+    }
+
+    /// The table's prediction columns for this period: the one-step-ahead
+    /// mean and the largest predicted standard deviation over the horizon.
+    fn row_prediction(&self, have: bool) -> (Option<Vector2<f64>>, Option<f64>) {
+        let pred = have.then(|| self.op.rollout()[0].mean);
+        let sigma = have.then(|| {
+            self.op
+                .rollout()
+                .iter()
+                .map(|s| s.cov.symmetric_eigenvalues().max().max(0.0).sqrt())
+                .fold(0.0, f64::max)
+        });
+        (pred, sigma)
+    }
+
+    /// The robot control system over one sensor period, at 1 kHz: the
+    /// reference interpolated between `x0` and `x1` (eq. 46-47), the
+    /// computed-torque servo (or braking), torque clipping, RK4 on eq. 44,
+    /// the joint limits as hard stops, the delivery's metrics, a table row
+    /// every `decimate` steps.
+    fn control(&mut self, per: &Period, x0: &State, x1: &State) {
+        let (pred, sigma) = self.row_prediction(per.have);
+        let a_ff = (Vector2::new(x1[2], x1[3]) - Vector2::new(x0[2], x0[3])) / self.dt;
+        let arm = self.arm;
+        for i in 0..self.sub {
+            let frac = i as f64 / self.sub as f64;
+            let des: Vector4<f64> = *x0 + (*x1 - *x0) * frac;
+            let tau = self.servo_torque(&des, &a_ff, per.braking);
+            self.q = arm.rk4_step(&self.q, &tau, self.h);
+            self.hold_joint_limits();
+            let q = self.q;
+            let ts = per.t_s + (i + 1) as f64 * self.h;
+            if let Some(ev) = self.stopped.as_mut().filter(|e| e.at_rest_s.is_none()) {
+                if q[2].abs().max(q[3].abs()) < 1e-3 {
+                    ev.at_rest_s = Some(ts);
+                }
+            }
+            let worker = per.w0 + (per.w1 - per.w0) * ((i + 1) as f64 / self.sub as f64);
+            let end = arm.end_point_at(&q);
+            let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
+            let (de, dl) = ((end - worker).norm(), (elbow - worker).norm());
+            self.delivery_metrics(ts, [end, elbow, worker], (de, dl));
+            self.step_count += 1;
+            if self.step_count % self.settings.decimate.max(1) == 0 {
+                self.run.table.push_row(
+                    ts,
+                    &q,
+                    &tau,
+                    [end, elbow, worker],
+                    (pred, sigma),
+                    self.state,
+                    (de, dl),
+                    (per.braking, per.score),
+                );
+            }
+        }
+    }
+
+    /// The torque of one control step towards the reference state `des`
+    /// with feed-forward acceleration `a_ff` (or braking to rest): tau =
+    /// M(theta) (a_ff + Kv (dtheta_ref - dtheta)) + C(theta, dtheta), with
+    /// dtheta_ref = dtheta_des + Kp (theta_des - theta) (eq. 47), each torque
+    /// clipped to its limit (counted).
+    fn servo_torque(
+        &mut self,
+        des: &Vector4<f64>,
+        a_ff: &Vector2<f64>,
+        braking: bool,
+    ) -> Vector2<f64> {
+        let q = self.q;
+        let th = Vector2::new(q[0], q[1]);
+        let dth = Vector2::new(q[2], q[3]);
+        let dth_ref = Vector2::new(des[2], des[3]) + self.kp * (Vector2::new(des[0], des[1]) - th);
+        let acc = if braking {
+            brake_acc(&q, self.kv, &self.amax)
+        } else {
+            a_ff + self.kv * (dth_ref - dth)
+        };
+        let mut tau = self.arm.inverse_dynamics(&q, &acc);
+        let mut clipped = false;
+        for j in 0..2 {
+            if tau[j].abs() > self.tau_max[j] {
+                tau[j] = tau[j].clamp(-self.tau_max[j], self.tau_max[j]);
+                clipped = true;
+            }
+        }
+        self.run.torque_limit_steps += u64::from(clipped);
+        tau
+    }
+
+    /// The joint limits as hard stops: a joint past one is held there with
+    /// its outward speed zeroed (the step is counted).
+    fn hold_joint_limits(&mut self) {
+        let mut held = false;
+        for j in 0..2 {
+            if self.q[j] < self.jmin[j] {
+                self.q[j] = self.jmin[j];
+                self.q[2 + j] = self.q[2 + j].max(0.0);
+                held = true;
+            } else if self.q[j] > self.jmax[j] {
+                self.q[j] = self.jmax[j];
+                self.q[2 + j] = self.q[2 + j].min(0.0);
+                held = true;
+            }
+        }
+        self.run.joint_limit_steps += u64::from(held);
+    }
+
+    /// The open delivery's metrics after the control step ending at `ts`,
+    /// from [end point, elbow, worker] and their (end, elbow) distances:
+    /// minimum distances, time below the separation, contacts, and the end
+    /// of the delivery movement (at the target, at rest).
+    fn delivery_metrics(&mut self, ts: f64, points: [Vector2<f64>; 3], dist: (f64, f64)) {
+        let ([end, elbow, worker], (de, dl)) = (points, dist);
+        let (arm, q, task_p) = (self.arm, self.q, self.task_p);
+        let (RobotState::Delivering { .. }, Some(l)) = (self.state, self.live.as_mut()) else {
+            return;
+        };
+        if !l.moving {
+            return;
+        }
+        l.m.min_distance_end_m = l.m.min_distance_end_m.min(de);
+        if l.m.worker_arrived_s.is_none() {
+            l.m.min_distance_end_walking_m = l.m.min_distance_end_walking_m.min(de);
+        }
+        l.m.min_distance_elbow_m = l.m.min_distance_elbow_m.min(dl);
+        let base = arm.base();
+        for fr in [1.0 / 3.0, 2.0 / 3.0] {
+            for pt in [base + (elbow - base) * fr, elbow + (end - elbow) * fr] {
+                l.m.min_distance_links_m = l.m.min_distance_links_m.min((pt - worker).norm());
+            }
+        }
+        if de.min(dl) < task_p.min_separation_m {
+            l.m.time_below_separation_s += self.h;
+        }
+        let inside = de.min(dl) < task_p.body_radius_m;
+        if inside && !l.in_contact {
+            l.m.contacts += 1;
+        }
+        l.in_contact = inside;
+        if (end - l.target).norm() < task_p.target_tolerance_m
+            && end_speed(&arm, &q) < task_p.rest_speed_m_s
+        {
+            l.moving = false;
+            l.m.robot_reached_s = Some(ts);
+        }
+    }
+
+    /// Delivery complete at the end of the period starting at `t_s`: the
+    /// movement ended and the worker has dwelt (or arrived and already
+    /// left). Then the robot returns home.
+    fn finish_delivery(&mut self, t_s: f64) {
+        let (RobotState::Delivering { cycle_index, .. }, Some(l)) = (self.state, self.live) else {
+            return;
+        };
+        let dwelt = l
+            .worker_since
+            .is_some_and(|s| t_s + self.dt - s >= self.task_p.dwell_s);
+        // The replayed worker may have left while waiting: then the
+        // delivery completes when the movement ends.
+        let left = l.worker_since.is_none() && l.m.worker_arrived_s.is_some();
+        if !l.moving && (dwelt || left) {
+            let mut m = l.m;
+            m.waiting_s = match (m.worker_arrived_s, m.robot_reached_s) {
+                (Some(a), Some(r)) => Some((r - a).max(0.0)),
+                _ => None,
+            };
+            if self.settings.viz {
+                self.run.events.push(viz::VizEvent {
+                    t_s,
+                    level: 2,
+                    message: format!(
+                        "delivery to {} complete, waiting {} s",
+                        self.cell.positions()[m.to].name,
+                        m.waiting_s.map_or("-".to_string(), |w| format!("{w:.2}"))
+                    ),
+                });
+            }
+            self.run.segments.push(m);
+            self.delivered_upto = Some(cycle_index);
+            self.live = None;
+            self.state = RobotState::Returning;
+        }
+    }
+
+    /// Back home: returning ends with the end point within the tolerance of
+    /// home at rest.
+    fn return_home(&mut self) {
+        if self.state == RobotState::Returning
+            && (self.arm.end_point_at(&self.q) - self.home_end).norm()
+                < self.task_p.target_tolerance_m
+            && end_speed(&self.arm, &self.q) < self.task_p.rest_speed_m_s
+        {
+            self.state = RobotState::Idle;
+        }
+    }
+
+    /// The run at the end of the recording: a safe stop still in progress
+    /// and a delivery still open (reported unfinished) are recorded.
+    fn finish(mut self) -> SimRun {
+        if let Some(ev) = self.stopped.take() {
+            self.run.safe_stops.push(ev);
+        }
+        if let Some(l) = self.live {
+            self.run.segments.push(l.m);
+        }
+        self.run
+    }
+}
+
+/// End-point speed at `q`, m/s.
+fn end_speed(arm: &Arm, q: &State) -> f64 {
+    (arm.jacobian(&Vector2::new(q[0], q[1])) * Vector2::new(q[2], q[3])).norm()
 }
 
 /// Joint accelerations that brake `q` to rest within `amax` (a velocity
@@ -1089,5 +1394,108 @@ mod tests {
             "{s:?}"
         );
         assert!(run.table.end_x.iter().all(|v| v.is_finite()));
+    }
+
+    /// A far-away worker (no delivery metrics matter), for driving stages alone.
+    fn quiet_period() -> Period {
+        let far = Vector2::new(10.0, 10.0);
+        Period {
+            t_s: 0.0,
+            task: None,
+            have: false,
+            braking: false,
+            score: None,
+            w0: far,
+            w1: far,
+        }
+    }
+
+    #[test]
+    fn control_holds_a_joint_driven_past_its_limit_at_the_limit() {
+        let (cell, tr, pred, mut f) = crate::predict::online::walk_fixture(40);
+        let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+        let settings = SimSettings::default();
+        let mut lp = Loop::new(&pred, &mut f, &cell, &mut planner, &settings, tr.dt_s);
+        let (lo, hi) = (lp.jmin, lp.jmax);
+        let elbow = lp.arm.home().y;
+        assert!(lo[1] < elbow && elbow < hi[1]);
+        // Joint 1 at its upper limit moving outward, the reference a little
+        // beyond it: every 1 kHz sub-step pushes it past, every one holds it.
+        lp.q = State::new(hi[0], elbow, 0.5, 0.0);
+        let beyond = State::new(hi[0] + 0.02, elbow, 0.0, 0.0);
+        lp.control(&quiet_period(), &beyond, &beyond);
+        assert!(lp.sub > 1);
+        assert_eq!(lp.q[0], hi[0], "{:?}", lp.q);
+        assert_eq!(lp.q[2], 0.0, "outward speed zeroed: {:?}", lp.q);
+        assert_eq!(lp.run.joint_limit_steps, lp.sub as u64);
+        assert_eq!(lp.step_count, lp.sub);
+        let rows = &lp.run.table;
+        assert_eq!(rows.t_s.len(), lp.sub / settings.decimate);
+        assert!(rows.theta1.iter().all(|&a| a == hi[0]));
+        assert!(rows.theta2.iter().all(|&b| lo[1] <= b && b <= hi[1]));
+        assert!(rows.state.iter().all(|s| s == "idle"));
+        // The same reference inside the range: nothing held.
+        lp.run = SimRun::default();
+        lp.q = State::new(hi[0] - 0.1, elbow, 0.0, 0.0);
+        let inside = State::new(hi[0] - 0.1, elbow, 0.0, 0.0);
+        lp.control(&quiet_period(), &inside, &inside);
+        assert_eq!(lp.run.joint_limit_steps, 0);
+        assert!((lp.q[0] - (hi[0] - 0.1)).abs() < 1e-6, "{:?}", lp.q);
+    }
+
+    #[test]
+    fn braking_through_a_tracking_gap_comes_to_rest_within_the_acceleration_limits() {
+        let (cell, tr, pred, mut f) = crate::predict::online::walk_fixture(40);
+        let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+        let ss = SafeStopParams::from_cell(&cell).expect("params");
+        let settings = SimSettings {
+            decimate: 1,
+            safe_stop: Some(ss),
+            viz: true,
+        };
+        let mut lp = Loop::new(&pred, &mut f, &cell, &mut planner, &settings, tr.dt_s);
+        let home = lp.arm.home();
+        let (v1, v2) = (1.0, -0.8);
+        lp.q = State::new(home.x, home.y, v1, v2);
+        // No previous segment: no gap.
+        lp.brake_through_gap(3.0);
+        assert!(lp.run.safe_stops.is_empty() && lp.step_count == 0);
+        // 2 s without observations after a segment ending at 1 s.
+        lp.prev_end = Some(1.0);
+        lp.above_since = Some(0.5);
+        lp.brake_through_gap(3.0);
+        assert_eq!(lp.run.safe_stops.len(), 1, "{:?}", lp.run.safe_stops);
+        let e = lp.run.safe_stops[0];
+        assert_eq!(e.reason, StopReason::TrackingLost);
+        assert_eq!((e.start_s, e.end_s), (1.0, Some(3.0)));
+        assert!(e.max_score.is_nan() && lp.above_since.is_none());
+        assert!(lp.stopped.is_none());
+        assert_eq!(lp.run.events.len(), 1);
+        // At rest, and no sooner than the acceleration limits allow.
+        let amax = ss.max_acceleration;
+        let fastest = (v1.abs() / amax[0]).max(v2.abs() / amax[1]);
+        let r = e.at_rest_s.expect("at rest");
+        assert!(
+            r - 1.0 >= 0.99 * fastest && r < 3.0,
+            "at rest {r}, {fastest}"
+        );
+        assert!(lp.q[2].abs().max(lp.q[3].abs()) < 1e-3, "{:?}", lp.q);
+        // A row per 1 ms step of the gap, all braking, none with a worker.
+        let n = (2.0 / lp.h).round() as usize;
+        let c = &lp.run.table;
+        assert_eq!((lp.step_count, c.t_s.len()), (n - 1, n - 1));
+        assert!(c.safe_stop.iter().all(|&b| b) && c.worker_x.iter().all(|x| x.is_nan()));
+        let mut prev = (v1, v2, 1.0);
+        for k in 0..c.t_s.len() {
+            let dt = c.t_s[k] - prev.2;
+            let a1 = (c.dtheta1[k] - prev.0) / dt;
+            let a2 = (c.dtheta2[k] - prev.1) / dt;
+            assert!(
+                a1.abs() <= amax[0] * 1.01 && a2.abs() <= amax[1] * 1.01,
+                "t {} a {a1} {a2}",
+                c.t_s[k]
+            );
+            prev = (c.dtheta1[k], c.dtheta2[k], c.t_s[k]);
+        }
     }
 }
