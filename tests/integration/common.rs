@@ -225,3 +225,30 @@ pub fn chromium_renders(page: &Path) -> Option<String> {
     assert!(errors.is_empty(), "console errors: {errors:?}");
     Some(log.into_owned())
 }
+
+/// The binary under test.
+pub const BIN: &str = env!("CARGO_BIN_EXE_coworker");
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Runs the binary from the repository root.
+pub fn run(args: &[&str]) -> std::process::Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("spawn coworker")
+}
+
+/// The exit code.
+pub fn code(o: &std::process::Output) -> i32 {
+    o.status.code().expect("exit code")
+}
+
+/// Standard error as text.
+pub fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}

@@ -5,31 +5,10 @@
 //! no formula cell), and Chromium runs no script but the page's own.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use crate::common;
 
-const BIN: &str = env!("CARGO_BIN_EXE_coworker");
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn run(args: &[&str]) -> Output {
-    Command::new(BIN)
-        .args(args)
-        .current_dir(root())
-        .output()
-        .expect("spawn coworker")
-}
-
-fn code(o: &Output) -> i32 {
-    o.status.code().expect("exit code")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use crate::common::{code, run, stderr};
 
 fn s(p: &Path) -> String {
     p.to_str().expect("utf-8").to_string()
