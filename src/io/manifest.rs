@@ -223,14 +223,14 @@ pub struct Manifest {
     pub trials: Vec<Trial>,
 }
 
-/// The 1-based line of the `i`-th `[[trial]]` table header in `text`, when
-/// the manifest is written with table headers (as coworker writes it).
-fn trial_line(text: &str, i: usize) -> Option<usize> {
+/// `line N: ` for the `i`-th `[[trial]]` table header in `text` (1-based),
+/// empty when the manifest does not use table headers.
+fn line_prefix(text: &str, i: usize) -> String {
     text.lines()
         .enumerate()
         .filter(|(_, l)| l.trim_start().starts_with("[[trial]]"))
         .nth(i)
-        .map(|(n, _)| n + 1)
+        .map_or(String::new(), |(n, _)| format!("line {}: ", n + 1))
 }
 
 fn default_cell() -> String {
@@ -341,16 +341,13 @@ impl Manifest {
                 reason,
             };
             if let Err(why) = check_id(&t.participant) {
-                return Err(bad(format!(
-                    "{}participant id {why}",
-                    trial_line(text, i).map_or(String::new(), |l| format!("line {l}: "))
-                )));
+                return Err(bad(format!("{}participant id {why}", line_prefix(text, i))));
             }
             if !policy.allow_outside {
                 if let Err(why) = check_relative(&t.path) {
                     return Err(bad(format!(
                         "{}path {:?} must stay inside the dataset: {why} (pass --allow-outside-paths to read it anyway)",
-                        trial_line(text, i).map_or(String::new(), |l| format!("line {l}: ")),
+                        line_prefix(text, i),
                         t.path
                     )));
                 }
@@ -397,10 +394,7 @@ impl Manifest {
             resolve_inside(&root, &t.path, policy).map_err(|e| ManifestError::BadEntry {
                 path: file.clone(),
                 index: i,
-                reason: format!(
-                    "{}{e}",
-                    trial_line(&text, i).map_or(String::new(), |l| format!("line {l}: "))
-                ),
+                reason: format!("{}{e}", line_prefix(&text, i)),
             })?;
         }
         Ok((m, file))

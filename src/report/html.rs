@@ -12,7 +12,7 @@
 //!   `'`; numbers (negative ones included) are left as they are.
 
 use sha2::{Digest, Sha256};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// Escapes `& < > " '` for HTML text and attribute values.
 pub fn escape(s: &str) -> String {
@@ -59,7 +59,7 @@ pub fn slug(name: &str) -> String {
 #[derive(Debug, Clone, Default)]
 pub struct Ids {
     by_name: BTreeMap<String, String>,
-    taken: BTreeMap<String, usize>,
+    taken: BTreeSet<String>,
 }
 
 impl Ids {
@@ -76,11 +76,11 @@ impl Ids {
         let base = slug(name);
         let mut id = base.clone();
         let mut n = 1;
-        while self.taken.contains_key(&id) {
+        while self.taken.contains(&id) {
             n += 1;
             id = format!("{base}-{n}");
         }
-        self.taken.insert(id.clone(), 1);
+        self.taken.insert(id.clone());
         self.by_name.insert(name.to_owned(), id.clone());
         id
     }

@@ -583,24 +583,8 @@ fn check_run_report(out: &Path) {
 #[test]
 fn run_is_byte_identical_across_thread_counts() {
     let d = tempfile::tempdir().expect("tmp");
-    let data = d.path().join("tiny");
+    let data = common::synth_tiny(d.path(), 5, 4, 1);
     let s = |p: &Path| p.to_str().expect("utf-8").to_string();
-    let o = run(&[
-        "synth",
-        "--cell",
-        "datasets/paper-cell/cell.toml",
-        "--out",
-        &s(&data),
-        "--seed",
-        "5",
-        "--participants",
-        "1",
-        "--regular",
-        "4",
-        "--irregular",
-        "1",
-    ]);
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
     let out = d.path().join("run");
     let chain = |threads: &str| {
         let o = Command::new(BIN)

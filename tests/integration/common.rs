@@ -252,3 +252,27 @@ pub fn code(o: &std::process::Output) -> i32 {
 pub fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
+
+/// `dir/tiny`: a dataset generated from the paper cell with one participant
+/// (A), `regular` regular and `irregular` irregular trials.
+pub fn synth_tiny(dir: &Path, seed: u64, regular: u32, irregular: u32) -> PathBuf {
+    let data = dir.join("tiny");
+    let (seed, regular, irregular) = (seed.to_string(), regular.to_string(), irregular.to_string());
+    let o = run(&[
+        "synth",
+        "--cell",
+        "datasets/paper-cell/cell.toml",
+        "--out",
+        data.to_str().expect("utf-8"),
+        "--seed",
+        &seed,
+        "--participants",
+        "1",
+        "--regular",
+        &regular,
+        "--irregular",
+        &irregular,
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    data
+}

@@ -17,24 +17,7 @@ fn s(p: &Path) -> String {
 /// A tiny generated dataset: one participant (A), two learning trials and
 /// one irregular test trial.
 fn tiny(dir: &Path) -> PathBuf {
-    let data = dir.join("tiny");
-    let o = run(&[
-        "synth",
-        "--cell",
-        "datasets/paper-cell/cell.toml",
-        "--out",
-        &s(&data),
-        "--seed",
-        "3",
-        "--participants",
-        "1",
-        "--regular",
-        "2",
-        "--irregular",
-        "1",
-    ]);
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    data
+    common::synth_tiny(dir, 3, 2, 1)
 }
 
 fn edit(path: &Path, from: &str, to: &str) {
