@@ -23,6 +23,8 @@
 //!   robot's delivery task, waiting time and separation metrics (pure).
 //! - [`report`]: tables, charts (plotters: SVG and PNG), ROC AUC and separation intervals for the safety review (pure).
 //! - [`synth`]: the scenario generator behind the shipped dataset (pure, seeded).
+//! - [`pipeline`]: every command's work over checked parameters - the run
+//!   orchestration, the stages and the report's assembly (reads and writes files).
 //! - [`io`]: recordings in (MCAP, rosbag2, CSV), CDR codecs, the rosbag2 writer,
 //!   the dataset manifest and atomic file writes.
 //!
@@ -33,6 +35,7 @@ pub mod arm;
 pub mod cell;
 pub mod gauss;
 pub mod io;
+pub mod pipeline;
 pub mod plan;
 pub mod predict;
 pub mod report;
@@ -47,6 +50,10 @@ pub const WRITTEN_BY: &str = concat!("coworker ", env!("CARGO_PKG_VERSION"));
 pub trait Observe {
     /// `done` of `total` units finished; `what` names the unit just finished.
     fn progress(&self, done: u64, total: u64, what: &str);
+    /// The work this observer was following is over (a bar clears).
+    fn finish(&self) {}
+    /// A long call moved on to its next stage, named `what`.
+    fn stage(&self, _what: &str) {}
 }
 
 /// An observer that ignores everything (for tests and piped output).

@@ -5,16 +5,8 @@ mod commands;
 mod progress;
 
 use clap::Parser;
+use coworker::pipeline::Outcome;
 use std::process::ExitCode;
-
-/// How a command finished (mapped to exit codes 0 and 3; errors are 1, usage 2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Outcome {
-    /// Everything as expected.
-    Ok,
-    /// Finished, but something was skipped, salvaged or did not converge.
-    Warnings,
-}
 
 fn main() -> ExitCode {
     // A panic caught by the library's guard (a third-party decoder failing

@@ -4,21 +4,17 @@ use coworker::Observe;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 
-/// An indicatif bar that draws only when stderr is a terminal.
+/// An indicatif bar that draws only when stderr is a terminal; its length
+/// follows the totals the library reports.
 pub struct Bar(ProgressBar);
 
 impl Bar {
-    /// A bar of `total` units labelled `what`.
-    pub fn new(total: u64, what: &str) -> Self {
-        Self::shown_if(true, total, what)
-    }
-
-    /// A bar that draws only when `show` and stderr is a terminal (a stage
-    /// inside `run` leaves the terminal to `run`'s own bar).
-    pub fn shown_if(show: bool, total: u64, what: &str) -> Self {
+    /// A bar labelled `what`.
+    pub fn new(what: &str) -> Self {
+        let terminal = std::io::stderr().is_terminal();
         let pb = ProgressBar::with_draw_target(
-            Some(total),
-            if show && std::io::stderr().is_terminal() {
+            Some(0),
+            if terminal {
                 ProgressDrawTarget::stderr()
             } else {
                 ProgressDrawTarget::hidden()
@@ -32,19 +28,23 @@ impl Bar {
         pb.set_prefix(what.to_string());
         Self(pb)
     }
-    /// One more unit done.
-    pub fn inc(&self) {
-        self.0.inc(1);
-    }
-    /// Clears the bar.
-    pub fn finish(&self) {
-        self.0.finish_and_clear();
-    }
 }
 
 impl Observe for Bar {
-    fn progress(&self, done: u64, _total: u64, what: &str) {
+    fn progress(&self, done: u64, total: u64, what: &str) {
+        self.0.set_length(total);
         self.0.set_position(done);
         self.0.set_message(what.to_string());
+    }
+
+    fn finish(&self) {
+        self.0.finish_and_clear();
+    }
+
+    /// A stage of `run` on a terminal: a line above the bar.
+    fn stage(&self, what: &str) {
+        if std::io::stderr().is_terminal() {
+            self.0.println(format!("== {what}"));
+        }
     }
 }

@@ -1,311 +1,58 @@
-//! `coworker run`: the whole chain from a dataset's manifest - learn per
-//! participant, predict on the held-back trials, simulate (the learning
-//! trials with the snapshot before each, the test trials in predicted- and
-//! constant-variance modes, the w sweep), then report. Each stage writes its
-//! versioned files under the run directory, so any stage can be rerun alone.
+//! `run`, `report` and `tune`: a run directory's chain, page and tuning.
 
-use super::{dataset_cell, report, simulate};
-use crate::cli::{
-    AvoidanceArg, LearnArgs, ModeArg, ModelRunArgs, PredictArgs, ReportArgs, RunArgs,
-    SigmaConstArg, SimulateArgs,
-};
-use crate::Outcome;
-use anyhow::{bail, Context, Result};
-use coworker::io::manifest::{InputRef, Label, Manifest, Role};
-use coworker::io::untrusted::out_path;
-use rayon::prelude::*;
-use std::path::{Path, PathBuf};
-
-/// Schema version of `run.json` (2: the cell's `parameters` gained
-/// `predictor.gmr_frame`; version-1 files are still read).
-pub const RUN_SCHEMA: u32 = 2;
+use crate::cli::{ReportArgs, RunArgs, TuneArgs};
+use crate::progress::Bar;
+use anyhow::Result;
+use coworker::pipeline::report::{Report, ReportSummary};
+use coworker::pipeline::{run::Run, tune::Tune, Outcome};
 
 pub fn run(a: RunArgs) -> Result<Outcome> {
-    let (m, mpath) = Manifest::load_with(&a.dataset, super::path_policy(a.allow_outside_paths))
-        .context("reading the dataset manifest")?;
-    let root = mpath.parent().map(PathBuf::from).unwrap_or_default();
-    let name = root
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "dataset".into());
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| Path::new("reports").join(&name));
-    // The run directory belongs to `run`: a previous run there is replaced;
-    // anything else is refused so no user file is overwritten.
-    if out.exists() {
-        let non_empty = std::fs::read_dir(&out)
-            .with_context(|| format!("reading {}", out.display()))?
-            .next()
-            .is_some();
-        if non_empty && !out.join("run.json").is_file() && !a.force {
-            bail!(
-                "{} exists and is not a coworker run directory (no run.json); choose another --out or pass --force",
-                out.display()
-            );
-        }
-    }
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let cell_path = dataset_cell(a.cell.as_deref(), Some(&root))
-        .context("the dataset has no cell.toml; pass --cell")?;
-    let cell = super::load_cell(Some(&cell_path))?;
-    // The run keeps a copy of its cell, so the report does not depend on the dataset staying put.
-    let cell_bytes =
-        std::fs::read(&cell_path).with_context(|| format!("reading {}", cell_path.display()))?;
-    coworker::io::atomic::write_file(&out.join("cell.toml"), &cell_bytes)
-        .with_context(|| format!("writing {}", out.join("cell.toml").display()))?;
-    let cell_w = cell.params().planner.w;
-    let sweep: Vec<f64> = parse_ws(&a.sweep)?
-        .into_iter()
-        .filter(|w| *w != cell_w)
-        .collect();
-    let mut warned = false;
-    let mut note = |o: Outcome| warned |= o == Outcome::Warnings;
-    // Every stage's detail lines go to run.log (and stderr with -v); the
-    // terminal shows the stages and the summary.
-    let log_path = out.join("run.log");
-    let lines = super::Lines::to_log(&log_path, a.verbose)?;
-    let stage = |what: &str| {
-        lines.out(&format!("== {what}"));
-        if !a.verbose && std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-            eprintln!("== {what}");
-        }
-    };
-
-    stage("learn");
-    note(super::learn::run(LearnArgs {
-        dataset: a.dataset.clone(),
-        participant: None,
-        trials: None,
-        out: out.join("models"),
-        cell: Some(cell_path.clone()),
+    let p = Run {
+        dataset: a.dataset,
+        out: a.out,
+        cell: a.cell,
         seed: a.seed,
-        init_components: 12,
-        batch: false,
-        force: true,
+        sweep: a.sweep,
+        force: a.force,
+        verbose: a.verbose,
         allow_outside_paths: a.allow_outside_paths,
-        lines: lines.clone(),
-    })?);
-    let participants = m.participants();
-    let mut sims = Vec::new();
-    let mut predicts = Vec::new();
-    let mut model_refs = Vec::new();
-    for p in &participants {
-        let mut learn: Vec<_> = m
-            .trials
-            .iter()
-            .filter(|t| &t.participant == p && t.role == Role::Learn)
-            .collect();
-        learn.sort_by_key(|t| t.index);
-        let Some(last) = learn.last() else {
-            bail!(
-                "participant {p} has no learning trials in {}",
-                mpath.display()
-            );
-        };
-        let models_dir = out_path(&out, &["models", p])?;
-        let snap = |i: u32| models_dir.join(format!("model_trial_{i:02}.json"));
-        let last_ref = InputRef::of(&snap(last.index))?;
-        model_refs.push(serde_json::json!({
-            "participant": p,
-            "snapshot": InputRef { path: format!("models/{p}/model_trial_{:02}.json", last.index), ..last_ref },
-            "trials_learned": learn.iter().map(|t| t.path.clone()).collect::<Vec<_>>(),
-        }));
-        let model = |path: PathBuf, trials: Option<String>| ModelRunArgs {
-            model: path,
-            dataset: a.dataset.clone(),
-            trials,
-            cell: Some(cell_path.clone()),
-            allow_outside_paths: a.allow_outside_paths,
-            lines: lines.clone(),
-        };
-        predicts.push(PredictArgs {
-            run: model(snap(last.index), None),
-            out: out_path(&out, &["predict", p])?,
-            mode: ModeArg::MomentMatching,
-            table_stride: 10,
-        });
-        let sim_dir = out_path(&out, &["sim", p])?;
-        let sim =
-            |run: ModelRunArgs, dir: String, avoidance: Vec<AvoidanceArg>, w: Option<String>| {
-                SimulateArgs {
-                    run,
-                    out: sim_dir.join(dir),
-                    avoidance,
-                    w,
-                    mode: ModeArg::Adaptive,
-                    link_points: 0,
-                    no_basin_guard: false,
-                    decimate: 10,
-                    safe_stop: false,
-                    viz: false,
-                    learn_online: false,
-                    separation_m: None,
-                    sigma_const_m: None,
-                    guard_every: 5,
-                    timings: false,
-                    force: true,
-                }
-            };
-        // Learning trials 2.. (and the regular test trial): each with the
-        // snapshot learned before it, as the system would have run then.
-        let mut regular: Vec<_> = m
-            .trials
-            .iter()
-            .filter(|t| &t.participant == p && t.label == Label::Regular)
-            .collect();
-        regular.sort_by_key(|t| t.index);
-        // The first learning trial on the untrained system (the snapshot
-        // before any trial), as the paper's first trial ran.
-        if let Some(first) = regular.first().filter(|t| t.role == Role::Learn) {
-            sims.push(sim(
-                model(snap(0), Some(first.index.to_string())),
-                format!("learning/trial_{:02}", first.index),
-                vec![AvoidanceArg::Predicted],
-                None,
-            ));
-        }
-        for w in regular.windows(2) {
-            let (prev, t) = (w[0], w[1]);
-            let before = if t.role == Role::Learn {
-                prev.index
-            } else {
-                last.index
-            };
-            sims.push(sim(
-                model(snap(before), Some(t.index.to_string())),
-                format!("learning/trial_{:02}", t.index),
-                vec![AvoidanceArg::Predicted],
-                None,
-            ));
-        }
-        let mut test = sim(
-            model(snap(last.index), None),
-            "test".into(),
-            vec![AvoidanceArg::Predicted, AvoidanceArg::ConstantVariance],
-            None,
-        );
-        test.viz = true;
-        sims.push(test);
-        // The constant-variance baseline again with Sigma_const matched to
-        // the predictor's own regular-case variance (the paper's rule).
-        let mut matched = sim(
-            model(snap(last.index), None),
-            "test-matched".into(),
-            vec![AvoidanceArg::ConstantVariance],
-            None,
-        );
-        matched.sigma_const_m = Some(SigmaConstArg::Matched);
-        sims.push(matched);
-        let mut ss = sim(
-            model(snap(last.index), None),
-            "safe-stop".into(),
-            vec![AvoidanceArg::Predicted],
-            None,
-        );
-        ss.safe_stop = true;
-        sims.push(ss);
-        // Beyond the paper: the separation constraint and link points, against the soft cost.
-        let mut sep = sim(
-            model(snap(last.index), None),
-            "separation".into(),
-            vec![AvoidanceArg::Predicted],
-            None,
-        );
-        sep.separation_m = Some(cell.params().task.min_separation_m);
-        sims.push(sep);
-        let mut lp = sim(
-            model(snap(last.index), None),
-            "link-points".into(),
-            vec![AvoidanceArg::Predicted],
-            None,
-        );
-        lp.link_points = 2;
-        sims.push(lp);
-        if !sweep.is_empty() {
-            sims.push(sim(
-                model(snap(last.index), None),
-                "sweep".into(),
-                vec![AvoidanceArg::Predicted],
-                Some(
-                    sweep
-                        .iter()
-                        .map(|w| w.to_string())
-                        .collect::<Vec<_>>()
-                        .join(","),
-                ),
-            ));
-        }
-    }
-    stage("predict");
-    for pa in predicts {
-        note(super::predict::run(pa)?);
-    }
-    stage(&format!("simulate ({} runs in parallel)", sims.len()));
-    let bar = crate::progress::Bar::new(sims.len() as u64, "simulate");
-    let outcomes: Vec<Result<Outcome>> = sims
-        .into_par_iter()
-        .map(|s| {
-            let o = simulate::run(s);
-            bar.inc();
-            o
-        })
-        .collect();
-    bar.finish();
-    for o in outcomes {
-        note(o?);
-    }
-    let doc = serde_json::json!({
-        "format": "coworker.run",
-        "schema_version": RUN_SCHEMA,
-        "written_by": coworker::WRITTEN_BY,
-        "command": "coworker run",
-        "dataset": a.dataset.to_string_lossy(),
-        "manifest": InputRef::of(&mpath)?,
-        "cell": InputRef { path: cell_path.to_string_lossy().into_owned(), ..InputRef::of(&cell_path)? },
-        "seed": a.seed,
-        "w": cell_w,
-        "sweep": sweep,
-        "participants": participants,
-        "models": model_refs,
-        "parameters": cell.params(),
-        "stages": {"learn": "models", "predict": "predict", "simulate": "sim", "report": "report"},
-    });
-    coworker::io::atomic::write_file(
-        &out.join("run.json"),
-        serde_json::to_string_pretty(&doc)?.as_bytes(),
-    )?;
-    stage("report");
-    note(report::run(ReportArgs {
-        run_dir: out.clone(),
-        out: None,
-        compare: None,
-        lines: lines.clone(),
-    })?);
+    };
+    let s = coworker::pipeline::run::run(&p, &Bar::new("simulate"))?;
+    print_summary(&s.report);
     println!(
         "run written to {} (report: {})",
-        out.display(),
-        out.join("report/index.html").display()
+        s.dir.display(),
+        s.report.index.display()
     );
-    println!("every stage's lines: {}", log_path.display());
-    Ok(if warned {
-        Outcome::Warnings
-    } else {
-        Outcome::Ok
+    println!("every stage's lines: {}", s.log.display());
+    Ok(s.outcome)
+}
+
+pub fn report(a: ReportArgs) -> Result<Outcome> {
+    let s = coworker::pipeline::report::run(&Report {
+        run_dir: a.run_dir,
+        out: a.out,
+        compare: a.compare,
+        lines: Default::default(),
+    })?;
+    print_summary(&s);
+    Ok(s.outcome)
+}
+
+pub fn tune(a: TuneArgs) -> Result<Outcome> {
+    coworker::pipeline::tune::run(&Tune {
+        run_dir: a.run_dir,
+        require_min_distance: a.require_min_distance,
+        out: a.out,
+        force: a.force,
+        lines: Default::default(),
     })
 }
 
-/// Parses a comma-separated list of weights >= 0.
-pub fn parse_ws(list: &str) -> Result<Vec<f64>> {
-    list.split(',')
-        .filter(|s| !s.trim().is_empty())
-        .map(|s| {
-            s.trim()
-                .parse::<f64>()
-                .ok()
-                .filter(|w| w.is_finite() && *w >= 0.0)
-                .with_context(|| format!("{s:?} is not a weight >= 0"))
-        })
-        .collect()
+/// The verdict, the requirements and the headline.
+fn print_summary(s: &ReportSummary) {
+    println!("Overall: {}", s.verdict);
+    println!("{}", s.requirements.markdown().trim_end());
+    println!();
+    println!("{}", s.headline.markdown().trim_end());
 }

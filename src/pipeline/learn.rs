@@ -1,21 +1,47 @@
 //! `coworker learn`: incremental GMM/GMR training over a participant's trials,
 //! a model snapshot per trial and the prequential learning curve.
 
-use super::{dataset_cell, load_cell};
-use crate::cli::LearnArgs;
-use crate::progress::Bar;
-use crate::Outcome;
+use super::{dataset_cell, load_cell, Lines, Outcome, Progress};
+use crate::io::manifest::{parse_indices, InputRef, Manifest, Provenance, Role, Selection};
+use crate::io::model_file::ModelFile;
+use crate::io::recording::{read_worker, ReadOptions};
+use crate::io::untrusted::out_path;
+use crate::predict::gmr::RolloutMode;
+use crate::predict::model::{learn_sequence, LearnSettings};
+use crate::track::prepare;
 use anyhow::{Context, Result};
-use coworker::io::manifest::{parse_indices, InputRef, Manifest, Provenance, Role, Selection};
-use coworker::io::model_file::ModelFile;
-use coworker::io::recording::{read_worker, ReadOptions};
-use coworker::io::untrusted::out_path;
-use coworker::predict::gmr::RolloutMode;
-use coworker::predict::model::{learn_sequence, LearnSettings};
-use coworker::track::prepare;
 use std::fmt::Write as _;
 
-pub fn run(a: LearnArgs) -> Result<Outcome> {
+/// `learn`'s parameters.
+#[derive(Debug, Clone)]
+pub struct Learn {
+    /// Dataset directory (with manifest.toml and cell.toml).
+    pub dataset: std::path::PathBuf,
+    /// Participant (default: every participant, each learned separately).
+    pub participant: Option<String>,
+    /// Trial indices, e.g. 1-9 (default: the manifest's learning trials).
+    pub trials: Option<String>,
+    /// Output directory: `<out>/<participant>/model_trial_NN.json` and the learning curve.
+    pub out: std::path::PathBuf,
+    /// Cell file (default: the dataset's cell.toml).
+    pub cell: Option<std::path::PathBuf>,
+    /// Seed of the first trial's k-means++ initialisation.
+    pub seed: u64,
+    /// Units of the first trial's mixture.
+    pub init_components: usize,
+    /// One batch-EM model of all the selected trials instead of trial by trial.
+    pub batch: bool,
+    /// Replace existing snapshots.
+    pub force: bool,
+    /// Read paths that lie outside the dataset or bag directory.
+    pub allow_outside_paths: bool,
+    /// Where detail lines go.
+    pub lines: Lines,
+}
+
+/// Learns every selected participant: a snapshot per trial (or one batch
+/// model) and the prequential learning curve.
+pub fn run(a: &Learn, bar: Progress) -> Result<Outcome> {
     let (m, mpath) = Manifest::load_with(&a.dataset, super::path_policy(a.allow_outside_paths))
         .context("reading the dataset manifest")?;
     let root = mpath
@@ -65,20 +91,19 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
             tracks.push(r);
         }
         if a.batch {
-            warned |= learn_batch(&a, &cell, &settings, &root, &p, &trials, &tracks)?;
+            warned |= learn_batch(a, &cell, &settings, &root, &p, &trials, &tracks)?;
             continue;
         }
-        let bar = Bar::shown_if(a.lines.bars(), tracks.len() as u64, &format!("learn {p}"));
         let steps = learn_sequence(
             &tracks,
             &cell,
             &settings,
             RolloutMode::MomentMatching,
             5,
-            &bar,
+            bar,
         )
         .map_err(|e| match e {
-            coworker::predict::model::ModelError::Track { index, source } => {
+            crate::predict::model::ModelError::Track { index, source } => {
                 let t = trials[index];
                 anyhow::anyhow!(
                     "{}: learning trial {} of participant {p}: {source}",
@@ -97,7 +122,7 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
         // The snapshot before the first trial: the untrained system the
         // paper's first learning trial ran on (the cell's working positions,
         // no GMR units; `simulate` forecasts with it by standing still).
-        let untrained = coworker::predict::model::Predictor::untrained(&cell)?;
+        let untrained = crate::predict::model::Predictor::untrained(&cell)?;
         ModelFile::new(
             &cell,
             &untrained,
@@ -110,7 +135,7 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
                 parameters: toml::Table::new(),
             },
             settings,
-            coworker::predict::model::LearnStats::default(),
+            crate::predict::model::LearnStats::default(),
             None,
         )
         .write(&dir.join("model_trial_00.json"), a.force)?;
@@ -170,38 +195,34 @@ pub fn run(a: LearnArgs) -> Result<Outcome> {
             );
         }
         let curve = dir.join("learning_curve.csv");
-        coworker::io::atomic::write_file(&curve, csv.as_bytes())
+        crate::io::atomic::write_file(&curve, csv.as_bytes())
             .with_context(|| format!("writing {}", curve.display()))?;
         // The same curve as a versioned file (what `report` reads).
         let doc = serde_json::json!({
             "format": "coworker.learning-curve", "schema_version": 1,
-            "written_by": coworker::WRITTEN_BY, "participant": p, "rows": curve_json,
+            "written_by": crate::WRITTEN_BY, "participant": p, "rows": curve_json,
         });
         let curve_j = dir.join("learning_curve.json");
-        coworker::io::atomic::write_file(&curve_j, serde_json::to_string_pretty(&doc)?.as_bytes())
+        crate::io::atomic::write_file(&curve_j, serde_json::to_string_pretty(&doc)?.as_bytes())
             .with_context(|| format!("writing {}", curve_j.display()))?;
         a.lines.out(csv.trim_end());
     }
-    Ok(if warned {
-        Outcome::Warnings
-    } else {
-        Outcome::Ok
-    })
+    Ok(Outcome::from_warned(warned))
 }
 
 /// `learn --batch` for one participant: one model of all `tracks`, written as
 /// `model_batch.json`. Returns whether it warned.
 fn learn_batch(
-    a: &LearnArgs,
-    cell: &coworker::cell::Cell,
+    a: &Learn,
+    cell: &crate::cell::Cell,
     settings: &LearnSettings,
     root: &std::path::Path,
     p: &str,
-    trials: &[&coworker::io::manifest::Trial],
-    tracks: &[coworker::track::Resampled],
+    trials: &[&crate::io::manifest::Trial],
+    tracks: &[crate::track::Resampled],
 ) -> Result<bool> {
-    use coworker::predict::model::BATCH_FOLDS;
-    let fit = coworker::predict::model::learn_batch(
+    use crate::predict::model::BATCH_FOLDS;
+    let fit = crate::predict::model::learn_batch(
         tracks,
         cell,
         settings,
@@ -246,7 +267,7 @@ fn learn_batch(
     );
     let path = out_path(&a.out, &[p, "model_batch.json"])?;
     file.write(&path, a.force)?;
-    println!(
+    a.lines.out(&format!(
         "{p}: one model of {} trials ({} joint samples, {} units), calibration {} -> {}",
         trials.len(),
         fit.stats.joint_samples,
@@ -257,14 +278,14 @@ fn learn_batch(
             format!("none (fewer than {BATCH_FOLDS} trials)")
         },
         path.display()
-    );
+    ));
     // Without a calibration the model is usable but `predict --mode
     // calibrated` falls back to scale 1: a warning.
     if fit.calibration.is_none() {
-        eprintln!(
+        a.lines.err(&format!(
             "warning: {}: no calibration (fewer than {BATCH_FOLDS} trials)",
             path.display()
-        );
+        ));
     }
     Ok(fit.calibration.is_none())
 }

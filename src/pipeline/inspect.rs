@@ -1,18 +1,38 @@
 //! `coworker inspect`: per recording its topics, types, counts, rates,
 //! duration, time range and data-quality findings.
 
-use super::{dataset_cell, load_cell};
-use crate::cli::InspectArgs;
-use crate::progress::Bar;
-use crate::Outcome;
+use super::{dataset_cell, load_cell, Lines, Outcome, Progress};
+use crate::io::manifest::Manifest;
+use crate::io::recording::{self, ReadOptions, RecordingInfo};
 use anyhow::{Context, Result};
-use coworker::io::manifest::Manifest;
-use coworker::io::recording::{self, ReadOptions, RecordingInfo};
-use coworker::Observe;
 use std::io::Write;
 use std::path::PathBuf;
 
-pub fn run(a: InspectArgs) -> Result<Outcome> {
+/// `inspect`'s parameters.
+#[derive(Debug, Clone)]
+pub struct Inspect {
+    /// Recordings (.mcap, rosbag2 directories, .csv) or dataset directories.
+    pub paths: Vec<PathBuf>,
+    /// Cell file (default: the dataset's cell.toml, else built-in defaults).
+    pub cell: Option<PathBuf>,
+    /// Worker-position topic (default: the cell's sensor.worker_topic).
+    pub topic: Option<String>,
+    /// JSON (an array of objects) instead of text.
+    pub json: bool,
+    /// The worker topic's messages as CSV (log_time_ns,stamp_ns,x,y,z).
+    pub samples: bool,
+    /// CSV layout of .csv recordings.
+    pub csv: crate::io::csv_track::CsvSpec,
+    /// Read paths that lie outside the dataset or bag directory.
+    pub allow_outside_paths: bool,
+    /// Where errors of single recordings go.
+    pub lines: Lines,
+}
+
+/// Describes every recording into `out`; a recording that cannot be read is
+/// an error line (and an error object with `json`), and makes the call fail
+/// after the others were described.
+pub fn run(a: &Inspect, out: &mut dyn Write, bar: Progress) -> Result<Outcome> {
     // Expand dataset directories into their trials; each keeps its dataset's cell.
     let mut items: Vec<(PathBuf, Option<PathBuf>)> = Vec::new();
     for p in &a.paths {
@@ -28,11 +48,9 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
             items.push((p.clone(), a.cell.clone()));
         }
     }
-    let mut out = std::io::stdout().lock();
     let mut infos: Vec<serde_json::Value> = Vec::new();
     let (mut failed, mut warned) = (0usize, false);
-    let bar = Bar::new(items.len() as u64, "inspect");
-    let mut cells: Vec<(Option<PathBuf>, coworker::cell::Cell)> = Vec::new();
+    let mut cells: Vec<(Option<PathBuf>, crate::cell::Cell)> = Vec::new();
     for (i, (path, cell_path)) in items.iter().enumerate() {
         let cell = match cells.iter().find(|(p, _)| p == cell_path) {
             Some((_, c)) => c.clone(),
@@ -47,7 +65,7 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
         if let Some(t) = &a.topic {
             opts.worker_topic = t.clone();
         }
-        opts.csv = a.csv.spec();
+        opts.csv = a.csv.clone();
         if a.samples {
             let msgs = recording::worker_messages(path, &opts)
                 .with_context(|| format!("reading worker samples from {}", path.display()))?;
@@ -65,7 +83,7 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
                 if a.json {
                     infos.push(serde_json::to_value(&info)?);
                 } else {
-                    print_info(&mut out, &info)?;
+                    print_info(out, &info)?;
                 }
             }
             Err(e) => {
@@ -75,7 +93,7 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
                 }
                 // Also on stderr with --json, so a piped run still shows what failed.
                 bar.finish();
-                eprintln!("error: {e}");
+                a.lines.err(&format!("error: {e}"));
             }
         }
         bar.progress(
@@ -86,20 +104,16 @@ pub fn run(a: InspectArgs) -> Result<Outcome> {
     }
     bar.finish();
     if a.json {
-        serde_json::to_writer_pretty(&mut out, &infos)?;
+        serde_json::to_writer_pretty(&mut *out, &infos)?;
         writeln!(out)?;
     }
     if failed > 0 {
         anyhow::bail!("{failed} of {} recording(s) could not be read", items.len());
     }
-    Ok(if warned {
-        Outcome::Warnings
-    } else {
-        Outcome::Ok
-    })
+    Ok(Outcome::from_warned(warned))
 }
 
-fn print_info(out: &mut impl Write, i: &RecordingInfo) -> Result<()> {
+fn print_info(out: &mut dyn Write, i: &RecordingInfo) -> Result<()> {
     writeln!(
         out,
         "{}  [{:?}{}]  {:.2} s, {} bytes",

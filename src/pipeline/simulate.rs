@@ -2,22 +2,18 @@
 //! simulated at 1 kHz), per mode and w: a state file per trial and the
 //! per-delivery metrics table.
 
-use super::ModelInputs;
-use crate::cli::{ModeArg, SigmaConstArg, SimulateArgs};
-use crate::progress::Bar;
-use crate::Outcome;
+use super::{Mode, ModelInputs, ModelRun, Outcome, Progress, SigmaConst};
+use crate::io::manifest::InputRef;
+use crate::io::manifest::Trial;
+use crate::io::table::{write_csv, write_parquet};
+use crate::io::viz_mcap::write_viz;
+use crate::plan::receding::Planner;
+use crate::plan::solver::SolveOptions;
+use crate::plan::{Avoidance, Separation};
+use crate::predict::model::{median_predicted_std, Predictor};
+use crate::sim::{simulate, SafeStopParams, SimRun, SimSettings};
+use crate::track::Resampled;
 use anyhow::{bail, Context, Result};
-use coworker::io::manifest::InputRef;
-use coworker::io::manifest::Trial;
-use coworker::io::table::{write_csv, write_parquet};
-use coworker::io::viz_mcap::write_viz;
-use coworker::plan::receding::Planner;
-use coworker::plan::solver::SolveOptions;
-use coworker::plan::{Avoidance, Separation};
-use coworker::predict::model::{median_predicted_std, Predictor};
-use coworker::sim::{simulate, SafeStopParams, SimRun, SimSettings};
-use coworker::track::Resampled;
-use coworker::Observe;
 use polars::prelude::Column;
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -37,7 +33,7 @@ pub const SUMMARY_SCHEMA: u64 = 3;
 /// `--sigma-const-m matched`: the median predicted std of the simulation's
 /// rollout mode over the regular trials the snapshot learned (its
 /// `trials_seen`), each forecast causally as in `predict`.
-fn matched_sigma_const(inp: &ModelInputs, mode: ModeArg) -> Result<f64> {
+fn matched_sigma_const(inp: &ModelInputs, mode: Mode) -> Result<f64> {
     if inp.model.trials_seen.is_empty() || inp.predictor.is_untrained() {
         bail!(
             "--sigma-const-m matched needs a snapshot that has learned trials (this one has none)"
@@ -63,7 +59,46 @@ fn matched_sigma_const(inp: &ModelInputs, mode: ModeArg) -> Result<f64> {
     Ok(s)
 }
 
-pub fn run(a: SimulateArgs) -> Result<Outcome> {
+/// `simulate`'s parameters.
+#[derive(Debug, Clone)]
+pub struct Simulate {
+    /// The model, dataset and trials.
+    pub run: ModelRun,
+    /// Output directory: `<avoidance>_w<w>/<participant>/trial_NN.sim.parquet`,
+    /// segments.csv, simulate-summary.json.
+    pub out: PathBuf,
+    /// Avoidance modes to run.
+    pub avoidance: Vec<Avoidance>,
+    /// Weights w of the potential, comma-separated (a sweep; default: the cell's).
+    pub w: Option<String>,
+    /// Rollout mode of the worker prediction.
+    pub mode: Mode,
+    /// Interior potential points per link besides the elbow and end point.
+    pub link_points: usize,
+    /// Warm start only (no basin guard).
+    pub no_basin_guard: bool,
+    /// Control steps (1 ms) per row of the state file.
+    pub decimate: usize,
+    /// Safe stop on a lasting abnormality or a lost worker.
+    pub safe_stop: bool,
+    /// Also write each trial's Foxglove replay.
+    pub viz: bool,
+    /// Update the models after each trial (one cycle); trials of a mode then run in order.
+    pub learn_online: bool,
+    /// Run the basin guard's extra starts every N sensor steps.
+    pub guard_every: usize,
+    /// Record solve wall times in simulate-summary.json.
+    pub timings: bool,
+    /// Minimum-separation constraint, m (beyond the paper).
+    pub separation_m: Option<f64>,
+    /// Sigma_const of the constant-variance baseline (default: the cell's).
+    pub sigma_const_m: Option<SigmaConst>,
+    /// Replace existing state files.
+    pub force: bool,
+}
+
+/// Simulates the closed loop over the selected trials, per mode and w.
+pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
     let inp = ModelInputs::load(&a.run)?;
     let cell_w = inp.cell.params().planner.w;
     let ws: Vec<f64> = match &a.w {
@@ -86,13 +121,13 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
     }
     let sigma_const = match a.sigma_const_m {
         None => inp.cell.params().planner.sigma_const_m,
-        Some(SigmaConstArg::Std(s)) => s,
-        Some(SigmaConstArg::Matched) => matched_sigma_const(&inp, a.mode)?,
+        Some(SigmaConst::Std(s)) => s,
+        Some(SigmaConst::Matched) => matched_sigma_const(&inp, a.mode)?,
     };
     let sigma_const_from = match a.sigma_const_m {
         None => "cell",
-        Some(SigmaConstArg::Std(_)) => "option",
-        Some(SigmaConstArg::Matched) => "matched",
+        Some(SigmaConst::Std(_)) => "option",
+        Some(SigmaConst::Matched) => "matched",
     };
     // The provenance records the planner parameters as run (with the override).
     let mut planner_params = inp.cell.params().planner.clone();
@@ -101,7 +136,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         distance_m,
         weight: 1e5,
     });
-    let modes: Vec<Avoidance> = a.avoidance.iter().map(|&m| Avoidance::from(m)).collect();
+    let modes: Vec<Avoidance> = a.avoidance.clone();
     let mode = a.mode;
     let settings = SimSettings {
         decimate: a.decimate,
@@ -127,7 +162,7 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         for w in ws_of(av) {
             let dir = a.out.join(format!("{}_w{w}", av.name()));
             for t in &inp.trials {
-                let path = coworker::io::untrusted::out_path(
+                let path = crate::io::untrusted::out_path(
                     &dir,
                     &[&t.participant, &format!("trial_{:02}.sim.parquet", t.index)],
                 )?;
@@ -142,7 +177,6 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         }
     }
     let total = jobs.len() as u64;
-    let bar = Bar::shown_if(inp.lines.bars(), total, "simulate");
     let done = AtomicU64::new(0);
     let model_ref = InputRef::of(&a.run.model)?;
     // With --learn-online the trials of one (mode, w) run in order, the
@@ -355,16 +389,12 @@ pub fn run(a: SimulateArgs) -> Result<Outcome> {
         "min_distance_end_walking_m",
     ];
     write_csv(&a.out.join("segments.csv"), &header, &rows)?;
-    let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": SUMMARY_SCHEMA, "written_by": coworker::WRITTEN_BY, "model": model_ref, "model_trials_seen": inp.model.trials_seen.len(), "runs": summary});
-    coworker::io::atomic::write_file(
+    let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": SUMMARY_SCHEMA, "written_by": crate::WRITTEN_BY, "model": model_ref, "model_trials_seen": inp.model.trials_seen.len(), "runs": summary});
+    crate::io::atomic::write_file(
         &a.out.join("simulate-summary.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
     )?;
-    Ok(if warned {
-        Outcome::Warnings
-    } else {
-        Outcome::Ok
-    })
+    Ok(Outcome::from_warned(warned))
 }
 
 /// `trial_NN.sim.parquet` -> `trial_NN.viz.mcap`.

@@ -1,25 +1,55 @@
 //! `coworker synth`: generate a scenario dataset following the paper's protocol.
 
-use super::load_cell;
-use crate::cli::SynthArgs;
-use crate::progress::Bar;
-use crate::Outcome;
+use super::{load_cell, Lines, Outcome, Progress};
+use crate::io::manifest::{InputRef, Label, Manifest, Provenance, Role, TaskSegment, Trial};
+use crate::io::{atomic, cdr, rosbag2};
+use crate::synth::{self, SynthParams};
 use anyhow::{Context, Result};
-use coworker::io::manifest::{InputRef, Label, Manifest, Provenance, Role, TaskSegment, Trial};
-use coworker::io::{atomic, cdr, rosbag2};
-use coworker::synth::{self, SynthParams};
-use coworker::Observe;
 
 /// Log time of the first trial: 2026-01-05T09:00:00Z.
 const EPOCH_NS: u64 = 1_767_603_600_000_000_000;
 
-pub fn run(a: SynthArgs) -> Result<Outcome> {
+/// `synth`'s parameters.
+#[derive(Debug, Clone)]
+pub struct Synth {
+    /// Cell file (default: built-in defaults, written to OUT/cell.toml).
+    pub cell: Option<std::path::PathBuf>,
+    /// Output dataset directory.
+    pub out: std::path::PathBuf,
+    /// Random seed.
+    pub seed: u64,
+    /// Participants.
+    pub participants: usize,
+    /// Regular trials per participant (the last is the held-back test trial).
+    pub regular: usize,
+    /// Irregular trials per participant.
+    pub irregular: usize,
+    /// Tracker noise per axis, m.
+    pub noise_m: f64,
+    /// Habituation: the novice's extra per-trial variation factor N.
+    pub novice_spread: f64,
+    /// Habituation: a novice's extra berth away from the arm, m.
+    pub novice_berth_m: f64,
+    /// Habituation time constant, trials.
+    pub habituation_trials: f64,
+    /// Irregular patterns in trial order, cycled over the irregular trials.
+    pub patterns: Vec<String>,
+    /// Dataset name in the manifest (default: the cell's name).
+    pub name: Option<String>,
+    /// Replace an existing dataset in OUT.
+    pub force: bool,
+    /// Where the summary line goes.
+    pub lines: Lines,
+}
+
+/// Generates the dataset: a rosbag2 recording per trial, the manifest and the cell.
+pub fn run(a: &Synth, bar: Progress) -> Result<Outcome> {
     let cell = load_cell(a.cell.as_deref())?;
     let params = SynthParams {
         participants: a.participants,
         regular: a.regular,
         irregular: a.irregular,
-        patterns: a.patterns,
+        patterns: a.patterns.clone(),
         noise_m: a.noise_m,
         novice_spread: a.novice_spread,
         novice_berth_m: a.novice_berth_m,
@@ -74,7 +104,6 @@ pub fn run(a: SynthArgs) -> Result<Outcome> {
             parameters,
         },
     );
-    let bar = Bar::new(trials.len() as u64, "synth");
     for (n, t) in trials.iter().enumerate() {
         let rel = format!("{}/trial_{:02}", t.participant, t.index);
         let start_ns = EPOCH_NS + (n as u64) * 120_000_000_000;
@@ -125,11 +154,11 @@ pub fn run(a: SynthArgs) -> Result<Outcome> {
     atomic::write_file(&manifest_path, manifest.to_toml().as_bytes())
         .with_context(|| format!("writing {}", manifest_path.display()))?;
     let samples: usize = trials.iter().map(|t| t.samples.len()).sum();
-    println!(
+    a.lines.out(&format!(
         "wrote {} trials ({} participants, {samples} samples) to {}",
         trials.len(),
         params.get().participants,
         a.out.display()
-    );
+    ));
     Ok(Outcome::Ok)
 }

@@ -1,18 +1,14 @@
 //! `coworker plan`: the open-loop receding-horizon planner replayed over
 //! trials - a plan file and a solve-diagnostics file per trial.
 
-use super::ModelInputs;
-use crate::cli::{PlanArgs, SolverArg};
-use crate::progress::Bar;
-use crate::Outcome;
+use super::{Mode, ModelInputs, ModelRun, Outcome, Progress};
+use crate::io::manifest::InputRef;
+use crate::io::table::write_parquet;
+use crate::plan::receding::Planner;
+use crate::plan::replay::{replay, ReplayRun, ReplaySettings};
+use crate::plan::solver::{Clock, Method, SolveOptions};
+use crate::plan::Avoidance;
 use anyhow::{bail, Context, Result};
-use coworker::io::manifest::InputRef;
-use coworker::io::table::write_parquet;
-use coworker::plan::receding::Planner;
-use coworker::plan::replay::{replay, ReplayRun, ReplaySettings};
-use coworker::plan::solver::{Clock, Method, SolveOptions};
-use coworker::plan::Avoidance;
-use coworker::Observe;
 use polars::prelude::Column;
 use std::time::Instant;
 
@@ -26,14 +22,46 @@ impl Clock for Wall {
     }
 }
 
-pub fn run(a: PlanArgs) -> Result<Outcome> {
+/// `plan`'s parameters.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The model, dataset and trials.
+    pub run: ModelRun,
+    /// Output directory: `<participant>/trial_NN.plan.parquet` and
+    /// `.solves.parquet` per trial, plan-summary.json.
+    pub out: std::path::PathBuf,
+    /// How the worker's uncertainty enters the potential.
+    pub avoidance: Avoidance,
+    /// Override of the cell's w.
+    pub w: Option<f64>,
+    /// Solver.
+    pub solver: Method,
+    /// Iteration cap per solve.
+    pub max_iterations: usize,
+    /// Per-solve time budget, ms (results then depend on the machine).
+    pub budget_ms: Option<f64>,
+    /// Rollout mode of the worker prediction.
+    pub mode: Mode,
+    /// Interior potential points per link besides the elbow and end point.
+    pub link_points: usize,
+    /// Warm start only (no basin guard).
+    pub no_basin_guard: bool,
+    /// Write every N-th solve's trajectory to the plan file.
+    pub table_stride: usize,
+    /// Record wall time per solve in the solves file.
+    pub timings: bool,
+    /// Write every N-th solve's problem as JSON.
+    pub dump_problems: Option<usize>,
+    /// Replace existing plan files.
+    pub force: bool,
+}
+
+/// Replays the open-loop planner over the selected trials.
+pub fn run(a: &Plan, bar: Progress) -> Result<Outcome> {
     let inp = ModelInputs::load(&a.run)?;
-    let avoidance = Avoidance::from(a.avoidance);
+    let avoidance = a.avoidance;
     let options = SolveOptions {
-        method: match a.solver {
-            SolverArg::Newton => Method::Newton,
-            SolverArg::SteepestDescent => Method::SteepestDescent,
-        },
+        method: a.solver,
         max_iterations: a.max_iterations,
         epsilon: inp.cell.params().planner.epsilon,
         ..SolveOptions::default()
@@ -51,11 +79,10 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
     };
     let clock = Wall(Instant::now());
     let timed = a.timings || a.budget_ms.is_some();
-    let bar = Bar::new(inp.trials.len() as u64, "plan");
     let mut summary = Vec::new();
     let mut warned = false;
     for (i, t) in inp.trials.iter().enumerate() {
-        let base = coworker::io::untrusted::out_path(&a.out, &[&t.participant])?;
+        let base = crate::io::untrusted::out_path(&a.out, &[&t.participant])?;
         let plan_path = base.join(format!("trial_{:02}.plan.parquet", t.index));
         let solves_path = base.join(format!("trial_{:02}.solves.parquet", t.index));
         for p in [&plan_path, &solves_path] {
@@ -114,8 +141,8 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
         if a.dump_problems.is_some() {
             for (k, (ts, spec)) in r.problems.iter().enumerate() {
                 let p = base.join(format!("trial_{:02}.problem_{k:04}.json", t.index));
-                let doc = serde_json::json!({"format": "coworker.plan-problem", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "t_s": ts, "problem": spec});
-                coworker::io::atomic::write_file(&p, serde_json::to_string(&doc)?.as_bytes())?;
+                let doc = serde_json::json!({"format": "coworker.plan-problem", "schema_version": 1, "written_by": crate::WRITTEN_BY, "t_s": ts, "problem": spec});
+                crate::io::atomic::write_file(&p, serde_json::to_string(&doc)?.as_bytes())?;
             }
         }
         let s = &r.solves;
@@ -147,7 +174,7 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
             "wall_ms_p99": q(&walls, 0.99).map(|v| v * 1e3),
             "min_planned_distance_m": min_d,
         });
-        println!(
+        inp.lines.out(&format!(
             "{}/{:02} {:?}: {} solves, {} not converged, median {} iterations{}, planned end point >= {:.3} m from the predicted worker",
             t.participant,
             t.index,
@@ -157,21 +184,17 @@ pub fn run(a: PlanArgs) -> Result<Outcome> {
             iters.get(iters.len() / 2).copied().unwrap_or(0),
             q(&walls, 0.5).map(|v| format!(", median {:.3} ms", v * 1e3)).unwrap_or_default(),
             min_d
-        );
+        ));
         summary.push(row);
         bar.progress(i as u64 + 1, inp.trials.len() as u64, &t.path);
     }
     bar.finish();
-    let doc = serde_json::json!({"format": "coworker.plan-summary", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "avoidance": avoidance.name(), "solver": options.method.name(), "trials": summary});
-    coworker::io::atomic::write_file(
+    let doc = serde_json::json!({"format": "coworker.plan-summary", "schema_version": 1, "written_by": crate::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "avoidance": avoidance.name(), "solver": options.method.name(), "trials": summary});
+    crate::io::atomic::write_file(
         &a.out.join("plan-summary.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
     )?;
-    Ok(if warned {
-        Outcome::Warnings
-    } else {
-        Outcome::Ok
-    })
+    Ok(Outcome::from_warned(warned))
 }
 
 fn plan_columns(r: &ReplayRun) -> Vec<Column> {

@@ -2,22 +2,33 @@
 //! trajectory file per trial and accuracy/calibration metrics against the
 //! constant-velocity baseline.
 
-use super::ModelInputs;
-use crate::cli::ModeArg;
-use crate::cli::PredictArgs;
-use crate::Outcome;
+use super::{Mode, ModelInputs, ModelRun, Outcome};
+use crate::io::manifest::InputRef;
+use crate::io::table::{write_csv, write_parquet};
+use crate::predict::model::{evaluate, Accuracy, ConstantVelocity, Metrics};
+use crate::predict::online;
+use crate::track::Resampled;
 use anyhow::Result;
-use coworker::io::manifest::InputRef;
-use coworker::io::table::{write_csv, write_parquet};
-use coworker::predict::model::{evaluate, Accuracy, ConstantVelocity, Metrics};
-use coworker::predict::online;
-use coworker::track::Resampled;
 use polars::prelude::Column;
 
 /// Schema version of `coworker.trajectory` Parquet files.
 const TRAJECTORY_SCHEMA: u32 = 1;
 
-pub fn run(a: PredictArgs) -> Result<Outcome> {
+/// `predict`'s parameters.
+#[derive(Debug, Clone)]
+pub struct Predict {
+    /// The model, dataset and trials.
+    pub run: ModelRun,
+    /// Output directory: trajectory Parquet per trial, metrics.csv and metrics.json.
+    pub out: std::path::PathBuf,
+    /// Rollout mode of the written trajectories.
+    pub mode: Mode,
+    /// Write every N-th anchor's rollout to the trajectory file (metrics use every anchor).
+    pub table_stride: usize,
+}
+
+/// Runs the snapshot causally over the selected trials.
+pub fn run(a: &Predict) -> Result<Outcome> {
     let inp = ModelInputs::load(&a.run)?;
     let (model, predictor, cell, trials, root) = (
         &inp.model,
@@ -49,10 +60,10 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         format!("gmr_{mode:?}")
     };
     let mut others = [
-        ModeArg::Paper,
-        ModeArg::MomentMatching,
-        ModeArg::Calibrated,
-        ModeArg::Adaptive,
+        Mode::Paper,
+        Mode::MomentMatching,
+        Mode::Calibrated,
+        Mode::Adaptive,
     ]
     .into_iter()
     .filter(|&m| m != mode && !untrained)
@@ -96,7 +107,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
             Column::new("abnormality_d2".into(), &tb.abnormality_d2),
         ];
         let prov = serde_json::json!({"command": "coworker predict", "model": InputRef::of(&a.run.model)?, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "forecaster": if untrained { "untrained" } else { "gmr" }, "participant": t.participant, "trial": t.index, "label": t.label});
-        let out = coworker::io::untrusted::out_path(
+        let out = crate::io::untrusted::out_path(
             &a.out,
             &[
                 &t.participant,
@@ -178,8 +189,8 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
         "abnormality_fraction",
     ];
     write_csv(&a.out.join("metrics.csv"), &header, &rows)?;
-    let doc = serde_json::json!({"format": "coworker.predict-metrics", "schema_version": 1, "written_by": coworker::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "rows": json});
-    coworker::io::atomic::write_file(
+    let doc = serde_json::json!({"format": "coworker.predict-metrics", "schema_version": 1, "written_by": crate::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "rows": json});
+    crate::io::atomic::write_file(
         &a.out.join("metrics.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
     )?;
@@ -187,11 +198,7 @@ pub fn run(a: PredictArgs) -> Result<Outcome> {
     for r in rows.iter().filter(|r| r[0] == "all" || trials.len() <= 5) {
         a.run.lines.out(&r[..10].join("  "));
     }
-    Ok(if warned {
-        Outcome::Warnings
-    } else {
-        Outcome::Ok
-    })
+    Ok(Outcome::from_warned(warned))
 }
 
 fn row(

@@ -4,12 +4,29 @@
 //! cell file with that w.
 
 use super::report::{load, sweep};
-use crate::cli::TuneArgs;
-use crate::Outcome;
+use super::{Lines, Outcome};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
-pub fn run(a: TuneArgs) -> Result<Outcome> {
+/// `tune`'s parameters.
+#[derive(Debug, Clone)]
+pub struct Tune {
+    /// Run directory written by `run` (its w sweep is searched).
+    pub run_dir: PathBuf,
+    /// Required minimum end-point distance on every irregular trial, m
+    /// (default: the cell's task.min_separation_m).
+    pub require_min_distance: Option<f64>,
+    /// Cell file to write with the chosen w.
+    pub out: PathBuf,
+    /// Replace an existing `out`.
+    pub force: bool,
+    /// Where the sweep table and the choice go.
+    pub lines: Lines,
+}
+
+/// Chooses the smallest w of the run's sweep that keeps the required
+/// distance and writes a cell file with it.
+pub fn run(a: &Tune) -> Result<Outcome> {
     let run = load(&a.run_dir)?;
     let req = a
         .require_min_distance
@@ -29,7 +46,7 @@ pub fn run(a: TuneArgs) -> Result<Outcome> {
     if let Some(c) = source_cell.as_deref() {
         inputs.push(c);
     }
-    coworker::io::atomic::refuse_inputs(&a.out, inputs)?;
+    crate::io::atomic::refuse_inputs(&a.out, inputs)?;
     if a.out.exists() && !a.force {
         bail!(
             "{} already exists; pass --force to replace it",
@@ -38,17 +55,18 @@ pub fn run(a: TuneArgs) -> Result<Outcome> {
     }
     let points = sweep(&run);
     let ws: Vec<f64> = points.iter().map(|p| p.w).collect();
-    println!("w  min_distance_irregular_m  mean_waiting_regular_s");
+    a.lines
+        .out("w  min_distance_irregular_m  mean_waiting_regular_s");
     let mut chosen = None;
     for p in &points {
         let dmin = p.min_dist.unwrap_or(f64::INFINITY);
-        println!(
+        a.lines.out(&format!(
             "{}  {dmin:.4}  {}",
             p.w,
             p.mean_wait
                 .map(|v| format!("{v:.3}"))
                 .unwrap_or_else(|| "-".into())
-        );
+        ));
         if chosen.is_none() && dmin >= req {
             chosen = Some((p.w, dmin, p.mean_wait));
         }
@@ -63,16 +81,16 @@ pub fn run(a: TuneArgs) -> Result<Outcome> {
     params.clone().check().context("the tuned cell")?;
     let text = format!(
         "# Written by {} (coworker tune {}): the smallest w of the run's sweep whose irregular\n# test trials all keep >= {req} m (measured {dmin:.4} m); mean regular waiting {} s.\n{}",
-        coworker::WRITTEN_BY,
+        crate::WRITTEN_BY,
         a.run_dir.display(),
         wait.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into()),
         toml::to_string(&params)?
     );
-    coworker::io::atomic::write_file(&a.out, text.as_bytes())
+    crate::io::atomic::write_file(&a.out, text.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
-    println!(
+    a.lines.out(&format!(
         "chosen w = {w}: irregular trials keep >= {dmin:.4} m (required {req} m); cell written to {}",
         a.out.display()
-    );
+    ));
     Ok(Outcome::Ok)
 }

@@ -3,14 +3,13 @@
 //! tables (CSV, Markdown, Parquet), SVG plots, the separation findings and a
 //! self-contained `index.html`.
 
-use crate::cli::ReportArgs;
-use crate::Outcome;
+use super::{Lines, Outcome};
+use crate::cell::Cell;
+use crate::io::table::{read_parquet, write_parquet};
+use crate::report::chart::{Chart, Reference, Series, Style};
+use crate::report::html::{csp_meta, csv_cell, Ids};
+use crate::report::{escape_html, fmt_opt, intervals_below, mean, roc_auc, Table};
 use anyhow::{bail, Context, Result};
-use coworker::cell::Cell;
-use coworker::io::table::{read_parquet, write_parquet};
-use coworker::report::chart::{Chart, Reference, Series, Style};
-use coworker::report::html::{csp_meta, csv_cell, Ids};
-use coworker::report::{escape_html, fmt_opt, intervals_below, mean, roc_auc, Table};
 use polars::prelude::{Column, DataType};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -51,55 +50,55 @@ fn read_doc(path: &Path, format: &str, max_schema: u64) -> Result<Value> {
 
 /// One delivery of a simulated trial.
 #[derive(Debug, Clone)]
-pub(super) struct Seg {
-    pub(super) from: String,
-    pub(super) to: String,
-    pub(super) waiting_s: Option<f64>,
-    pub(super) min_end: f64,
-    pub(super) min_elbow: f64,
-    pub(super) min_links: f64,
-    pub(super) below_s: f64,
-    pub(super) contacts: u64,
-    pub(super) missed: bool,
+pub struct Seg {
+    pub from: String,
+    pub to: String,
+    pub waiting_s: Option<f64>,
+    pub min_end: f64,
+    pub min_elbow: f64,
+    pub min_links: f64,
+    pub below_s: f64,
+    pub contacts: u64,
+    pub missed: bool,
     /// When the delivery started (the worker left the position before), s.
-    pub(super) started_s: f64,
+    pub started_s: f64,
     /// When the worker arrived at the delivery's position, s.
-    pub(super) arrived_s: Option<f64>,
+    pub arrived_s: Option<f64>,
     /// Minimum end-point distance before the worker's arrival (the walk
     /// phase, summary schema 3); None without a walk phase or in older files.
-    pub(super) min_end_walking: Option<f64>,
+    pub min_end_walking: Option<f64>,
 }
 
 /// (reason, start_s, at_rest_s, end_s, max_score) of a safe stop.
-pub(super) type StopRow = (String, f64, Option<f64>, Option<f64>, Option<f64>);
+pub type StopRow = (String, f64, Option<f64>, Option<f64>, Option<f64>);
 
 /// One simulated trial (mode, w) of a run.
 #[derive(Debug, Clone)]
-pub(super) struct SimRow {
-    pub(super) group: String,
-    pub(super) avoidance: String,
-    pub(super) w: f64,
-    pub(super) participant: String,
-    pub(super) trial: u64,
-    pub(super) irregular: bool,
-    pub(super) recording: String,
-    pub(super) sim_file: PathBuf,
+pub struct SimRow {
+    pub group: String,
+    pub avoidance: String,
+    pub w: f64,
+    pub participant: String,
+    pub trial: u64,
+    pub irregular: bool,
+    pub recording: String,
+    pub sim_file: PathBuf,
     /// The Foxglove replay, relative to the run directory, if written.
-    pub(super) viz_file: Option<String>,
-    pub(super) solves: u64,
-    pub(super) converged: u64,
-    pub(super) iterations_mean: f64,
-    pub(super) iterations_max: u64,
-    pub(super) cold_won: u64,
-    pub(super) segments: Vec<Seg>,
+    pub viz_file: Option<String>,
+    pub solves: u64,
+    pub converged: u64,
+    pub iterations_mean: f64,
+    pub iterations_max: u64,
+    pub cold_won: u64,
+    pub segments: Vec<Seg>,
     /// Each safe stop.
-    pub(super) safe_stops: Vec<StopRow>,
+    pub safe_stops: Vec<StopRow>,
     /// Sigma_const of a constant-variance run, m.
-    pub(super) sigma_const_m: Option<f64>,
+    pub sigma_const_m: Option<f64>,
 }
 
 impl SimRow {
-    pub(super) fn min_end(&self) -> f64 {
+    pub fn min_end(&self) -> f64 {
         self.segments
             .iter()
             .map(|s| s.min_end)
@@ -110,7 +109,7 @@ impl SimRow {
     /// arm moving, the worker not yet arrived, eq. 3): the walk Start ->
     /// Task 1, where the paper's irregular patterns are performed (Sec.
     /// VI-B) and the dataset's are generated.
-    pub(super) fn first_walk(&self, from: &str, to: &str) -> Option<f64> {
+    pub fn first_walk(&self, from: &str, to: &str) -> Option<f64> {
         self.segments
             .first()
             .filter(|s| s.from == from && s.to == to)
@@ -119,13 +118,13 @@ impl SimRow {
 }
 
 /// Everything read from a run directory.
-pub(super) struct Run {
-    pub(super) dir: PathBuf,
-    pub(super) doc: Value,
-    pub(super) cell: Cell,
-    pub(super) curves: BTreeMap<String, Vec<Value>>,
-    pub(super) metrics: BTreeMap<String, Vec<Value>>,
-    pub(super) sims: Vec<SimRow>,
+pub struct Run {
+    pub dir: PathBuf,
+    pub doc: Value,
+    pub cell: Cell,
+    pub curves: BTreeMap<String, Vec<Value>>,
+    pub metrics: BTreeMap<String, Vec<Value>>,
+    pub sims: Vec<SimRow>,
 }
 
 fn f(v: &Value, k: &str) -> Option<f64> {
@@ -153,7 +152,7 @@ fn find_files(dir: &Path, name: &str, out: &mut Vec<PathBuf>) -> Result<()> {
     Ok(())
 }
 
-pub(super) fn load(dir: &Path) -> Result<Run> {
+pub fn load(dir: &Path) -> Result<Run> {
     let doc = read_doc(
         &dir.join("run.json"),
         "coworker.run",
@@ -591,21 +590,21 @@ fn f64_column(df: &polars::prelude::DataFrame, name: &str, path: &Path) -> Resul
 }
 
 /// One w of the sweep (predicted variance, test and sweep groups).
-pub(super) struct SweepPoint {
-    pub(super) w: f64,
+pub struct SweepPoint {
+    pub w: f64,
     /// Mean waiting time of the regular trials, s.
-    pub(super) mean_wait: Option<f64>,
+    pub mean_wait: Option<f64>,
     /// Smallest and mean minimum end-point distance of the irregular trials, m.
-    pub(super) min_dist: Option<f64>,
-    pub(super) mean_dist: Option<f64>,
+    pub min_dist: Option<f64>,
+    pub mean_dist: Option<f64>,
     /// Deliveries without a waiting time.
-    pub(super) unfinished: usize,
+    pub unfinished: usize,
     /// Mean waiting of the regular trials with each unfinished delivery the
     /// worker arrived for counted from the arrival to the worker leaving
     /// that position (the next delivery's start): a lower bound on its wait,
     /// where the finished-only mean drops it. Deliveries with no later
     /// departure to bound them are left out. s.
-    pub(super) mean_wait_censored: Option<f64>,
+    pub mean_wait_censored: Option<f64>,
 }
 
 /// Waits of one trial's deliveries with unfinished ones censored at the
@@ -629,7 +628,7 @@ fn censored_waits(segments: &[Seg]) -> Vec<f64> {
 }
 
 /// The w trade-off of a run, by increasing w.
-pub(super) fn sweep(run: &Run) -> Vec<SweepPoint> {
+pub fn sweep(run: &Run) -> Vec<SweepPoint> {
     let of = |r: &&SimRow| r.avoidance == "predicted" && r.group != "learning";
     let mut ws: Vec<f64> = run.sims.iter().filter(of).map(|r| r.w).collect();
     ws.sort_by(f64::total_cmp);
@@ -667,7 +666,7 @@ pub(super) fn sweep(run: &Run) -> Vec<SweepPoint> {
 }
 
 /// Separation findings of one simulated trial from its state file.
-fn findings(r: &SimRow, min_sep: f64) -> Result<Vec<coworker::report::BelowInterval>> {
+fn findings(r: &SimRow, min_sep: f64) -> Result<Vec<crate::report::BelowInterval>> {
     let df = read_parquet(&r.sim_file, "coworker.sim", 1)?;
     let col = |n: &str| f64_column(&df, n, &r.sim_file);
     let t = col("t_s")?;
@@ -714,9 +713,9 @@ impl Out {
             }
             w
         };
-        coworker::io::atomic::write_file(&tdir.join(format!("{name}.csv")), csv.as_bytes())?;
+        crate::io::atomic::write_file(&tdir.join(format!("{name}.csv")), csv.as_bytes())?;
         let md = format!("## {title}\n\n{note}\n\n{}", t.markdown());
-        coworker::io::atomic::write_file(&tdir.join(format!("{name}.md")), md.as_bytes())?;
+        crate::io::atomic::write_file(&tdir.join(format!("{name}.md")), md.as_bytes())?;
         // Parquet: a column is Float64 when every non-empty cell parses, else text.
         let cols: Vec<Column> = t
             .header
@@ -763,11 +762,8 @@ impl Out {
         let name = &self.ids.id(&format!("plot-{name}"));
         let name = name.strip_prefix("plot-").unwrap_or(name);
         let svg = c.svg()?;
-        coworker::io::atomic::write_file(
-            &self.dir.join(format!("plots/{name}.svg")),
-            svg.as_bytes(),
-        )?;
-        coworker::io::atomic::write_file(&self.dir.join(format!("plots/{name}.png")), &c.png()?)?;
+        crate::io::atomic::write_file(&self.dir.join(format!("plots/{name}.svg")), svg.as_bytes())?;
+        crate::io::atomic::write_file(&self.dir.join(format!("plots/{name}.png")), &c.png()?)?;
         // Inline in the page without any XML prolog.
         let svg = svg
             .find("<svg")
@@ -788,7 +784,36 @@ impl Out {
 /// visible size.
 const PAGE_SCRIPT: &str = "\n// Self-check for headless review: how many plots laid out at a visible size.\nvar figs = document.querySelectorAll('figure svg'), shown = 0;\nfigs.forEach(function (s) { var b = s.getBoundingClientRect(); if (b.width > 100 && b.height > 100) shown++; });\ndocument.body.setAttribute('data-plots-rendered', shown + '/' + figs.length);\n";
 
-pub fn run(a: ReportArgs) -> Result<Outcome> {
+/// `report`'s parameters.
+#[derive(Debug, Clone)]
+pub struct Report {
+    /// Run directory written by `run`.
+    pub run_dir: PathBuf,
+    /// Output directory (default: `<run_dir>/report`).
+    pub out: Option<PathBuf>,
+    /// A second run directory to compare against, side by side.
+    pub compare: Option<PathBuf>,
+    /// Where detail lines go.
+    pub lines: Lines,
+}
+
+/// What the report tells its reader first.
+#[derive(Debug, Clone)]
+pub struct ReportSummary {
+    /// `PASS` or `FAIL`: every requirement of the cell's `[task]` met.
+    pub verdict: &'static str,
+    /// The requirements with their values and results.
+    pub requirements: Table,
+    /// The headline numbers.
+    pub headline: Table,
+    /// The page.
+    pub index: PathBuf,
+    /// How the report finished.
+    pub outcome: Outcome,
+}
+
+/// Reads the run directory and writes the report.
+pub fn run(a: &Report) -> Result<ReportSummary> {
     let run = load(&a.run_dir)?;
     let out_dir = a.out.clone().unwrap_or_else(|| run.dir.join("report"));
     let other = a.compare.as_deref().map(load).transpose()?;
@@ -1336,7 +1361,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     );
     o.table("abnormality", "Abnormality score per trial", &at, &auc_note)?;
     // Over time, for each participant's test trials (trajectory files).
-    let a_th = coworker::gauss::chi2_threshold(2, run.cell.params().predictor.alpha)?;
+    let a_th = crate::gauss::chi2_threshold(2, run.cell.params().predictor.alpha)?;
     for p in run.metrics.keys() {
         let mut c = Chart {
             title: format!("Abnormality score over time, participant {p}"),
@@ -1608,7 +1633,7 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
     let html = format!(
         "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n{csp}\n<title>coworker safety review: {title}</title>\n<style>\nbody{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}\ntable{{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:13px}}\nth,td{{border:1px solid #ccc;padding:3px 7px;text-align:left}}\nth{{background:#f0f0f0}}\nfigure{{margin:1em 0}}\n.verdict{{font-size:1.4em;font-weight:bold}}\npre{{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}}\n</style>\n</head>\n<body>\n<h1>coworker safety review: {title}</h1>\n<p class=\"verdict\">Overall: {verdict}</p>\n<p>Written by {by}. Every number below is read from the run directory's versioned files; the tables are also in <code>tables/</code> (CSV, Markdown, Parquet) and the plots in <code>plots/</code> (SVG and PNG).</p>\n<h2>Definitions</h2>\n<ul>\n<li><b>Waiting time</b>: from the worker's arrival at the next working position (eq. 3 holds on the observed position) to the end of the robot's delivery movement (end point within {tol} m of the eq. 43 target and slower than {rest} m/s); 0 when the robot is there first.</li>\n<li><b>Minimum distance</b>: between the robot's end point (also the elbow) and the worker's observed position during the delivery movement.</li>\n<li><b>Separation finding</b>: an interval where the end point or elbow is closer than {sep} m to the worker while the robot moves.</li>\n<li><b>Missed delivery</b>: the worker reached a later working position before the delivery ended (no waiting time).</li>\n<li><b>Abnormality score</b>: squared Mahalanobis distance of the observed position under the one-step-ahead prediction.</li>\n<li><b>Predicted / constant variance</b>: the planner's potential uses the predictor's covariance, or Sigma_const = ({sc} m)^2 I on the predicted mean (the paper's baseline).</li>\n</ul>\n{body}\n<h2>What was run</h2>\n<pre>{prov}</pre>\n<script>{script}</script>\n</body>\n</html>\n",
         title = escape_html(&run.dir.display().to_string()),
-        by = escape_html(coworker::WRITTEN_BY),
+        by = escape_html(crate::WRITTEN_BY),
         tol = tp.target_tolerance_m,
         rest = tp.rest_speed_m_s,
         sep = min_sep,
@@ -1618,19 +1643,18 @@ pub fn run(a: ReportArgs) -> Result<Outcome> {
         script = PAGE_SCRIPT,
         csp = csp_meta(PAGE_SCRIPT),
     );
-    coworker::io::atomic::write_file(&out_dir.join("index.html"), html.as_bytes())?;
-    coworker::io::atomic::write_file(&out_dir.join("report.md"), o.md.as_bytes())?;
-    // The verdict, the requirements and the headline are the summary `run`
-    // ends with.
-    println!("Overall: {verdict}");
-    println!("{}", pf.markdown().trim_end());
-    println!();
-    println!("{}", hl.markdown().trim_end());
-    a.lines.out(&format!(
-        "report written to {}",
-        out_dir.join("index.html").display()
-    ));
-    Ok(Outcome::Ok)
+    crate::io::atomic::write_file(&out_dir.join("index.html"), html.as_bytes())?;
+    crate::io::atomic::write_file(&out_dir.join("report.md"), o.md.as_bytes())?;
+    let index = out_dir.join("index.html");
+    a.lines
+        .out(&format!("report written to {}", index.display()));
+    Ok(ReportSummary {
+        verdict,
+        requirements: pf,
+        headline: hl,
+        index,
+        outcome: Outcome::Ok,
+    })
 }
 
 #[cfg(test)]

@@ -1,0 +1,64 @@
+//! `run`, `report` and `tune` flags.
+
+use clap::Args;
+use std::path::PathBuf;
+
+/// `coworker run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Dataset directory (with manifest.toml and cell.toml).
+    pub dataset: PathBuf,
+    /// Run directory (default: reports/<dataset directory name>); a previous run there is replaced.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Cell file (default: the dataset's cell.toml).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
+    /// Seed of the learning stage.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Weights w of the sweep besides the cell's (comma-separated).
+    #[arg(long, default_value = "0,10,50,200")]
+    pub sweep: String,
+    /// Use --out even if it is not a run directory.
+    #[arg(long)]
+    pub force: bool,
+    /// Also print every stage's detail lines (per trial, per run) to stderr;
+    /// they are always in <out>/run.log.
+    #[arg(short, long)]
+    pub verbose: bool,
+    /// Read trial paths (manifest) and bag data files that lie outside the
+    /// dataset or bag directory (`..`, absolute paths, symlinks leaving it);
+    /// refused by default.
+    #[arg(long)]
+    pub allow_outside_paths: bool,
+}
+
+/// `coworker report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Run directory written by `coworker run`.
+    pub run_dir: PathBuf,
+    /// Output directory (default: <run_dir>/report).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// A second run directory to compare against, side by side.
+    #[arg(long)]
+    pub compare: Option<PathBuf>,
+}
+
+/// `coworker tune`.
+#[derive(Debug, Args)]
+pub struct TuneArgs {
+    /// Run directory written by `coworker run` (its w sweep is searched).
+    pub run_dir: PathBuf,
+    /// Required minimum end-point distance on every irregular trial, m (default: the cell's task.min_separation_m).
+    #[arg(long)]
+    pub require_min_distance: Option<f64>,
+    /// Cell file to write with the chosen w.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace an existing --out.
+    #[arg(long)]
+    pub force: bool,
+}

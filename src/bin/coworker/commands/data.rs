@@ -1,0 +1,71 @@
+//! `inspect`, `synth` and `learn`.
+
+use crate::cli::{CsvArgs, InspectArgs, LearnArgs, SynthArgs};
+use crate::progress::Bar;
+use anyhow::Result;
+use coworker::pipeline::{inspect::Inspect, learn::Learn, synth::Synth, Outcome};
+
+pub fn inspect(a: InspectArgs) -> Result<Outcome> {
+    let p = Inspect {
+        paths: a.paths,
+        cell: a.cell,
+        topic: a.topic,
+        json: a.json,
+        samples: a.samples,
+        csv: csv_spec(&a.csv),
+        allow_outside_paths: a.allow_outside_paths,
+        lines: Default::default(),
+    };
+    coworker::pipeline::inspect::run(&p, &mut std::io::stdout().lock(), &Bar::new("inspect"))
+}
+
+pub fn synth(a: SynthArgs) -> Result<Outcome> {
+    let p = Synth {
+        cell: a.cell,
+        out: a.out,
+        seed: a.seed,
+        participants: a.participants,
+        regular: a.regular,
+        irregular: a.irregular,
+        noise_m: a.noise_m,
+        novice_spread: a.novice_spread,
+        novice_berth_m: a.novice_berth_m,
+        habituation_trials: a.habituation_trials,
+        patterns: a.patterns,
+        name: a.name,
+        force: a.force,
+        lines: Default::default(),
+    };
+    coworker::pipeline::synth::run(&p, &Bar::new("synth"))
+}
+
+pub fn learn(a: LearnArgs) -> Result<Outcome> {
+    let p = Learn {
+        dataset: a.dataset,
+        participant: a.participant,
+        trials: a.trials,
+        out: a.out,
+        cell: a.cell,
+        seed: a.seed,
+        init_components: a.init_components,
+        batch: a.batch,
+        force: a.force,
+        allow_outside_paths: a.allow_outside_paths,
+        lines: Default::default(),
+    };
+    coworker::pipeline::learn::run(&p, &Bar::new("learn"))
+}
+
+/// The library's CSV layout.
+fn csv_spec(a: &CsvArgs) -> coworker::io::csv_track::CsvSpec {
+    coworker::io::csv_track::CsvSpec {
+        time_column: a.csv_time.clone(),
+        frame_column: a.csv_frame.clone(),
+        frame_rate_hz: a.csv_fps,
+        x_column: a.csv_x.clone(),
+        y_column: a.csv_y.clone(),
+        id_column: (!a.csv_id.is_empty()).then(|| a.csv_id.clone()),
+        person: a.csv_person.clone(),
+        delimiter: b',',
+    }
+}
