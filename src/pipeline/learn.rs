@@ -1,6 +1,7 @@
 //! `coworker learn`: incremental GMM/GMR training over a participant's trials,
 //! a model snapshot per trial and the prequential learning curve.
 
+use super::files::{write_json, CurveRow, Header, LearningCurve, CURVE_FORMAT, CURVE_SCHEMA};
 use super::{dataset_cell, load_cell, Lines, Outcome, Progress};
 use crate::io::manifest::{parse_indices, InputRef, Manifest, Provenance, Role, Selection};
 use crate::io::model_file::ModelFile;
@@ -167,15 +168,20 @@ pub fn run(a: &Learn, bar: Progress) -> Result<Outcome> {
                 a.force,
             )?;
             let q = st.prequential;
-            curve_json.push(serde_json::json!({
-                "trial": t.index, "k": st.model.k, "components": st.stats.components,
-                "added": st.stats.added, "deleted": st.stats.deleted, "eta": st.stats.eta,
-                "joint_samples": st.stats.joint_samples,
-                "prequential_joint_ll": q.map(|q| q.joint_log_likelihood),
-                "prequential_ade_1s_m": q.map(|q| q.ade_1s), "prequential_ade_2s_m": q.map(|q| q.ade_2s),
-                "prequential_median_nll": q.map(|q| q.median_nll),
-                "prequential_coverage95_1s": q.map(|q| q.coverage95_1s),
-            }));
+            curve_json.push(CurveRow {
+                trial: t.index,
+                k: st.model.k,
+                components: st.stats.components,
+                added: st.stats.added,
+                deleted: st.stats.deleted,
+                eta: st.stats.eta,
+                joint_samples: st.stats.joint_samples,
+                prequential_joint_ll: q.map(|q| q.joint_log_likelihood),
+                prequential_ade_1s_m: q.map(|q| q.ade_1s),
+                prequential_ade_2s_m: q.map(|q| q.ade_2s),
+                prequential_median_nll: q.map(|q| q.median_nll),
+                prequential_coverage95_1s: q.map(|q| q.coverage95_1s),
+            });
             let f = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
             let _ = writeln!(
                 csv,
@@ -198,13 +204,14 @@ pub fn run(a: &Learn, bar: Progress) -> Result<Outcome> {
         crate::io::atomic::write_file(&curve, csv.as_bytes())
             .with_context(|| format!("writing {}", curve.display()))?;
         // The same curve as a versioned file (what `report` reads).
-        let doc = serde_json::json!({
-            "format": "coworker.learning-curve", "schema_version": 1,
-            "written_by": crate::WRITTEN_BY, "participant": p, "rows": curve_json,
-        });
-        let curve_j = dir.join("learning_curve.json");
-        crate::io::atomic::write_file(&curve_j, serde_json::to_string_pretty(&doc)?.as_bytes())
-            .with_context(|| format!("writing {}", curve_j.display()))?;
+        write_json(
+            &dir.join("learning_curve.json"),
+            &LearningCurve {
+                header: Header::new(CURVE_FORMAT, CURVE_SCHEMA),
+                participant: p.clone(),
+                rows: curve_json,
+            },
+        )?;
         a.lines.out(csv.trim_end());
     }
     Ok(Outcome::from_warned(warned))

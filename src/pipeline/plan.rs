@@ -1,6 +1,9 @@
 //! `coworker plan`: the open-loop receding-horizon planner replayed over
 //! trials - a plan file and a solve-diagnostics file per trial.
 
+use super::files::{
+    write_json, Header, PlanSummary, PlanTrialRecord, PLAN_SUMMARY_FORMAT, PLAN_SUMMARY_SCHEMA,
+};
 use super::{Mode, ModelInputs, ModelRun, Outcome, Progress};
 use crate::io::manifest::InputRef;
 use crate::io::table::write_parquet;
@@ -165,15 +168,18 @@ pub fn run(a: &Plan, bar: Progress) -> Result<Outcome> {
             .iter()
             .copied()
             .fold(f64::INFINITY, f64::min);
-        let row = serde_json::json!({
-            "participant": t.participant, "trial": t.index, "label": t.label,
-            "solves": s.t_s.len(), "not_converged": not_converged,
-            "iterations_median": iters.get(iters.len() / 2),
-            "iterations_max": iters.last(),
-            "wall_ms_median": q(&walls, 0.5).map(|v| v * 1e3),
-            "wall_ms_p99": q(&walls, 0.99).map(|v| v * 1e3),
-            "min_planned_distance_m": min_d,
-        });
+        let row = PlanTrialRecord {
+            participant: t.participant.clone(),
+            trial: t.index,
+            label: t.label,
+            solves: s.t_s.len(),
+            not_converged,
+            iterations_median: iters.get(iters.len() / 2).copied(),
+            iterations_max: iters.last().copied(),
+            wall_ms_median: q(&walls, 0.5).map(|v| v * 1e3),
+            wall_ms_p99: q(&walls, 0.99).map(|v| v * 1e3),
+            min_planned_distance_m: min_d,
+        };
         inp.lines.out(&format!(
             "{}/{:02} {:?}: {} solves, {} not converged, median {} iterations{}, planned end point >= {:.3} m from the predicted worker",
             t.participant,
@@ -189,10 +195,15 @@ pub fn run(a: &Plan, bar: Progress) -> Result<Outcome> {
         bar.progress(i as u64 + 1, inp.trials.len() as u64, &t.path);
     }
     bar.finish();
-    let doc = serde_json::json!({"format": "coworker.plan-summary", "schema_version": 1, "written_by": crate::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "avoidance": avoidance.name(), "solver": options.method.name(), "trials": summary});
-    crate::io::atomic::write_file(
+    write_json(
         &a.out.join("plan-summary.json"),
-        serde_json::to_string_pretty(&doc)?.as_bytes(),
+        &PlanSummary {
+            header: Header::new(PLAN_SUMMARY_FORMAT, PLAN_SUMMARY_SCHEMA),
+            model: InputRef::of(&a.run.model)?,
+            avoidance: avoidance.name().into(),
+            solver: options.method.name().into(),
+            trials: summary,
+        },
     )?;
     Ok(Outcome::from_warned(warned))
 }

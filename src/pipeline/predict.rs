@@ -2,6 +2,9 @@
 //! trajectory file per trial and accuracy/calibration metrics against the
 //! constant-velocity baseline.
 
+use super::files::{
+    write_json, Abnormality, Header, MetricsRow, PredictMetrics, METRICS_FORMAT, METRICS_SCHEMA,
+};
 use super::{Mode, ModelInputs, ModelRun, Outcome};
 use crate::io::manifest::InputRef;
 use crate::io::table::{write_csv, write_parquet};
@@ -152,8 +155,20 @@ pub fn run(a: &Predict) -> Result<Outcome> {
                 det.map(|d| (d.precision(), d.recall())),
                 abn_summary.filter(|_| k == 0),
             ));
-            let abn_json = abn_summary.filter(|_| k == 0).map(|(max, mean, frac)| serde_json::json!({"max": max, "mean": mean, "fraction_above": frac}));
-            json.push(serde_json::json!({"trial": t.path, "label": t.label, "method": method, "metrics": mx, "detection": det, "abnormality_h1": abn_json}));
+            json.push(MetricsRow {
+                trial: t.path.clone(),
+                label: Some(t.label),
+                method: method.clone(),
+                metrics: mx,
+                detection: det,
+                abnormality_h1: abn_summary.filter(|_| k == 0).map(|(max, mean, frac)| {
+                    Abnormality {
+                        max,
+                        mean,
+                        fraction_above: frac,
+                    }
+                }),
+            });
             match totals.iter_mut().find(|(n, _)| *n == method) {
                 Some((_, tot)) => tot.merge(&acc),
                 None => totals.push((method, acc)),
@@ -162,7 +177,14 @@ pub fn run(a: &Predict) -> Result<Outcome> {
     }
     for (method, acc) in &totals {
         rows.push(row("all", "", method, &acc.metrics(), None, None));
-        json.push(serde_json::json!({"trial": "all", "method": method, "metrics": acc.metrics()}));
+        json.push(MetricsRow {
+            trial: "all".into(),
+            label: None,
+            method: method.clone(),
+            metrics: acc.metrics(),
+            detection: None,
+            abnormality_h1: None,
+        });
     }
     let header = [
         "trial",
@@ -189,10 +211,13 @@ pub fn run(a: &Predict) -> Result<Outcome> {
         "abnormality_fraction",
     ];
     write_csv(&a.out.join("metrics.csv"), &header, &rows)?;
-    let doc = serde_json::json!({"format": "coworker.predict-metrics", "schema_version": 1, "written_by": crate::WRITTEN_BY, "model": InputRef::of(&a.run.model)?, "rows": json});
-    crate::io::atomic::write_file(
+    write_json(
         &a.out.join("metrics.json"),
-        serde_json::to_string_pretty(&doc)?.as_bytes(),
+        &PredictMetrics {
+            header: Header::new(METRICS_FORMAT, METRICS_SCHEMA),
+            model: InputRef::of(&a.run.model)?,
+            rows: json,
+        },
     )?;
     a.run.lines.out(&header[..10].join("  "));
     for r in rows.iter().filter(|r| r[0] == "all" || trials.len() <= 5) {

@@ -3,50 +3,27 @@
 //! tables (CSV, Markdown, Parquet), SVG plots, the separation findings and a
 //! self-contained `index.html`.
 
+use super::files::{
+    read_json, CurveRow, LearningCurve, MetricsRow, PredictMetrics, RunDoc, SimRunRecord,
+    SimulateSummary, CURVE_FORMAT, CURVE_SCHEMA, METRICS_FORMAT, METRICS_SCHEMA, RUN_FORMAT,
+    RUN_SCHEMA, SUMMARY_FORMAT, SUMMARY_SCHEMA,
+};
 use super::{Lines, Outcome};
 use crate::cell::Cell;
+use crate::io::manifest::Label;
 use crate::io::table::{read_parquet, write_parquet};
+use crate::predict::model::Metrics;
 use crate::report::chart::{Chart, Reference, Series, Style};
 use crate::report::html::{csp_meta, csv_cell, Ids};
 use crate::report::{escape_html, fmt_opt, intervals_below, mean, roc_auc, Table};
 use anyhow::{bail, Context, Result};
 use polars::prelude::{Column, DataType};
-use serde_json::Value;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// Schema version of the report's tables.
 const REPORT_SCHEMA: u32 = 1;
-
-/// Reads a versioned JSON file, refusing another format or a newer schema.
-fn read_doc(path: &Path, format: &str, max_schema: u64) -> Result<Value> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let v: Value =
-        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-    let found = v.get("format").and_then(Value::as_str).unwrap_or("");
-    if found != format {
-        bail!(
-            "{}: format is {found:?}, expected {format:?}",
-            path.display()
-        );
-    }
-    let sv = v.get("schema_version").and_then(Value::as_u64).unwrap_or(0);
-    if sv < 1 {
-        bail!(
-            "{}: schema_version is missing or 0: written before schema 1, the oldest this coworker reads",
-            path.display()
-        );
-    }
-    if sv > max_schema {
-        bail!(
-            "{}: schema_version {sv} is newer than this coworker reads ({max_schema}); upgrade coworker",
-            path.display()
-        );
-    }
-    Ok(v)
-}
 
 /// One delivery of a simulated trial.
 #[derive(Debug, Clone)]
@@ -98,6 +75,76 @@ pub struct SimRow {
 }
 
 impl SimRow {
+    /// A simulated trial of `group` from its summary record; `base` is the
+    /// summary's directory, `dir` the run directory.
+    fn of(r: SimRunRecord, group: &str, base: &Path, dir: &Path) -> Self {
+        let segments = r
+            .segments
+            .into_iter()
+            .map(|g| Seg {
+                from: g.from,
+                to: g.to,
+                waiting_s: g.waiting_s,
+                min_end: g.min_distance_end_m,
+                min_elbow: g.min_distance_elbow_m,
+                min_links: g.min_distance_links_m,
+                below_s: if g.time_below_separation_s.is_nan() {
+                    0.0
+                } else {
+                    g.time_below_separation_s
+                },
+                contacts: u64::from(g.contacts),
+                missed: g.missed,
+                started_s: g.started_s,
+                arrived_s: g.worker_arrived_s,
+                min_end_walking: g.min_distance_end_walking_m,
+            })
+            .collect();
+        // Safe-stop and constraint runs are their own modes, apart from the paper's.
+        let mut avoidance = r.avoidance;
+        if r.safe_stop {
+            avoidance.push_str("+safe-stop");
+        }
+        if let Some(d) = r.separation_m {
+            avoidance.push_str(&format!("+separation-{d}m"));
+        }
+        if r.link_points > 0 {
+            avoidance.push_str(&format!("+link-points-{}", r.link_points));
+        }
+        if r.sigma_const_from == "matched" {
+            avoidance.push_str("+matched");
+        }
+        Self {
+            group: group.into(),
+            avoidance,
+            sigma_const_m: r.sigma_const_m,
+            w: r.w,
+            participant: r.participant,
+            trial: u64::from(r.trial),
+            irregular: r.label == Label::Irregular,
+            recording: r.recording,
+            sim_file: base.join(&r.sim_file),
+            viz_file: r.viz_file.map(|v| {
+                let p = base.join(v);
+                p.strip_prefix(dir)
+                    .unwrap_or(&p)
+                    .to_string_lossy()
+                    .into_owned()
+            }),
+            solves: r.solves,
+            converged: r.converged,
+            iterations_mean: r.iterations_mean,
+            iterations_max: u64::from(r.iterations_max),
+            cold_won: r.cold_won,
+            segments,
+            safe_stops: r
+                .safe_stops
+                .into_iter()
+                .map(|e| (e.reason, e.start_s, e.at_rest_s, e.end_s, e.max_score))
+                .collect(),
+        }
+    }
+
     pub fn min_end(&self) -> f64 {
         self.segments
             .iter()
@@ -120,19 +167,11 @@ impl SimRow {
 /// Everything read from a run directory.
 pub struct Run {
     pub dir: PathBuf,
-    pub doc: Value,
+    pub doc: RunDoc,
     pub cell: Cell,
-    pub curves: BTreeMap<String, Vec<Value>>,
-    pub metrics: BTreeMap<String, Vec<Value>>,
+    pub curves: BTreeMap<String, Vec<CurveRow>>,
+    pub metrics: BTreeMap<String, Vec<MetricsRow>>,
     pub sims: Vec<SimRow>,
-}
-
-fn f(v: &Value, k: &str) -> Option<f64> {
-    v.get(k).and_then(Value::as_f64)
-}
-
-fn s(v: &Value, k: &str) -> String {
-    v.get(k).and_then(Value::as_str).unwrap_or("").to_string()
 }
 
 fn find_files(dir: &Path, name: &str, out: &mut Vec<PathBuf>) -> Result<()> {
@@ -153,42 +192,29 @@ fn find_files(dir: &Path, name: &str, out: &mut Vec<PathBuf>) -> Result<()> {
 }
 
 pub fn load(dir: &Path) -> Result<Run> {
-    let doc = read_doc(
-        &dir.join("run.json"),
-        "coworker.run",
-        u64::from(super::run::RUN_SCHEMA),
-    )
-    .with_context(|| {
-        format!(
-            "{} is not a run directory written by `coworker run`",
-            dir.display()
-        )
-    })?;
+    let doc: RunDoc =
+        read_json(&dir.join("run.json"), RUN_FORMAT, RUN_SCHEMA).with_context(|| {
+            format!(
+                "{} is not a run directory written by `coworker run`",
+                dir.display()
+            )
+        })?;
     let cell = super::load_cell(Some(&dir.join("cell.toml")))?;
-    let participants: Vec<String> = doc
-        .get("participants")
-        .and_then(Value::as_array)
-        .map(|a| {
-            a.iter()
-                .filter_map(|v| v.as_str().map(String::from))
-                .collect()
-        })
-        .unwrap_or_default();
     let mut curves = BTreeMap::new();
     let mut metrics = BTreeMap::new();
-    for p in &participants {
-        let c = read_doc(
+    for p in &doc.participants {
+        let c: LearningCurve = read_json(
             &dir.join(format!("models/{p}/learning_curve.json")),
-            "coworker.learning-curve",
-            1,
+            CURVE_FORMAT,
+            CURVE_SCHEMA,
         )?;
-        curves.insert(p.clone(), c["rows"].as_array().cloned().unwrap_or_default());
-        let m = read_doc(
+        curves.insert(p.clone(), c.rows);
+        let m: PredictMetrics = read_json(
             &dir.join(format!("predict/{p}/metrics.json")),
-            "coworker.predict-metrics",
-            1,
+            METRICS_FORMAT,
+            METRICS_SCHEMA,
         )?;
-        metrics.insert(p.clone(), m["rows"].as_array().cloned().unwrap_or_default());
+        metrics.insert(p.clone(), m.rows);
     }
     let mut files = Vec::new();
     if dir.join("sim").is_dir() {
@@ -196,11 +222,7 @@ pub fn load(dir: &Path) -> Result<Run> {
     }
     let mut sims = Vec::new();
     for path in files {
-        let d = read_doc(
-            &path,
-            "coworker.simulate-summary",
-            super::simulate::SUMMARY_SCHEMA,
-        )?;
+        let d: SimulateSummary = read_json(&path, SUMMARY_FORMAT, SUMMARY_SCHEMA)?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let rel = base.strip_prefix(dir.join("sim")).unwrap_or(&base);
         let group = rel
@@ -208,80 +230,8 @@ pub fn load(dir: &Path) -> Result<Run> {
             .nth(1)
             .map(|c| c.as_os_str().to_string_lossy().into_owned())
             .unwrap_or_default();
-        for r in d["runs"].as_array().into_iter().flatten() {
-            let segments = r["segments"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .map(|g| Seg {
-                    from: s(g, "from"),
-                    to: s(g, "to"),
-                    waiting_s: f(g, "waiting_s"),
-                    min_end: f(g, "min_distance_end_m").unwrap_or(f64::INFINITY),
-                    min_elbow: f(g, "min_distance_elbow_m").unwrap_or(f64::INFINITY),
-                    min_links: f(g, "min_distance_links_m").unwrap_or(f64::INFINITY),
-                    below_s: f(g, "time_below_separation_s").unwrap_or(0.0),
-                    contacts: g["contacts"].as_u64().unwrap_or(0),
-                    missed: g["missed"].as_bool().unwrap_or(false),
-                    started_s: f(g, "started_s").unwrap_or(f64::NAN),
-                    arrived_s: f(g, "worker_arrived_s"),
-                    min_end_walking: f(g, "min_distance_end_walking_m"),
-                })
-                .collect();
-            sims.push(SimRow {
-                group: group.clone(),
-                // Safe-stop runs are their own mode, apart from the paper's.
-                avoidance: {
-                    let mut a = s(r, "avoidance");
-                    if r["safe_stop"].as_bool().unwrap_or(false) {
-                        a.push_str("+safe-stop");
-                    }
-                    if let Some(d) = f(r, "separation_m") {
-                        a.push_str(&format!("+separation-{d}m"));
-                    }
-                    if r["link_points"].as_u64().unwrap_or(0) > 0 {
-                        a.push_str(&format!("+link-points-{}", r["link_points"]));
-                    }
-                    if r["sigma_const_from"].as_str() == Some("matched") {
-                        a.push_str("+matched");
-                    }
-                    a
-                },
-                sigma_const_m: f(r, "sigma_const_m"),
-                w: f(r, "w").unwrap_or(f64::NAN),
-                participant: s(r, "participant"),
-                trial: r["trial"].as_u64().unwrap_or(0),
-                irregular: s(r, "label") == "irregular",
-                recording: s(r, "recording"),
-                sim_file: base.join(s(r, "sim_file")),
-                viz_file: r["viz_file"].as_str().map(|v| {
-                    let p = base.join(v);
-                    p.strip_prefix(dir)
-                        .unwrap_or(&p)
-                        .to_string_lossy()
-                        .into_owned()
-                }),
-                solves: r["solves"].as_u64().unwrap_or(0),
-                converged: r["converged"].as_u64().unwrap_or(0),
-                iterations_mean: f(r, "iterations_mean").unwrap_or(f64::NAN),
-                iterations_max: r["iterations_max"].as_u64().unwrap_or(0),
-                cold_won: r["cold_won"].as_u64().unwrap_or(0),
-                segments,
-                safe_stops: r["safe_stops"]
-                    .as_array()
-                    .into_iter()
-                    .flatten()
-                    .map(|e| {
-                        (
-                            s(e, "reason"),
-                            f(e, "start_s").unwrap_or(f64::NAN),
-                            f(e, "at_rest_s"),
-                            f(e, "end_s"),
-                            f(e, "max_score"),
-                        )
-                    })
-                    .collect(),
-            });
+        for r in d.runs {
+            sims.push(SimRow::of(r, &group, &base, dir));
         }
     }
     if sims.is_empty() {
@@ -367,11 +317,12 @@ fn headline(run: &Run) -> Headline {
         .iter()
         .map(|(_, m)| *m)
         .fold(f64::INFINITY, f64::min);
-    let method = |name: &str, k: &str| {
+    let method = |name: &str, k: fn(&Metrics) -> f64| {
         mean(run.metrics.values().flat_map(|rows| {
             rows.iter()
-                .filter(|r| s(r, "trial") == "all" && s(r, "method") == name)
-                .filter_map(|r| r["metrics"].get(k).and_then(Value::as_f64))
+                .filter(|r| r.trial == "all" && r.method == name)
+                .map(|r| k(&r.metrics))
+                .filter(|v| v.is_finite())
                 .collect::<Vec<_>>()
         }))
     };
@@ -442,23 +393,23 @@ fn headline(run: &Run) -> Headline {
             ),
             (
                 "ADE 1 s, GMR (m)".into(),
-                method("gmr_MomentMatching", "ade_1s"),
+                method("gmr_MomentMatching", |m| m.ade_1s),
             ),
             (
                 "ADE 1 s, constant velocity (m)".into(),
-                method("constant_velocity", "ade_1s"),
+                method("constant_velocity", |m| m.ade_1s),
             ),
             (
                 "95 % coverage at 1 s, GMR".into(),
-                method("gmr_MomentMatching", "cov95_1s"),
+                method("gmr_MomentMatching", |m| m.cov95_1s),
             ),
             (
                 "95 % coverage at 1 s, GMR calibrated".into(),
-                method("gmr_Calibrated", "cov95_1s"),
+                method("gmr_Calibrated", |m| m.cov95_1s),
             ),
             (
                 "95 % coverage at 2 s, GMR calibrated".into(),
-                method("gmr_Calibrated", "cov95_2s"),
+                method("gmr_Calibrated", |m| m.cov95_2s),
             ),
             ("safe stops, regular test trials".into(), Some(stops(false))),
             (
@@ -554,16 +505,14 @@ fn abnormality_rows(run: &Run) -> Vec<(String, String, bool, f64, f64, f64)> {
     let mut out = Vec::new();
     for (p, rows) in &run.metrics {
         for r in rows {
-            if let Some(a) = r.get("abnormality_h1").filter(|a| !a.is_null()) {
-                let trial = s(r, "trial");
-                let label = r["label"].as_str().unwrap_or("").to_lowercase();
+            if let Some(a) = r.abnormality_h1 {
                 out.push((
                     p.clone(),
-                    trial,
-                    label == "irregular",
-                    f(a, "max").unwrap_or(f64::NAN),
-                    f(a, "mean").unwrap_or(f64::NAN),
-                    f(a, "fraction_above").unwrap_or(f64::NAN),
+                    r.trial.clone(),
+                    r.label == Some(Label::Irregular),
+                    a.max,
+                    a.mean,
+                    a.fraction_above,
                 ));
             }
         }
@@ -1258,18 +1207,18 @@ pub fn run(a: &Report) -> Result<ReportSummary> {
     for (p, rows) in &run.curves {
         let mut pts = Vec::new();
         for r in rows {
-            let t = r["trial"].as_u64().unwrap_or(0);
+            let t = r.trial;
             lc.push(vec![
                 p.clone(),
                 t.to_string(),
-                r["components"].to_string(),
-                fmt_opt(f(r, "prequential_ade_1s_m"), 4),
-                fmt_opt(f(r, "prequential_ade_2s_m"), 4),
-                fmt_opt(f(r, "prequential_coverage95_1s"), 3),
-                fmt_opt(f(r, "prequential_median_nll"), 3),
+                r.components.to_string(),
+                fmt_opt(r.prequential_ade_1s_m, 4),
+                fmt_opt(r.prequential_ade_2s_m, 4),
+                fmt_opt(r.prequential_coverage95_1s, 3),
+                fmt_opt(r.prequential_median_nll, 3),
             ]);
-            if let Some(v) = f(r, "prequential_ade_1s_m") {
-                pts.push((t as f64, v));
+            if let Some(v) = r.prequential_ade_1s_m {
+                pts.push((f64::from(t), v));
             }
         }
         lchart.series.push(Series {
@@ -1304,29 +1253,25 @@ pub fn run(a: &Report) -> Result<ReportSummary> {
         ..Chart::default()
     };
     for (p, rows) in &run.metrics {
-        for r in rows.iter().filter(|r| s(r, "trial") == "all") {
-            let m = &r["metrics"];
-            let method = s(r, "method");
+        for r in rows.iter().filter(|r| r.trial == "all") {
+            let m = &r.metrics;
+            let fin = |v: f64| v.is_finite().then_some(v);
             acc.push(vec![
                 p.clone(),
-                method.clone(),
-                fmt_opt(f(m, "ade_1s"), 4),
-                fmt_opt(f(m, "ade_2s"), 4),
-                fmt_opt(f(m, "fde_2s"), 4),
-                fmt_opt(f(m, "median_nll"), 3),
-                fmt_opt(f(m, "cov50_1s"), 3),
-                fmt_opt(f(m, "cov90_1s"), 3),
-                fmt_opt(f(m, "cov95_1s"), 3),
-                fmt_opt(f(m, "cov95_2s"), 3),
+                r.method.clone(),
+                fmt_opt(fin(m.ade_1s), 4),
+                fmt_opt(fin(m.ade_2s), 4),
+                fmt_opt(fin(m.fde_2s), 4),
+                fmt_opt(fin(m.median_nll), 3),
+                fmt_opt(fin(m.cov50_1s), 3),
+                fmt_opt(fin(m.cov90_1s), 3),
+                fmt_opt(fin(m.cov95_1s), 3),
+                fmt_opt(fin(m.cov95_2s), 3),
             ]);
-            if method == "gmr_MomentMatching" {
+            if r.method == "gmr_MomentMatching" {
                 cal.series.push(Series {
                     name: p.clone(),
-                    points: vec![
-                        (0.5, f(m, "cov50_1s").unwrap_or(f64::NAN)),
-                        (0.9, f(m, "cov90_1s").unwrap_or(f64::NAN)),
-                        (0.95, f(m, "cov95_1s").unwrap_or(f64::NAN)),
-                    ],
+                    points: vec![(0.5, m.cov50_1s), (0.9, m.cov90_1s), (0.95, m.cov95_1s)],
                     style: Style::LinePoints,
                 });
             }
@@ -1624,7 +1569,8 @@ pub fn run(a: &Report) -> Result<ReportSummary> {
     o.table("separation", "Separation per delivery (test trials)", &ct, &format!("Minimum end-point, elbow and link-point (1/3 and 2/3 along each link) distance to the worker during each delivery movement, time below {min_sep} m (end point or elbow), contacts (entries into the worker's {} m body radius).", tp.body_radius_m))?;
 
     // index.html.
-    let prov = serde_json::to_string_pretty(&run.doc)?;
+    // Sorted keys, as the file is written.
+    let prov = serde_json::to_string_pretty(&serde_json::to_value(&run.doc)?)?;
     let verdict = if sep_pass && wait_pass {
         "PASS"
     } else {

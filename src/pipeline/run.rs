@@ -4,6 +4,7 @@
 //! constant-variance modes, the w sweep), then report. Each stage writes its
 //! versioned files under the run directory, so any stage can be rerun alone.
 
+use super::files::{write_json, Header, ModelRef, RunDoc, Stages, RUN_FORMAT, RUN_SCHEMA};
 use super::learn::Learn;
 use super::predict::Predict;
 use super::report::{Report, ReportSummary};
@@ -16,10 +17,6 @@ use crate::Quiet;
 use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
-
-/// Schema version of `run.json` (2: the cell's `parameters` gained
-/// `predictor.gmr_frame`; version-1 files are still read).
-pub const RUN_SCHEMA: u32 = 2;
 
 /// `run`'s parameters.
 #[derive(Debug, Clone)]
@@ -147,11 +144,14 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         let models_dir = out_path(&out, &["models", p])?;
         let snap = |i: u32| models_dir.join(format!("model_trial_{i:02}.json"));
         let last_ref = InputRef::of(&snap(last.index))?;
-        model_refs.push(serde_json::json!({
-            "participant": p,
-            "snapshot": InputRef { path: format!("models/{p}/model_trial_{:02}.json", last.index), ..last_ref },
-            "trials_learned": learn.iter().map(|t| t.path.clone()).collect::<Vec<_>>(),
-        }));
+        model_refs.push(ModelRef {
+            participant: p.clone(),
+            snapshot: InputRef {
+                path: format!("models/{p}/model_trial_{:02}.json", last.index),
+                ..last_ref
+            },
+            trials_learned: learn.iter().map(|t| t.path.clone()).collect(),
+        });
         let model = |path: PathBuf, trials: Option<String>| ModelRun {
             model: path,
             dataset: a.dataset.clone(),
@@ -295,26 +295,29 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     for o in outcomes {
         note(o?);
     }
-    let doc = serde_json::json!({
-        "format": "coworker.run",
-        "schema_version": RUN_SCHEMA,
-        "written_by": crate::WRITTEN_BY,
-        "command": "coworker run",
-        "dataset": a.dataset.to_string_lossy(),
-        "manifest": InputRef::of(&mpath)?,
-        "cell": InputRef { path: cell_path.to_string_lossy().into_owned(), ..InputRef::of(&cell_path)? },
-        "seed": a.seed,
-        "w": cell_w,
-        "sweep": sweep,
-        "participants": participants,
-        "models": model_refs,
-        "parameters": cell.params(),
-        "stages": {"learn": "models", "predict": "predict", "simulate": "sim", "report": "report"},
-    });
-    crate::io::atomic::write_file(
-        &out.join("run.json"),
-        serde_json::to_string_pretty(&doc)?.as_bytes(),
-    )?;
+    let doc = RunDoc {
+        header: Header::new(RUN_FORMAT, RUN_SCHEMA),
+        command: "coworker run".into(),
+        dataset: a.dataset.to_string_lossy().into_owned(),
+        manifest: InputRef::of(&mpath)?,
+        cell: InputRef {
+            path: cell_path.to_string_lossy().into_owned(),
+            ..InputRef::of(&cell_path)?
+        },
+        seed: a.seed,
+        w: cell_w,
+        sweep,
+        participants,
+        models: model_refs,
+        parameters: cell.params().clone(),
+        stages: Stages {
+            learn: "models".into(),
+            predict: "predict".into(),
+            simulate: "sim".into(),
+            report: "report".into(),
+        },
+    };
+    write_json(&out.join("run.json"), &doc)?;
     stage("report");
     let summary = report::run(&Report {
         run_dir: out.clone(),

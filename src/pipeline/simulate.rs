@@ -2,6 +2,10 @@
 //! simulated at 1 kHz), per mode and w: a state file per trial and the
 //! per-delivery metrics table.
 
+use super::files::{
+    write_json, Header, SafeStopRecord, SegmentRecord, SimRunRecord, SimulateSummary,
+    SUMMARY_FORMAT, SUMMARY_SCHEMA,
+};
 use super::{Mode, ModelInputs, ModelRun, Outcome, Progress, SigmaConst};
 use crate::io::manifest::InputRef;
 use crate::io::manifest::Trial;
@@ -21,14 +25,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Schema version of `coworker.sim` Parquet files.
 const SIM_SCHEMA: u32 = 1;
-/// Schema version of `simulate-summary.json` (`coworker.simulate-summary`).
-/// 2 added each run's `sigma_const_m` (constant-variance runs) and
-/// `sigma_const_from` (`cell`, `option` or `matched`); schema-1 files lack
-/// both and read as the cell's Sigma_const. 3 added each segment's
-/// `min_distance_end_walking_m` (the end point's minimum distance before the
-/// worker's arrival; null when there was no walk phase); older files lack it
-/// and the report leaves its walk-phase columns empty.
-pub const SUMMARY_SCHEMA: u64 = 3;
 
 /// `--sigma-const-m matched`: the median predicted std of the simulation's
 /// rollout mode over the regular trials the snapshot learned (its
@@ -315,16 +311,21 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
                 s.missed.to_string(),
                 f6(walking),
             ]);
-            seg_json.push(serde_json::json!({
-                "from": names[s.from], "to": names[s.to], "started_s": s.started_s,
-                "worker_arrived_s": s.worker_arrived_s, "robot_reached_s": s.robot_reached_s,
-                "waiting_s": s.waiting_s, "min_distance_end_m": s.min_distance_end_m,
-                "min_distance_elbow_m": s.min_distance_elbow_m,
-                "min_distance_links_m": s.min_distance_links_m,
-                "min_distance_end_walking_m": walking,
-                "time_below_separation_s": s.time_below_separation_s,
-                "contacts": s.contacts, "missed": s.missed,
-            }));
+            seg_json.push(SegmentRecord {
+                from: names[s.from].clone(),
+                to: names[s.to].clone(),
+                started_s: s.started_s,
+                worker_arrived_s: s.worker_arrived_s,
+                robot_reached_s: s.robot_reached_s,
+                waiting_s: s.waiting_s,
+                min_distance_end_m: s.min_distance_end_m,
+                min_distance_elbow_m: s.min_distance_elbow_m,
+                min_distance_links_m: s.min_distance_links_m,
+                min_distance_end_walking_m: walking,
+                time_below_separation_s: s.time_below_separation_s,
+                contacts: s.contacts,
+                missed: s.missed,
+            });
         }
         let min_d = r
             .segments
@@ -344,28 +345,46 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
             if a.safe_stop { format!(", {} safe stops", r.safe_stops.len()) } else { String::new() }
         ));
         let rel = path.strip_prefix(&a.out).unwrap_or(path);
-        summary.push(serde_json::json!({
-            "avoidance": av.name(), "w": w, "participant": t.participant, "trial": t.index,
-            "label": t.label, "recording": t.path, "sim_file": rel.to_string_lossy(),
-            "viz_file": a.viz.then(|| viz_path(rel).to_string_lossy().into_owned()),
-            "deliveries": r.segments.len(), "unfinished": unfinished,
-            "solves": r.solver.solves, "converged": r.solver.converged,
-            "iterations_mean": r.solver.iterations as f64 / r.solver.solves.max(1) as f64,
-            "iterations_max": r.solver.max_iterations, "cold_won": r.solver.cold_won,
-            "joint_limit_steps": r.joint_limit_steps, "torque_limit_steps": r.torque_limit_steps,
-            "solve_wall_mean_ms": a.timings.then(|| 1e3 * r.solver.wall_total_s / r.solver.solves.max(1) as f64),
-            "solve_wall_max_ms": a.timings.then_some(1e3 * r.solver.wall_max_s),
-            "segments": seg_json,
-            "safe_stop": a.safe_stop,
-            "separation_m": a.separation_m,
-            "link_points": a.link_points,
-            "sigma_const_m": (av == Avoidance::ConstantVariance).then_some(sigma_const),
-            "sigma_const_from": sigma_const_from,
-            "safe_stops": r.safe_stops.iter().map(|e| serde_json::json!({
-                "reason": e.reason.name(), "start_s": e.start_s, "end_s": e.end_s,
-                "at_rest_s": e.at_rest_s, "max_score": e.max_score.is_finite().then_some(e.max_score),
-            })).collect::<Vec<_>>(),
-        }));
+        summary.push(SimRunRecord {
+            avoidance: av.name().into(),
+            w,
+            participant: t.participant.clone(),
+            trial: t.index,
+            label: t.label,
+            recording: t.path.clone(),
+            sim_file: rel.to_string_lossy().into_owned(),
+            viz_file: a.viz.then(|| viz_path(rel).to_string_lossy().into_owned()),
+            deliveries: r.segments.len(),
+            unfinished,
+            solves: r.solver.solves,
+            converged: r.solver.converged,
+            iterations_mean: r.solver.iterations as f64 / r.solver.solves.max(1) as f64,
+            iterations_max: r.solver.max_iterations,
+            cold_won: r.solver.cold_won,
+            joint_limit_steps: r.joint_limit_steps,
+            torque_limit_steps: r.torque_limit_steps,
+            solve_wall_mean_ms: a
+                .timings
+                .then(|| 1e3 * r.solver.wall_total_s / r.solver.solves.max(1) as f64),
+            solve_wall_max_ms: a.timings.then_some(1e3 * r.solver.wall_max_s),
+            segments: seg_json,
+            safe_stop: a.safe_stop,
+            separation_m: a.separation_m,
+            link_points: a.link_points,
+            sigma_const_m: (av == Avoidance::ConstantVariance).then_some(sigma_const),
+            sigma_const_from: sigma_const_from.into(),
+            safe_stops: r
+                .safe_stops
+                .iter()
+                .map(|e| SafeStopRecord {
+                    reason: e.reason.name().into(),
+                    start_s: e.start_s,
+                    end_s: e.end_s,
+                    at_rest_s: e.at_rest_s,
+                    max_score: e.max_score.is_finite().then_some(e.max_score),
+                })
+                .collect(),
+        });
     }
     bar.finish();
     let header = [
@@ -389,10 +408,14 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
         "min_distance_end_walking_m",
     ];
     write_csv(&a.out.join("segments.csv"), &header, &rows)?;
-    let doc = serde_json::json!({"format": "coworker.simulate-summary", "schema_version": SUMMARY_SCHEMA, "written_by": crate::WRITTEN_BY, "model": model_ref, "model_trials_seen": inp.model.trials_seen.len(), "runs": summary});
-    crate::io::atomic::write_file(
+    write_json(
         &a.out.join("simulate-summary.json"),
-        serde_json::to_string_pretty(&doc)?.as_bytes(),
+        &SimulateSummary {
+            header: Header::new(SUMMARY_FORMAT, SUMMARY_SCHEMA),
+            model: model_ref,
+            model_trials_seen: inp.model.trials_seen.len(),
+            runs: summary,
+        },
     )?;
     Ok(Outcome::from_warned(warned))
 }

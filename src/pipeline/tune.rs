@@ -35,12 +35,7 @@ pub fn run(a: &Tune) -> Result<Outcome> {
         bail!("--require-min-distance must be a distance > 0 m, got {req}");
     }
     // The run's own files and the cell it was run with are inputs.
-    let source_cell = run
-        .doc
-        .get("cell")
-        .and_then(|c| c.get("path"))
-        .and_then(serde_json::Value::as_str)
-        .map(PathBuf::from);
+    let source_cell = Some(PathBuf::from(&run.doc.cell.path)).filter(|p| !p.as_os_str().is_empty());
     let (run_cell, run_json) = (a.run_dir.join("cell.toml"), a.run_dir.join("run.json"));
     let mut inputs: Vec<&Path> = vec![&run_cell, &run_json];
     if let Some(c) = source_cell.as_deref() {

@@ -536,36 +536,55 @@ impl Accuracy {
     }
 }
 
+/// A number written as `null` (serde_json's way with a non-finite value)
+/// reads back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 /// The summary figures of an [`Accuracy`] (ADE/FDE in m, NLL in nats).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// Predictions evaluated.
     pub anchors: u64,
     /// ADE up to 0.5 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub ade_0_5s: f64,
     /// ADE up to 1 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub ade_1s: f64,
     /// ADE up to 2 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub ade_2s: f64,
     /// FDE at 0.5 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub fde_0_5s: f64,
     /// FDE at 1 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub fde_1s: f64,
     /// FDE at 2 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub fde_2s: f64,
     /// Mean NLL over all horizons.
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean_nll: f64,
     /// Median NLL over all horizons.
+    #[serde(deserialize_with = "nan_if_null")]
     pub median_nll: f64,
     /// 50 % ellipse coverage at 1 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub cov50_1s: f64,
     /// 90 % ellipse coverage at 1 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub cov90_1s: f64,
     /// 95 % ellipse coverage at 0.5 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub cov95_0_5s: f64,
     /// 95 % ellipse coverage at 1 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub cov95_1s: f64,
     /// 95 % ellipse coverage at 2 s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub cov95_2s: f64,
 }
 

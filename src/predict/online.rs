@@ -44,7 +44,7 @@ pub struct TrajectoryColumns {
 }
 
 /// Task-detection counts against ground truth, per grid step.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct Detection {
     /// Estimated task equals the true task.
     pub true_positive: u64,
