@@ -511,9 +511,12 @@ mod tests {
         let all: Vec<&MetricsRow> = m.rows.iter().filter(|r| r.trial == "all").collect();
         assert!(!all.is_empty() && all.iter().all(|r| r.label.is_none()));
         assert!(m.rows.iter().any(|r| r.abnormality_h1.is_some()));
-        let c: LearningCurve =
-            read_json(&golden("learning-curve-v1.json"), CURVE_FORMAT, CURVE_SCHEMA)
-                .expect("curve");
+        let c: LearningCurve = read_json(
+            &golden("learning-curve-v1.json"),
+            CURVE_FORMAT,
+            CURVE_SCHEMA,
+        )
+        .expect("curve");
         assert!(c.rows[0].prequential_ade_1s_m.is_none());
         assert!(c.rows[1].prequential_ade_1s_m.is_some());
         let _: PlanSummary = read_json(
@@ -547,7 +550,14 @@ mod tests {
             } else {
                 assert_eq!(
                     keys,
-                    ["abnormality_h1", "detection", "label", "method", "metrics", "trial"]
+                    [
+                        "abnormality_h1",
+                        "detection",
+                        "label",
+                        "method",
+                        "metrics",
+                        "trial"
+                    ]
                 );
             }
         }
@@ -564,13 +574,25 @@ mod tests {
         let e = read_json::<SimulateSummary>(&p, SUMMARY_FORMAT, SUMMARY_SCHEMA)
             .expect_err("renamed field");
         let msg = format!("{e:#}");
-        assert!(msg.contains("summary.json") && msg.contains("deliveries"), "{msg}");
+        assert!(
+            msg.contains("summary.json") && msg.contains("deliveries"),
+            "{msg}"
+        );
         let e = read_json::<SimulateSummary>(&p, RUN_FORMAT, RUN_SCHEMA).expect_err("format");
-        assert!(format!("{e:#}").contains("expected \"coworker.run\""), "{e:#}");
-        std::fs::write(&p, text.replace("\"schema_version\": 3", "\"schema_version\": 9"))
-            .expect("write");
-        let e = read_json::<SimulateSummary>(&p, SUMMARY_FORMAT, SUMMARY_SCHEMA)
-            .expect_err("newer");
-        assert!(format!("{e:#}").contains("newer than this coworker reads"), "{e:#}");
+        assert!(
+            format!("{e:#}").contains("expected \"coworker.run\""),
+            "{e:#}"
+        );
+        std::fs::write(
+            &p,
+            text.replace("\"schema_version\": 3", "\"schema_version\": 9"),
+        )
+        .expect("write");
+        let e =
+            read_json::<SimulateSummary>(&p, SUMMARY_FORMAT, SUMMARY_SCHEMA).expect_err("newer");
+        assert!(
+            format!("{e:#}").contains("newer than this coworker reads"),
+            "{e:#}"
+        );
     }
 }

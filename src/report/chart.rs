@@ -53,6 +53,8 @@ pub struct Chart {
     pub references: Vec<Reference>,
     /// Force the y range to include 0.
     pub y_from_zero: bool,
+    /// The x quantity is a count (a trial number): ticks on integers only.
+    pub x_integer: bool,
 }
 
 /// Why a chart could not be drawn.
@@ -172,9 +174,19 @@ impl Chart {
             .y_label_area_size(62)
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(e)?;
-        chart
-            .configure_mesh()
-            .x_desc(&self.x_label)
+        let integer_x = |x: &f64| {
+            if (x - x.round()).abs() < 1e-9 {
+                format!("{:.0}", x.round())
+            } else {
+                String::new()
+            }
+        };
+        let whole = ((x1.floor() - x0.ceil()) as usize + 1).clamp(2, 21);
+        let mut mesh = chart.configure_mesh();
+        if self.x_integer {
+            mesh.x_labels(whole).x_label_formatter(&integer_x);
+        }
+        mesh.x_desc(&self.x_label)
             .y_desc(&self.y_label)
             .light_line_style(WHITE.mix(0.0))
             .bold_line_style(RGBColor(225, 225, 225))
@@ -313,6 +325,31 @@ impl Chart {
 mod tests {
     use super::*;
 
+    /// Trial axes: a tick on every whole number, none between.
+    #[test]
+    fn integer_x_axes_tick_whole_numbers_only() {
+        let c = Chart {
+            title: "t".into(),
+            series: vec![Series {
+                name: "s".into(),
+                points: (1..=7).map(|i| (f64::from(i), f64::from(i * 10))).collect(),
+                style: Style::LinePoints,
+            }],
+            x_integer: true,
+            ..Chart::default()
+        };
+        let svg = c.svg().expect("svg");
+        let labels: Vec<&str> = svg
+            .split("</text>")
+            .filter_map(|t| t.rsplit('>').next())
+            .map(str::trim)
+            .collect();
+        for i in 1..=7 {
+            assert!(labels.contains(&i.to_string().as_str()), "tick {i}: {labels:?}");
+        }
+        assert!(!labels.iter().any(|l| l.ends_with(".5")), "{labels:?}");
+    }
+
     fn sample() -> Chart {
         Chart {
             title: "a < b".into(),
@@ -338,6 +375,7 @@ mod tests {
             ],
             references: vec![Reference::Horizontal(0.3, "0.3 m".into())],
             y_from_zero: true,
+            x_integer: false,
         }
     }
 

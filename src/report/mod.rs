@@ -5,6 +5,7 @@
 
 pub mod chart;
 pub mod html;
+pub mod page;
 
 use std::fmt::Write as _;
 

@@ -162,8 +162,10 @@ pub fn assert_run_matches_goldens(out: &Path) {
 }
 
 /// Loads the report page in headless Chromium (Debian's `chromium`, which
-/// `.ci/run` installs): it must lay out every plot at a visible size and log
-/// no console error. Skipped with a message where Chromium is absent, unless
+/// `.ci/run` installs) in a 1280x800 window: it must lay out every plot at a
+/// visible size, show the verdict and at least one whole plot on the first
+/// screen, be no wider than the window, and log no console error; a
+/// screenshot of the first screen is taken and must be 1280x800. Skipped with a message where Chromium is absent, unless
 /// COWORKER_REQUIRE_CHROMIUM is set (CI). Returns Chromium's log (None
 /// when skipped).
 pub fn chromium_renders(page: &Path) -> Option<String> {
@@ -198,6 +200,7 @@ pub fn chromium_renders(page: &Path) -> Option<String> {
             "--disable-sync",
             "--enable-logging=stderr",
             "--v=0",
+            "--window-size=1280,800",
             "--dump-dom",
         ])
         .arg(format!("--user-data-dir={}", profile.path().display()))
@@ -216,6 +219,54 @@ pub fn chromium_renders(page: &Path) -> Option<String> {
         "chromium did not lay out every plot (want {want}); DOM head: {}",
         &dom[..dom.len().min(400)]
     );
+    // The page's self-check: what the first screen holds, and no
+    // horizontal scrolling.
+    let first = dom
+        .split("data-first-screen=\"")
+        .nth(1)
+        .and_then(|r| r.split('"').next())
+        .expect("the page's first-screen check ran");
+    let plots: usize = first
+        .split(';')
+        .find_map(|kv| kv.strip_prefix("plots="))
+        .and_then(|v| v.parse().ok())
+        .expect("plots on the first screen");
+    assert!(
+        first.starts_with("verdict=1;") && plots >= 1,
+        "the first screen at 1280x800 must show the verdict and a plot: {first}"
+    );
+    assert!(
+        dom.contains("data-overflow-x=\"0\""),
+        "the page is wider than a 1280 px window"
+    );
+    let shot = profile.path().join("first-screen.png");
+    let o2 = Command::new(bin)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--window-size=1280,800",
+        ])
+        .arg(format!(
+            "--user-data-dir={}",
+            profile.path().join("shot").display()
+        ))
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(&url)
+        .output()
+        .expect("run chromium for the screenshot");
+    let png = std::fs::read(&shot).unwrap_or_else(|e| {
+        panic!(
+            "no screenshot ({e}): {}",
+            String::from_utf8_lossy(&o2.stderr)
+        )
+    });
+    // PNG signature, then IHDR: width and height as big-endian u32.
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let dim = |at: usize| u32::from_be_bytes([png[at], png[at + 1], png[at + 2], png[at + 3]]);
+    assert_eq!((dim(16), dim(20)), (1280, 800), "screenshot size");
     let errors: Vec<&str> = log
         .lines()
         .filter(|l| {

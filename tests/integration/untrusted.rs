@@ -278,6 +278,8 @@ fn hostile_names_reach_the_page_and_tables_only_as_text() {
         "figure",
         "figcaption",
         "details",
+        "nav",
+        "div",
         "summary",
         "a",
         "script",
