@@ -99,6 +99,23 @@ pub struct SensorParams {
     pub max_gap_periods: f64,
     /// Largest MCAP record accepted, bytes (guards against corrupt length fields).
     pub record_length_limit_bytes: u64,
+    /// The worker as a Foxglove message path (`/people.people[:].position`);
+    /// when set it replaces `worker_topic` and `worker_type`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub worker: Option<String>,
+    /// Person-id path relative to each element of the worker path's last
+    /// slice (`.id`, `.name`, `.track_id`): one track per person.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub person_id: Option<String>,
+    /// Integer ids are divided by this (skeleton markers: body*100 + joint).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub person_id_divisor: Option<i64>,
+    /// Which person is the worker: an id, or `auto` (the track that spends
+    /// most time at the working positions; the default with `person_id`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub person: Option<String>,
+    /// Most elements an array of a message may have.
+    pub max_array_len: u64,
 }
 
 impl Default for SensorParams {
@@ -110,6 +127,11 @@ impl Default for SensorParams {
             joint_topic: "/arm/joint_states".into(),
             max_gap_periods: 5.0,
             record_length_limit_bytes: 64 << 20,
+            worker: None,
+            person_id: None,
+            person_id_divisor: None,
+            person: None,
+            max_array_len: 100_000,
         }
     }
 }
@@ -413,6 +435,34 @@ impl CellParams {
                 "sensor.dt_s",
                 "a sensor period above 1 s is not a tracker; give seconds, e.g. 0.03",
             ));
+        }
+        if let Some(w) = &s.worker {
+            crate::io::msg::path::MessagePath::parse(w)
+                .map_err(|e| invalid("sensor.worker", &e.message))?;
+        }
+        if let Some(p) = &s.person_id {
+            crate::io::msg::path::parse_relative(p)
+                .map_err(|e| invalid("sensor.person_id", &e.message))?;
+            if s.worker.is_none() {
+                return Err(invalid(
+                    "sensor.person_id",
+                    "needs sensor.worker (a message path)",
+                ));
+            }
+        }
+        if let Some(d) = s.person_id_divisor {
+            if d < 1 || s.person_id.is_none() {
+                return Err(invalid(
+                    "sensor.person_id_divisor",
+                    "must be an integer >= 1, with sensor.person_id",
+                ));
+            }
+        }
+        if s.person.is_some() && s.person_id.is_none() {
+            return Err(invalid("sensor.person", "needs sensor.person_id"));
+        }
+        if s.max_array_len == 0 {
+            return Err(invalid("sensor.max_array_len", "must be at least 1"));
         }
         if s.worker_topic.is_empty() {
             return Err(invalid("sensor.worker_topic", "must not be empty"));

@@ -56,6 +56,8 @@ pub enum IssueKind {
     TooShort,
     /// The source rate differs from the cell's; the track was resampled.
     Resampled,
+    /// Which person of a multi-person recording is the worker (a note).
+    Person,
 }
 
 /// One data-quality finding.
@@ -74,7 +76,7 @@ pub struct Issue {
 impl Issue {
     /// Whether the finding changes what downstream computations see.
     pub fn is_warning(&self) -> bool {
-        !matches!(self.kind, IssueKind::Resampled)
+        !matches!(self.kind, IssueKind::Resampled | IssueKind::Person)
     }
 }
 
@@ -169,6 +171,13 @@ fn spikes(s: &[Sample]) -> Vec<usize> {
 
 /// Cleans raw samples as documented in the module header.
 pub fn clean(raw: &[Sample], max_gap_periods: f64) -> Cleaned {
+    clean_with_losses(raw, max_gap_periods, &[])
+}
+
+/// [`clean`], with the times (s, sorted) of messages that did not contain
+/// the person: every interval between kept samples that holds one is a
+/// tracking loss however short, so it is never interpolated across.
+pub fn clean_with_losses(raw: &[Sample], max_gap_periods: f64, losses: &[f64]) -> Cleaned {
     let (mut nonfinite, mut dup, mut back) = (Tally::default(), Tally::default(), Tally::default());
     let mut samples: Vec<Sample> = Vec::with_capacity(raw.len());
     for s in raw {
@@ -237,8 +246,12 @@ pub fn clean(raw: &[Sample], max_gap_periods: f64) -> Cleaned {
     let mut gaps = Vec::new();
     if let Some(p) = median_period_s {
         let limit = (max_gap_periods * p).min(MAX_INTERVAL_S);
+        let lost_between = |a: f64, b: f64| {
+            let i = losses.partition_point(|&t| t <= a);
+            losses.get(i).is_some_and(|&t| t < b)
+        };
         for w in samples.windows(2) {
-            if w[1].t_s - w[0].t_s > limit {
+            if w[1].t_s - w[0].t_s > limit || lost_between(w[0].t_s, w[1].t_s) {
                 gaps.push(Gap {
                     from_s: w[0].t_s,
                     to_s: w[1].t_s,
@@ -357,7 +370,18 @@ pub fn resample(c: &Cleaned, dt_s: f64) -> Resampled {
 
 /// Cleans and resamples, adding a finding when the source rate is not the cell's.
 pub fn prepare(raw: &[Sample], dt_s: f64, max_gap_periods: f64) -> (Resampled, Vec<Issue>) {
-    let mut c = clean(raw, max_gap_periods);
+    prepare_with_losses(raw, &[], dt_s, max_gap_periods)
+}
+
+/// [`prepare`] with the times (s, sorted) of messages that lost the person
+/// ([`clean_with_losses`]).
+pub fn prepare_with_losses(
+    raw: &[Sample],
+    losses: &[f64],
+    dt_s: f64,
+    max_gap_periods: f64,
+) -> (Resampled, Vec<Issue>) {
+    let mut c = clean_with_losses(raw, max_gap_periods, losses);
     if let Some(p) = c.median_period_s {
         if (p - dt_s).abs() > 0.02 * dt_s {
             c.issues.push(Issue {

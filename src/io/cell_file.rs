@@ -36,6 +36,17 @@ pub enum CellFileError {
 
 /// Parses cell TOML text (for files and tests).
 pub fn parse(text: &str, path: &Path) -> Result<Cell, CellFileError> {
+    // `worker` (a message path) replaces `worker_topic`: a file that sets
+    // both is ambiguous.
+    if let Ok(t) = text.parse::<toml::Table>() {
+        let sensor = t.get("sensor").and_then(toml::Value::as_table);
+        if sensor.is_some_and(|s| s.contains_key("worker") && s.contains_key("worker_topic")) {
+            return Err(CellFileError::Parse {
+                path: path.to_owned(),
+                message: "[sensor] sets both `worker` (a message path) and `worker_topic`; keep one (`worker` names the topic itself)".into(),
+            });
+        }
+    }
     let params: CellParams = toml::from_str(text).map_err(|e| CellFileError::Parse {
         path: path.to_owned(),
         message: e.to_string().trim_end().to_owned(),
@@ -65,6 +76,16 @@ mod tests {
         let e = parse("[planner]\nw = -3.0\n", p).expect_err("w < 0");
         let m = e.to_string();
         assert!(m.starts_with("cells/x.toml: `planner.w`"), "{m}");
+        let e = parse(
+            "[sensor]\nworker = \"/people.people[:].position\"\nworker_topic = \"/w\"\n",
+            p,
+        )
+        .expect_err("both");
+        assert!(e.to_string().contains("`worker`") && e.to_string().contains("`worker_topic`"));
+        let e = parse("[sensor]\nworker = \"people.x\"\n", p).expect_err("bad path");
+        assert!(e.to_string().contains("`sensor.worker`"), "{e}");
+        let e = parse("[sensor]\nperson_id = \".id\"\n", p).expect_err("no worker");
+        assert!(e.to_string().contains("`sensor.person_id`"), "{e}");
         let e = parse("[planner]\nww = 3.0\n", p).expect_err("typo");
         let m = e.to_string();
         assert!(

@@ -8,7 +8,9 @@ pub mod csv_track;
 pub mod manifest;
 pub mod mcap_scan;
 pub mod model_file;
+pub mod msg;
 pub mod panic_guard;
+pub mod people;
 pub mod recording;
 pub mod rosbag2;
 pub mod table;
@@ -95,6 +97,40 @@ pub enum RecordingError {
         type_name: String,
         /// Top-level fields found and expected.
         detail: String,
+    },
+    /// A channel's definition or the message paths do not fit.
+    #[error("{}: channel {topic:?} ({type_name}): {source}", path.display())]
+    Channel {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// The channel's type.
+        type_name: String,
+        /// The definition or path error, with its place.
+        source: Box<msg::ExtractError>,
+    },
+    /// A message does not decode by its channel's definition.
+    #[error("{}: message {index} on {topic:?} (log time {log_time_ns} ns): {source}", path.display())]
+    BadDynamic {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// Index of the message on its topic (0-based).
+        index: usize,
+        /// Its log time, ns.
+        log_time_ns: u64,
+        /// The decoding error.
+        source: Box<msg::decode::DecodeError>,
+    },
+    /// The worker cannot be told apart from the other people.
+    #[error("{}: {reason}", path.display())]
+    Person {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong and what to pass.
+        reason: String,
     },
     /// A message does not decode as its declared type.
     #[error("{}: message {index} on {topic:?} (log time {log_time_ns} ns): {source}", path.display())]

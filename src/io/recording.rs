@@ -37,6 +37,12 @@ pub struct ReadOptions {
     pub csv: CsvSpec,
     /// Whether a bag's data files may lie outside its directory.
     pub paths: super::untrusted::PathPolicy,
+    /// The worker by message path (`sensor.worker`), replacing
+    /// `worker_topic`: the selector, who is the worker, and the working
+    /// positions `auto` looks at.
+    pub worker: Option<(super::msg::Selector, super::people::Choice, Vec<[f64; 2]>)>,
+    /// Most elements an array of a message may have.
+    pub max_array_len: usize,
 }
 
 impl ReadOptions {
@@ -49,6 +55,41 @@ impl ReadOptions {
             record_length_limit: s.record_length_limit_bytes as usize,
             csv: CsvSpec::default(),
             paths: super::untrusted::PathPolicy::default(),
+            worker: s.worker.as_ref().and_then(|w| {
+                // Checked with the cell: these parse.
+                let worker = super::msg::path::MessagePath::parse(w).ok()?;
+                let person_id = match &s.person_id {
+                    Some(p) => Some((p.clone(), super::msg::path::parse_relative(p).ok()?)),
+                    None => None,
+                };
+                let choice = match s.person.as_deref() {
+                    None | Some("auto") => super::people::Choice::Auto,
+                    Some(id) => super::people::Choice::Id(id.to_string()),
+                };
+                let working = cell
+                    .positions()
+                    .iter()
+                    .map(|p| [p.position.x, p.position.y])
+                    .collect();
+                Some((
+                    super::msg::Selector {
+                        worker,
+                        person_id,
+                        person_id_divisor: s.person_id_divisor,
+                    },
+                    choice,
+                    working,
+                ))
+            }),
+            max_array_len: s.max_array_len as usize,
+        }
+    }
+
+    /// The topic the worker is read from.
+    pub fn topic(&self) -> &str {
+        match &self.worker {
+            Some((sel, _, _)) => &sel.worker.topic,
+            None => &self.worker_topic,
         }
     }
 }
@@ -175,6 +216,20 @@ pub struct WorkerTrack {
     pub messages: usize,
     /// Findings of the reader itself (truncation, missing metadata).
     pub issues: Vec<Issue>,
+    /// Times (relative to `origin_ns`, s, sorted) of worker-topic messages
+    /// that did not contain the worker (lost tracking).
+    pub losses: Vec<f64>,
+}
+
+impl WorkerTrack {
+    /// Cleans and resamples the track onto the cell's grid (losses are
+    /// tracking losses); the findings of both steps and of the reader.
+    pub fn prepare(&self, dt_s: f64, max_gap_periods: f64) -> (track::Resampled, Vec<Issue>) {
+        let (r, mut issues) =
+            track::prepare_with_losses(&self.samples, &self.losses, dt_s, max_gap_periods);
+        issues.extend(self.issues.iter().cloned());
+        (r, issues)
+    }
 }
 
 fn end_issues(scans: &[(PathBuf, ScanSummary)], warnings: Vec<String>) -> Vec<Issue> {
@@ -315,7 +370,11 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
             samples,
             messages,
             issues: Vec::new(),
+            losses: Vec::new(),
         });
+    }
+    if let Some((sel, choice, working)) = &opts.worker {
+        return read_worker_path(path, kind, opts, sel, choice, working);
     }
     let mut raw: Vec<(i64, f64, f64)> = Vec::new();
     let mut found_topic = false;
@@ -376,6 +435,92 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
         messages: raw.len(),
         samples,
         issues: end_issues(&scans, warnings),
+        losses: Vec::new(),
+    })
+}
+
+/// Every person on the worker path's topic (`sensor.worker`).
+pub fn read_people(
+    path: &Path,
+    opts: &ReadOptions,
+    sel: &super::msg::Selector,
+) -> Result<(super::people::People, Vec<Issue>, Vec<String>), RecordingError> {
+    let kind = kind_of(path)?;
+    let mut c = super::people::Collector::new(sel.clone(), opts.max_array_len);
+    let mut topics: BTreeMap<String, ()> = BTreeMap::new();
+    let mut found = false;
+    let (scans, warnings) = for_each_message(
+        path,
+        kind,
+        opts.record_length_limit,
+        opts.paths,
+        |ch, log_ns, data| {
+            if ch.topic != c.topic() {
+                topics.insert(ch.topic.clone(), ());
+                return Ok(());
+            }
+            found = true;
+            c.visit(path, ch, log_ns, data)
+        },
+    )?;
+    check_profile(&scans)?;
+    if !found {
+        let available = if topics.is_empty() {
+            "(none)".to_string()
+        } else {
+            topics.keys().cloned().collect::<Vec<_>>().join(", ")
+        };
+        return Err(RecordingError::TopicMissing {
+            path: path.to_owned(),
+            topic: sel.worker.topic.clone(),
+            available,
+        });
+    }
+    Ok((
+        c.finish(),
+        end_issues(&scans, warnings),
+        topics.into_keys().collect(),
+    ))
+}
+
+fn read_worker_path(
+    path: &Path,
+    _kind: Kind,
+    opts: &ReadOptions,
+    sel: &super::msg::Selector,
+    choice: &super::people::Choice,
+    working: &[[f64; 2]],
+) -> Result<WorkerTrack, RecordingError> {
+    let (people, mut issues, _) = read_people(path, opts, sel)?;
+    let (t, note) = super::people::choose(&people, choice, working, path)?;
+    if !note.is_empty() {
+        issues.push(Issue {
+            kind: IssueKind::Person,
+            count: 1,
+            first_t_s: None,
+            message: note,
+        });
+    }
+    let origin_ns = t.points.first().map(|p| p.t_ns()).unwrap_or(0);
+    let rel = |ns: i64| (ns - origin_ns) as f64 * 1e-9;
+    let samples = t
+        .points
+        .iter()
+        .map(|p| Sample {
+            t_s: rel(p.t_ns()),
+            x: p.xyz[0],
+            y: p.xyz[1],
+        })
+        .collect();
+    let mut losses: Vec<f64> = t.lost_ns.iter().map(|&ns| rel(ns)).collect();
+    losses.sort_by(f64::total_cmp);
+    Ok(WorkerTrack {
+        path: path.to_owned(),
+        origin_ns,
+        messages: people.messages,
+        samples,
+        issues,
+        losses,
     })
 }
 
@@ -444,7 +589,7 @@ pub fn inspect(
             e.count += 1;
             e.first = e.first.min(log_ns);
             e.last = e.last.max(log_ns);
-            if ch.topic == opts.worker_topic && bad_worker.is_none() {
+            if opts.worker.is_none() && ch.topic == opts.worker_topic && bad_worker.is_none() {
                 if let Err(err) = check_worker_channel(path, ch) {
                     bad_worker = Some(err);
                     return Ok(());
@@ -473,6 +618,14 @@ pub fn inspect(
     if !worker.is_empty() {
         let (_, q) = track::prepare(&worker, dt_s, max_gap_periods);
         issues.extend(q);
+    }
+    // The worker by message path: its person, losses and quality.
+    let mut path_samples = 0;
+    if opts.worker.is_some() && topics.contains_key(opts.topic()) {
+        let w = read_worker(path, opts)?;
+        path_samples = w.samples.len();
+        let (_, q) = w.prepare(dt_s, max_gap_periods);
+        issues.extend(q.into_iter().filter(|i| i.kind != IssueKind::Truncated));
     }
     let start_ns = topics.values().map(|t| t.first).min().unwrap_or(0);
     let end_ns = topics.values().map(|t| t.last).max().unwrap_or(0);
@@ -506,7 +659,7 @@ pub fn inspect(
         duration_s: (end_ns - start_ns) as f64 * 1e-9,
         start_ns,
         end_ns,
-        worker_samples: worker.len(),
+        worker_samples: worker.len() + path_samples,
         issues,
     })
 }
@@ -566,4 +719,24 @@ pub fn for_each_topic_message(
     let kind = kind_of(path)?;
     let (scans, warnings) = for_each_message(path, kind, limit, Default::default(), &mut visit)?;
     Ok(end_issues(&scans, warnings))
+}
+
+/// Every channel of an MCAP file or rosbag2 directory (one pass), in the
+/// order their first message appears.
+pub fn channels(path: &Path, opts: &ReadOptions) -> Result<Vec<ChannelInfo>, RecordingError> {
+    let kind = kind_of(path)?;
+    let mut out: Vec<ChannelInfo> = Vec::new();
+    for_each_message(
+        path,
+        kind,
+        opts.record_length_limit,
+        opts.paths,
+        |ch, _, _| {
+            if !out.iter().any(|c| c.id == ch.id && c.topic == ch.topic) {
+                out.push(ch.clone());
+            }
+            Ok(())
+        },
+    )?;
+    Ok(out)
 }

@@ -24,8 +24,10 @@ use std::path::Path;
 /// Format name of `run.json`.
 pub const RUN_FORMAT: &str = "coworker.run";
 /// Schema version of `run.json` (2: the cell's `parameters` gained
-/// `predictor.gmr_frame`; version-1 files are still read).
-pub const RUN_SCHEMA: u32 = 2;
+/// `predictor.gmr_frame`; 3: `sensor.max_array_len` and the optional
+/// `sensor.worker`, `person_id`, `person_id_divisor`, `person`; older files
+/// are still read, the new keys at their defaults).
+pub const RUN_SCHEMA: u32 = 3;
 /// Format name of `learning_curve.json`.
 pub const CURVE_FORMAT: &str = "coworker.learning-curve";
 /// Schema version of `learning_curve.json`.
@@ -476,7 +478,7 @@ mod tests {
     /// for the current schema).
     #[test]
     fn goldens_read_and_round_trip() {
-        for v in [1, 2] {
+        for v in [1, 2, 3] {
             let r: RunDoc = read_json(&golden(&format!("run-v{v}.json")), RUN_FORMAT, RUN_SCHEMA)
                 .unwrap_or_else(|e| panic!("run v{v}: {e:#}"));
             assert_eq!(r.participants.len(), r.models.len());

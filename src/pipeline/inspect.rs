@@ -25,6 +25,11 @@ pub struct Inspect {
     pub csv: crate::io::csv_track::CsvSpec,
     /// Read paths that lie outside the dataset or bag directory.
     pub allow_outside_paths: bool,
+    /// Who the worker is (overrides of the cell's `[sensor]`).
+    pub worker: super::WorkerFlags,
+    /// Print the message paths to positions in this topic's type (and the
+    /// person-id fields beside them) instead of describing the recordings.
+    pub schema: Option<String>,
     /// Where errors of single recordings go.
     pub lines: Lines,
 }
@@ -55,7 +60,7 @@ pub fn run(a: &Inspect, out: &mut dyn Write, bar: Progress) -> Result<Outcome> {
         let cell = match cells.iter().find(|(p, _)| p == cell_path) {
             Some((_, c)) => c.clone(),
             None => {
-                let c = load_cell(cell_path.as_deref())?;
+                let c = a.worker.apply(load_cell(cell_path.as_deref())?)?;
                 cells.push((cell_path.clone(), c.clone()));
                 c
             }
@@ -66,6 +71,10 @@ pub fn run(a: &Inspect, out: &mut dyn Write, bar: Progress) -> Result<Outcome> {
             opts.worker_topic = t.clone();
         }
         opts.csv = a.csv.clone();
+        if let Some(topic) = &a.schema {
+            print_schema(out, path, &opts, topic)?;
+            continue;
+        }
         if a.samples {
             let msgs = recording::worker_messages(path, &opts)
                 .with_context(|| format!("reading worker samples from {}", path.display()))?;
@@ -143,6 +152,55 @@ fn print_info(out: &mut dyn Write, i: &RecordingInfo) -> Result<()> {
             Some(t) => writeln!(out, "  {tag}: {} (first at {t:.3} s)", q.message)?,
             None => writeln!(out, "  {tag}: {}", q.message)?,
         }
+    }
+    Ok(())
+}
+
+/// `--schema TOPIC`: the message paths to positions in the topic's type.
+fn print_schema(
+    out: &mut dyn Write,
+    path: &std::path::Path,
+    opts: &ReadOptions,
+    topic: &str,
+) -> Result<()> {
+    let chans = recording::channels(path, opts)?;
+    let Some(ch) = chans.iter().find(|c| c.topic == topic) else {
+        let have: Vec<String> = chans
+            .iter()
+            .map(|c| format!("{} ({})", c.topic, c.schema_name))
+            .collect();
+        anyhow::bail!(
+            "{}: no topic {topic:?}; topics: {}",
+            path.display(),
+            if have.is_empty() {
+                "(none)".into()
+            } else {
+                have.join(", ")
+            }
+        );
+    };
+    let paths = crate::io::msg::position_paths(&ch.schema_name, &ch.schema_text)
+        .with_context(|| format!("{}: channel {topic:?}", path.display()))?;
+    writeln!(
+        out,
+        "{}  {topic}  {}  ({})",
+        path.display(),
+        ch.schema_name,
+        ch.message_encoding
+    )?;
+    if paths.is_empty() {
+        writeln!(
+            out,
+            "  no positions (a message with numeric x and y, or a numeric array of 2-3)"
+        )?;
+    }
+    for (p, ids) in paths {
+        let ids = if ids.is_empty() {
+            String::new()
+        } else {
+            format!("   person id: {}", ids.join(" | "))
+        };
+        writeln!(out, "  --worker {topic}{p}{ids}")?;
     }
     Ok(())
 }

@@ -9,7 +9,6 @@ use crate::io::recording::{read_worker, ReadOptions};
 use crate::io::untrusted::out_path;
 use crate::predict::gmr::RolloutMode;
 use crate::predict::model::{learn_sequence, LearnSettings};
-use crate::track::prepare;
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 
@@ -36,6 +35,8 @@ pub struct Learn {
     pub force: bool,
     /// Read paths that lie outside the dataset or bag directory.
     pub allow_outside_paths: bool,
+    /// Who the worker is (overrides of the cell's `[sensor]`).
+    pub worker: super::WorkerFlags,
     /// Where detail lines go.
     pub lines: Lines,
 }
@@ -49,7 +50,9 @@ pub fn run(a: &Learn, bar: Progress) -> Result<Outcome> {
         .parent()
         .map(std::path::PathBuf::from)
         .unwrap_or_default();
-    let cell = load_cell(dataset_cell(a.cell.as_deref(), Some(&root)).as_deref())?;
+    let cell = a.worker.apply(load_cell(
+        dataset_cell(a.cell.as_deref(), Some(&root)).as_deref(),
+    )?)?;
     let indices = a
         .trials
         .as_deref()
@@ -83,8 +86,8 @@ pub fn run(a: &Learn, bar: Progress) -> Result<Outcome> {
             let path = root.join(&t.path);
             let w = read_worker(&path, &opts)
                 .with_context(|| format!("reading trial {} of participant {p}", t.index))?;
-            let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
-            for i in issues.iter().chain(&w.issues).filter(|i| i.is_warning()) {
+            let (r, issues) = w.prepare(s.dt_s, s.max_gap_periods);
+            for i in issues.iter().filter(|i| i.is_warning()) {
                 warned = true;
                 a.lines
                     .err(&format!("warning: {}: {}", path.display(), i.message));

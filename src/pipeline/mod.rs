@@ -22,7 +22,7 @@ use crate::io::recording::{read_worker, ReadOptions};
 use crate::io::untrusted::PathPolicy;
 use crate::predict::gmr::RolloutMode;
 use crate::predict::model::Predictor;
-use crate::track::{prepare, Resampled};
+use crate::track::Resampled;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -72,6 +72,44 @@ pub enum SigmaConst {
     Matched,
 }
 
+/// Who the worker is in the recordings, overriding the cell's `[sensor]`
+/// keys of the same names (`--worker`, `--person-id`, ...).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct WorkerFlags {
+    /// The worker as a message path (`sensor.worker`).
+    pub worker: Option<String>,
+    /// The person-id path (`sensor.person_id`).
+    pub person_id: Option<String>,
+    /// The id divisor (`sensor.person_id_divisor`).
+    pub person_id_divisor: Option<i64>,
+    /// Which person (`sensor.person`: an id or `auto`).
+    pub person: Option<String>,
+}
+
+impl WorkerFlags {
+    /// The cell with these overrides, checked again.
+    pub fn apply(&self, cell: Cell) -> Result<Cell> {
+        if *self == Self::default() {
+            return Ok(cell);
+        }
+        let mut p = cell.params().clone();
+        let s = &mut p.sensor;
+        if self.worker.is_some() {
+            s.worker = self.worker.clone();
+        }
+        if self.person_id.is_some() {
+            s.person_id = self.person_id.clone();
+        }
+        if self.person_id_divisor.is_some() {
+            s.person_id_divisor = self.person_id_divisor;
+        }
+        if self.person.is_some() {
+            s.person = self.person.clone();
+        }
+        p.check().context("--worker / --person-id / --person")
+    }
+}
+
 /// What `predict`, `plan` and `simulate` run on.
 #[derive(Debug, Clone)]
 pub struct ModelRun {
@@ -85,6 +123,8 @@ pub struct ModelRun {
     pub cell: Option<PathBuf>,
     /// Read paths that lie outside the dataset or bag directory.
     pub allow_outside_paths: bool,
+    /// Who the worker is (overrides of the cell's `[sensor]`).
+    pub worker: WorkerFlags,
     /// Where detail lines go.
     pub lines: Lines,
 }
@@ -117,7 +157,9 @@ impl ModelInputs {
         let (m, mpath) = Manifest::load_with(dataset, path_policy(a.allow_outside_paths))
             .context("reading the dataset manifest")?;
         let root = mpath.parent().map(PathBuf::from).unwrap_or_default();
-        let cell = load_cell(dataset_cell(cell, Some(&root)).as_deref())?;
+        let cell = a
+            .worker
+            .apply(load_cell(dataset_cell(cell, Some(&root)).as_deref())?)?;
         let predictor = mf.predictor(&cell, model)?;
         let indices = trials
             .map(parse_indices)
@@ -152,8 +194,8 @@ impl ModelInputs {
         opts.paths = self.paths;
         let w =
             read_worker(&self.root.join(rel), &opts).with_context(|| format!("reading {rel}"))?;
-        let (r, issues) = prepare(&w.samples, s.dt_s, s.max_gap_periods);
-        Ok((r, issues.iter().chain(&w.issues).any(|i| i.is_warning())))
+        let (r, issues) = w.prepare(s.dt_s, s.max_gap_periods);
+        Ok((r, issues.iter().any(|i| i.is_warning())))
     }
 }
 

@@ -37,6 +37,8 @@ pub struct Run {
     pub verbose: bool,
     /// Read paths that lie outside the dataset or bag directory.
     pub allow_outside_paths: bool,
+    /// Who the worker is (overrides of the cell's `[sensor]`).
+    pub worker: super::WorkerFlags,
 }
 
 /// What a finished run tells its user.
@@ -83,7 +85,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let cell_path = dataset_cell(a.cell.as_deref(), Some(&root))
         .context("the dataset has no cell.toml; pass --cell")?;
-    let cell = super::load_cell(Some(&cell_path))?;
+    let cell = a.worker.apply(super::load_cell(Some(&cell_path))?)?;
     // The run keeps a copy of its cell, so the report does not depend on the dataset staying put.
     let cell_bytes =
         std::fs::read(&cell_path).with_context(|| format!("reading {}", cell_path.display()))?;
@@ -120,6 +122,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             batch: false,
             force: true,
             allow_outside_paths: a.allow_outside_paths,
+            worker: a.worker.clone(),
             lines: lines.clone(),
         },
         &Quiet,
@@ -158,6 +161,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             trials,
             cell: Some(cell_path.clone()),
             allow_outside_paths: a.allow_outside_paths,
+            worker: a.worker.clone(),
             lines: lines.clone(),
         };
         predicts.push(Predict {

@@ -345,7 +345,10 @@ mod tests {
             .map(str::trim)
             .collect();
         for i in 1..=7 {
-            assert!(labels.contains(&i.to_string().as_str()), "tick {i}: {labels:?}");
+            assert!(
+                labels.contains(&i.to_string().as_str()),
+                "tick {i}: {labels:?}"
+            );
         }
         assert!(!labels.iter().any(|l| l.ends_with(".5")), "{labels:?}");
     }

@@ -569,7 +569,7 @@ fn check_run_report(out: &Path) {
     );
     std::fs::write(
         &runj,
-        text.replace("\"schema_version\": 2", "\"schema_version\": 99"),
+        text.replace("\"schema_version\": 3", "\"schema_version\": 99"),
     )
     .expect("write");
     let o = run(&["report", out.to_str().expect("utf-8")]);

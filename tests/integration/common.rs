@@ -155,7 +155,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
             out.join("sim/B/test/simulate-summary.json"),
             "simulate-summary-v3.json",
         ),
-        (out.join("run.json"), "run-v2.json"),
+        (out.join("run.json"), "run-v3.json"),
     ] {
         assert_schema_matches_golden(&fresh, golden);
     }

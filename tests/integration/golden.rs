@@ -57,6 +57,7 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("plan-summary-v1.json", "coworker.plan-summary", 1),
     ("run-v1.json", "coworker.run", 1),
     ("run-v2.json", "coworker.run", 2),
+    ("run-v3.json", "coworker.run", 3),
 ];
 
 #[test]
@@ -283,7 +284,8 @@ fn regenerate() {
         "simulate-summary-v3.json",
     );
     copy(find(&plan, "plan-summary.json"), "plan-summary-v1.json");
-    copy(out.join("run.json"), "run-v2.json");
+    // run-v1.json and -v2.json are frozen; the current one is v3.
+    copy(out.join("run.json"), "run-v3.json");
     copy(ds.join("cell.toml"), "cell-v0.toml");
     // The manifest: the shipped one cut to B's first three trials.
     let text = std::fs::read_to_string(ds.join("manifest.toml")).expect("manifest");

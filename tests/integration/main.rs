@@ -19,4 +19,5 @@ mod planner_reference;
 mod predictor;
 mod recordings;
 mod simulate;
+mod trackers;
 mod untrusted;

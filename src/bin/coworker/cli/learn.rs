@@ -42,6 +42,9 @@ pub struct LearnArgs {
     /// refused by default.
     #[arg(long)]
     pub allow_outside_paths: bool,
+    /// Who the worker is.
+    #[command(flatten)]
+    pub who: super::WorkerArgs,
 }
 
 /// What `predict` and `plan` run on.
@@ -64,6 +67,9 @@ pub struct ModelRunArgs {
     /// refused by default.
     #[arg(long)]
     pub allow_outside_paths: bool,
+    /// Who the worker is.
+    #[command(flatten)]
+    pub who: super::WorkerArgs,
 }
 
 /// `coworker predict`.

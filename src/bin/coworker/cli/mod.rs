@@ -5,12 +5,14 @@ mod plan;
 mod recording;
 mod run;
 mod simulate;
+mod worker;
 
 pub use learn::{LearnArgs, ModelRunArgs, PredictArgs};
 pub use plan::{PlanArgs, SolverArg};
 pub use recording::{CsvArgs, InspectArgs, SynthArgs};
 pub use run::{ReportArgs, RunArgs, TuneArgs};
 pub use simulate::SimulateArgs;
+pub use worker::WorkerArgs;
 
 use clap::{Parser, Subcommand};
 

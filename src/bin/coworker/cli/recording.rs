@@ -55,6 +55,13 @@ pub struct InspectArgs {
     /// refused by default.
     #[arg(long)]
     pub allow_outside_paths: bool,
+    /// Who the worker is.
+    #[command(flatten)]
+    pub who: super::WorkerArgs,
+    /// Print the message paths to positions in this topic's type (and the
+    /// person-id fields beside each), what `--worker` and `--person-id` take.
+    #[arg(long, value_name = "TOPIC")]
+    pub schema: Option<String>,
 }
 
 /// `coworker synth`.

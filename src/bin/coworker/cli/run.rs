@@ -32,6 +32,9 @@ pub struct RunArgs {
     /// refused by default.
     #[arg(long)]
     pub allow_outside_paths: bool,
+    /// Who the worker is.
+    #[command(flatten)]
+    pub who: super::WorkerArgs,
 }
 
 /// `coworker report`.

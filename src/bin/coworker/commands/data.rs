@@ -14,6 +14,8 @@ pub fn inspect(a: InspectArgs) -> Result<Outcome> {
         samples: a.samples,
         csv: csv_spec(&a.csv),
         allow_outside_paths: a.allow_outside_paths,
+        worker: a.who.into(),
+        schema: a.schema,
         lines: Default::default(),
     };
     coworker::pipeline::inspect::run(&p, &mut std::io::stdout().lock(), &Bar::new("inspect"))
@@ -51,6 +53,7 @@ pub fn learn(a: LearnArgs) -> Result<Outcome> {
         batch: a.batch,
         force: a.force,
         allow_outside_paths: a.allow_outside_paths,
+        worker: a.who.into(),
         lines: Default::default(),
     };
     coworker::pipeline::learn::run(&p, &Bar::new("learn"))

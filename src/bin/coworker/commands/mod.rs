@@ -64,7 +64,19 @@ impl From<crate::cli::ModelRunArgs> for ModelRun {
             trials: a.trials,
             cell: a.cell,
             allow_outside_paths: a.allow_outside_paths,
+            worker: a.who.into(),
             lines: Default::default(),
+        }
+    }
+}
+
+impl From<crate::cli::WorkerArgs> for coworker::pipeline::WorkerFlags {
+    fn from(a: crate::cli::WorkerArgs) -> Self {
+        Self {
+            worker: a.worker,
+            person_id: a.person_id,
+            person_id_divisor: a.person_id_divisor,
+            person: a.person,
         }
     }
 }

@@ -16,6 +16,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         force: a.force,
         verbose: a.verbose,
         allow_outside_paths: a.allow_outside_paths,
+        worker: a.who.into(),
     };
     let s = coworker::pipeline::run::run(&p, &Bar::new("simulate"))?;
     print_summary(&s.report);

@@ -1,0 +1,264 @@
+//! Tracker recordings written by an independent tool (Python rosbags, with
+//! custom message types registered from their definitions; see
+//! tests/fixtures/trackers/README.md): every message decoded from the
+//! recording's own schema text, positions and person ids found by message
+//! path, checked value by value against what the writing tool put in.
+
+use super::common;
+use coworker::io::msg::path::{parse_relative, MessagePath, PersonId};
+use coworker::io::msg::Selector;
+use coworker::io::people::{choose, Choice};
+use coworker::io::recording::{read_people, ReadOptions};
+use coworker::io::RecordingError;
+use serde_json::Value;
+use std::collections::BTreeMap;
+
+fn expected() -> serde_json::Map<String, Value> {
+    let p = common::root().join("tests/fixtures/trackers/expected.json");
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(p).expect("expected.json")).expect("json");
+    v.as_object().expect("object").clone()
+}
+
+fn opts() -> ReadOptions {
+    ReadOptions::from_cell(&coworker::cell::CellParams::default().check().expect("cell"))
+}
+
+fn selector(e: &Value) -> Selector {
+    let id = e["person_id_path"]
+        .as_str()
+        .map(|p| (p.to_string(), parse_relative(p).expect("id path")));
+    Selector {
+        worker: MessagePath::parse(e["worker_path"].as_str().expect("path")).expect("parses"),
+        person_id: id,
+        person_id_divisor: e["person_id_divisor"].as_i64(),
+    }
+}
+
+fn id_of(v: &Value, divisor: Option<i64>) -> PersonId {
+    match v {
+        Value::String(s) => PersonId::Text(s.clone()),
+        v => PersonId::Int(
+            v.as_i64()
+                .expect("integer id")
+                .div_euclid(divisor.unwrap_or(1)),
+        ),
+    }
+}
+
+/// Every array fixture: one track per person, each position equal to the
+/// writer's (averaged over a body's joints for skeleton markers), the
+/// person missing from messages 10-14 and everyone from 20-21 recorded as
+/// losses, never as positions.
+#[test]
+fn every_tracker_type_decodes_to_the_writers_values() {
+    let all = expected();
+    let mut checked = 0;
+    for name in [
+        "marker_array",
+        "people",
+        "position_measurement_array",
+        "tracked_persons",
+        "zed_objects",
+        "tf_only",
+    ] {
+        let e = &all[name];
+        let dir = common::root()
+            .join("tests/fixtures/trackers")
+            .join(e["dir"].as_str().expect("dir"));
+        let sel = selector(e);
+        let (people, issues, _) =
+            read_people(&dir, &opts(), &sel).unwrap_or_else(|err| panic!("{name}: {err}"));
+        assert!(issues.is_empty(), "{name}: {issues:?}");
+        assert_eq!(
+            people.type_name,
+            e["type"].as_str().expect("type"),
+            "{name}"
+        );
+        let msgs = e["messages"].as_array().expect("messages");
+        assert_eq!(people.messages, msgs.len(), "{name}");
+        // The writer's values, per person: (log time, mean position).
+        let div = sel.person_id_divisor;
+        let mut want: BTreeMap<PersonId, Vec<(u64, [f64; 3], usize)>> = BTreeMap::new();
+        for m in msgs {
+            let log = m["log_time_ns"].as_u64().expect("log time");
+            for it in m["items"].as_array().expect("items") {
+                let it = it.as_array().expect("item");
+                let id = id_of(&it[0], div);
+                let p = [0, 1, 2].map(|k| it[k + 1].as_f64().expect("coordinate"));
+                let v = want.entry(id).or_default();
+                match v.last_mut() {
+                    Some((t, sum, n)) if *t == log => {
+                        *n += 1;
+                        for k in 0..3 {
+                            sum[k] += p[k];
+                        }
+                    }
+                    _ => v.push((log, p, 1)),
+                }
+            }
+        }
+        assert_eq!(people.tracks.len(), want.len(), "{name}: persons");
+        for t in &people.tracks {
+            let id = t.id.clone().expect("id");
+            let w = &want[&id];
+            assert_eq!(t.points.len(), w.len(), "{name} {id}");
+            for (p, (log, sum, n)) in t.points.iter().zip(w) {
+                assert_eq!(p.log_ns, *log, "{name} {id}");
+                for (k, (got, s)) in p.xyz.iter().zip(sum).enumerate() {
+                    let mean = s / *n as f64;
+                    let tol = if *n == 1 { 0.0 } else { 1e-12 };
+                    assert!(
+                        (got - mean).abs() <= tol,
+                        "{name} {id} {k}: {got} vs {mean}"
+                    );
+                }
+            }
+            // Losses: inside the person's span, the messages without them.
+            let present: Vec<u64> = w.iter().map(|x| x.0).collect();
+            let lost = msgs
+                .iter()
+                .map(|m| m["log_time_ns"].as_u64().expect("t"))
+                .filter(|t| {
+                    *t > present[0] && *t < *present.last().expect("last") && !present.contains(t)
+                })
+                .count();
+            assert_eq!(t.lost_ns.len(), lost, "{name} {id}");
+        }
+        // The stamps are the headers' where the type has one.
+        if let Some(s) = msgs[0]["stamp_ns"]
+            .as_i64()
+            .filter(|_| name != "marker_array" && name != "tf_only")
+        {
+            let first = people
+                .tracks
+                .iter()
+                .flat_map(|t| &t.points)
+                .find(|p| p.log_ns == msgs[0]["log_time_ns"].as_u64().expect("t"));
+            assert_eq!(first.and_then(|p| p.stamp_ns), Some(s), "{name}");
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 6);
+}
+
+/// `auto` picks the person who stays at the working positions; an id picks
+/// that person; a missing id names the ones seen.
+#[test]
+fn the_worker_is_chosen_by_id_or_by_the_working_positions() {
+    let all = expected();
+    let e = &all["people"];
+    let dir = common::root().join("tests/fixtures/trackers/people");
+    let (people, _, _) = read_people(&dir, &opts(), &selector(e)).expect("reads");
+    let (t, note) = choose(&people, &Choice::Id("bob".into()), &[], &dir).expect("bob");
+    assert_eq!(t.id, Some(PersonId::Text("bob".into())));
+    assert!(note.contains("person bob of 3"), "{note}");
+    // A working position on carol's path: auto chooses carol.
+    let c = people
+        .tracks
+        .iter()
+        .find(|t| t.id == Some(PersonId::Text("carol".into())))
+        .expect("carol");
+    let at = [c.points[5].xyz[0], c.points[5].xyz[1]];
+    let (t, note) = choose(&people, &Choice::Auto, &[at], &dir).expect("auto");
+    assert_eq!(t.id, Some(PersonId::Text("carol".into())), "{note}");
+    let err = choose(&people, &Choice::Id("dave".into()), &[], &dir).expect_err("no dave");
+    assert!(err.to_string().contains("alice, bob, carol"), "{err}");
+}
+
+/// Several positions per message without a person-id path is an error that
+/// says what to pass; an index selects one.
+#[test]
+fn arrays_without_ids_need_an_id_path_or_an_index() {
+    let all = expected();
+    let e = &all["pose_array"];
+    let dir = common::root().join("tests/fixtures/trackers/pose_array");
+    let err = read_people(&dir, &opts(), &selector(e)).expect_err("3 per message");
+    assert!(
+        matches!(err, RecordingError::Person { .. }) && err.to_string().contains("--person-id"),
+        "{err}"
+    );
+    let mut sel = selector(e);
+    sel.worker = MessagePath::parse("/people/poses.poses[0].position").expect("index");
+    let (people, _, _) = read_people(&dir, &opts(), &sel).expect("one per message");
+    assert_eq!(people.tracks.len(), 1);
+    let first = &e["messages"][0]["items"][0];
+    assert_eq!(
+        people.tracks[0].points[0].xyz[0],
+        first[1].as_f64().expect("x")
+    );
+    // Empty arrays (messages 20, 21) are losses of the one track.
+    assert_eq!(people.tracks[0].lost_ns.len(), 2);
+}
+
+/// Paths that do not fit the recording's types name what the type has.
+#[test]
+fn bad_paths_name_the_type_and_its_fields() {
+    let dir = common::root().join("tests/fixtures/trackers/tracked_persons");
+    let bad = |path: &str, id: Option<&str>| {
+        let sel = Selector {
+            worker: MessagePath::parse(path).expect("parses"),
+            person_id: id.map(|p| (p.to_string(), parse_relative(p).expect("rel"))),
+            person_id_divisor: None,
+        };
+        read_people(&dir, &opts(), &sel)
+            .expect_err(path)
+            .to_string()
+    };
+    let m = bad("/tracked_persons.tracks[:].pose.position", None);
+    assert!(
+        m.contains("geometry_msgs/PoseWithCovariance")
+            && m.contains("try")
+            && m.contains("tracked_persons"),
+        "{m}"
+    );
+    let m = bad(
+        "/tracked_persons.tracks[:].pose.pose.position",
+        Some(".is_occluded"),
+    );
+    assert!(m.contains("not a person id"), "{m}");
+    let m = bad("/nope.x", None);
+    assert!(
+        m.contains("no topic \"/nope\"") && m.contains("/tracked_persons"),
+        "{m}"
+    );
+}
+
+/// The whole process: `inspect --worker --person-id --person` reads the
+/// worker track of a multi-person recording, says who it chose, and
+/// `--schema` lists the paths to write.
+#[test]
+fn inspect_reads_a_multi_person_recording() {
+    let dir = "tests/fixtures/trackers/people";
+    let o = common::run(&[
+        "inspect",
+        dir,
+        "--worker",
+        "/people.people[:].position",
+        "--person-id",
+        ".name",
+        "--person",
+        "bob",
+        "--json",
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("worker: person bob of 3"),
+        "{out}\n{}",
+        common::stderr(&o)
+    );
+    let v: Value = serde_json::from_str(&out).expect("json");
+    let n = v[0]["worker_samples"].as_u64().expect("samples");
+    assert_eq!(
+        n, 23,
+        "bob is missing from 5 messages and everyone from 2: {out}"
+    );
+    // bob's losses are tracking losses (a warning), not interpolated.
+    assert!(out.contains("gap"), "{out}");
+    let o = common::run(&["inspect", dir, "--schema", "/people"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("--worker /people.people[:].position   person id: .name"),
+        "{out}"
+    );
+}
