@@ -116,6 +116,26 @@ pub struct SensorParams {
     pub person: Option<String>,
     /// Most elements an array of a message may have.
     pub max_array_len: u64,
+    /// The cell frame: positions recorded in other frames are transformed
+    /// into it through the recording's `/tf` and `/tf_static` (unset:
+    /// positions are taken as recorded).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cell_frame: Option<String>,
+    /// The floor plane's two axes of the cell frame, e.g. `xy` (default) or `xz`.
+    pub floor_axes: String,
+}
+
+/// `xy` -> [0, 1]: the floor plane's axes (two distinct of x, y, z).
+pub fn floor_axes(s: &str) -> Option<[usize; 2]> {
+    let ix = |c: char| match c {
+        'x' => Some(0),
+        'y' => Some(1),
+        'z' => Some(2),
+        _ => None,
+    };
+    let mut it = s.trim().chars().filter(|c| *c != ',');
+    let (a, b) = (ix(it.next()?)?, ix(it.next()?)?);
+    (it.next().is_none() && a != b).then_some([a, b])
 }
 
 impl Default for SensorParams {
@@ -132,6 +152,8 @@ impl Default for SensorParams {
             person_id_divisor: None,
             person: None,
             max_array_len: 100_000,
+            cell_frame: None,
+            floor_axes: "xy".into(),
         }
     }
 }
@@ -437,8 +459,20 @@ impl CellParams {
             ));
         }
         if let Some(w) = &s.worker {
-            crate::io::msg::path::MessagePath::parse(w)
-                .map_err(|e| invalid("sensor.worker", &e.message))?;
+            let src =
+                crate::io::people::Source::parse(w).map_err(|e| invalid("sensor.worker", e))?;
+            if matches!(src, crate::io::people::Source::Tf { .. }) && s.person_id.is_some() {
+                return Err(invalid(
+                    "sensor.person_id",
+                    "a TF source (tf:body_*) takes the person id from the frame name",
+                ));
+            }
+        }
+        if floor_axes(&s.floor_axes).is_none() {
+            return Err(invalid(
+                "sensor.floor_axes",
+                "must name two distinct axes of x, y, z, e.g. \"xy\"",
+            ));
         }
         if let Some(p) = &s.person_id {
             crate::io::msg::path::parse_relative(p)
@@ -458,8 +492,12 @@ impl CellParams {
                 ));
             }
         }
-        if s.person.is_some() && s.person_id.is_none() {
-            return Err(invalid("sensor.person", "needs sensor.person_id"));
+        let tf_source = s.worker.as_deref().is_some_and(|w| w.starts_with("tf:"));
+        if s.person.is_some() && s.person_id.is_none() && !tf_source {
+            return Err(invalid(
+                "sensor.person",
+                "needs sensor.person_id (or a tf: worker)",
+            ));
         }
         if s.max_array_len == 0 {
             return Err(invalid("sensor.max_array_len", "must be at least 1"));

@@ -14,6 +14,7 @@ pub mod people;
 pub mod recording;
 pub mod rosbag2;
 pub mod table;
+pub mod tf;
 pub mod thrift_check;
 pub mod untrusted;
 pub mod viz_mcap;

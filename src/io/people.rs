@@ -14,6 +14,7 @@ use super::mcap_scan::ChannelInfo;
 use super::msg::decode::Wire;
 use super::msg::path::{MessagePath, PersonId};
 use super::msg::{Extract, Positions, Selector};
+use super::tf::{Buffer, TfDecoder};
 use super::RecordingError;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -25,7 +26,8 @@ pub struct Point {
     pub log_ns: u64,
     /// Header stamp, ns (None without a header, or a zero stamp).
     pub stamp_ns: Option<i64>,
-    /// Position, m, in the message's frame.
+    /// Position, m: in the cell frame when one is configured, else as
+    /// recorded; x, y on the floor plane and z the third axis.
     pub xyz: [f64; 3],
 }
 
@@ -48,14 +50,16 @@ pub struct PersonTrack {
     pub lost_ns: Vec<i64>,
 }
 
-/// Everyone on the worker path's topic.
+/// Everyone the worker source names.
 #[derive(Debug, Clone, PartialEq)]
 pub struct People {
-    /// The path.
-    pub path: MessagePath,
+    /// The source as written (a message path, or `tf:<pattern>`).
+    pub source: String,
+    /// The topic read.
+    pub topic: String,
     /// The topic's message type.
     pub type_name: String,
-    /// Messages on the topic.
+    /// Messages on the topic (with a matching frame, for TF people).
     pub messages: usize,
     /// Positions whose id path gave no id (skipped).
     pub without_id: usize,
@@ -63,46 +67,234 @@ pub struct People {
     pub tracks: Vec<PersonTrack>,
 }
 
-/// One person's positions while collecting: each with the index of its
-/// message and how many positions of that message were averaged into it.
-type Acc = (Vec<Point>, Vec<usize>, Vec<u32>);
+/// Where the people are.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Source {
+    /// A message path with an optional person-id path.
+    Path(Selector),
+    /// TF frames named `<prefix><id><suffix>` (ROS4HRI `body_<id>`): each
+    /// frame's origin is a person's position.
+    Tf {
+        /// Text before the id.
+        prefix: String,
+        /// Text after the id.
+        suffix: String,
+    },
+}
 
-/// Collects people from one topic's messages.
+impl Source {
+    /// `tf:body_*` (a TF frame pattern whose `*` is the person id), else a message path.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        if let Some(p) = text.strip_prefix("tf:") {
+            let (prefix, suffix) = p
+                .split_once('*')
+                .filter(|(a, b)| !(b.contains('*') || a.is_empty() && b.is_empty()))
+                .ok_or_else(|| format!("{text:?}: a TF source is tf:<frame pattern> with one `*` for the person id, e.g. tf:body_*"))?;
+            return Ok(Self::Tf {
+                prefix: prefix.trim_start_matches('/').to_string(),
+                suffix: suffix.to_string(),
+            });
+        }
+        Ok(Self::Path(Selector {
+            worker: MessagePath::parse(text).map_err(|e| e.to_string())?,
+            person_id: None,
+            person_id_divisor: None,
+        }))
+    }
+
+    fn topic(&self) -> &str {
+        match self {
+            Self::Path(s) => &s.worker.topic,
+            Self::Tf { .. } => "/tf",
+        }
+    }
+}
+
+/// The frame positions are reported in, and the floor plane.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Frames {
+    /// The cell frame: positions in other frames are transformed into it
+    /// through `/tf` and `/tf_static` (None: positions as recorded).
+    pub cell_frame: Option<String>,
+    /// The two axes of the floor plane (0 x, 1 y, 2 z) that become x and y.
+    pub floor: [usize; 2],
+}
+
+impl Default for Frames {
+    fn default() -> Self {
+        Self {
+            cell_frame: None,
+            floor: [0, 1],
+        }
+    }
+}
+
+/// One person's positions while collecting: each with the index of its
+/// message, how many positions of that message were averaged into it, and
+/// its frame (an index into the collector's frame names).
+#[derive(Debug, Default)]
+struct Acc {
+    points: Vec<Point>,
+    message: Vec<usize>,
+    count: Vec<u32>,
+    frame: Vec<u32>,
+}
+
+/// TF topics.
+fn is_tf(topic: &str) -> bool {
+    topic == "/tf" || topic == "/tf_static"
+}
+
+/// Collects people from one recording's messages.
 #[derive(Debug)]
 pub struct Collector {
-    sel: Selector,
+    source: Source,
+    frames: Frames,
     max_array: usize,
     /// (channel id, extractor) of the channels seen on the topic.
     channels: Vec<(u16, Extract)>,
+    tf_channels: Vec<(u16, TfDecoder)>,
     buf: Positions,
     type_name: String,
-    /// Per message: its time and the persons it held.
+    /// Per message of the topic: its time.
     times: Vec<i64>,
     tracks: BTreeMap<Option<PersonId>, Acc>,
+    frame_names: Vec<String>,
+    tf: Buffer,
     without_id: usize,
 }
 
+/// Dynamic transforms are used up to this far outside their samples.
+pub const TF_TOLERANCE_NS: i64 = 200_000_000;
+
 impl Collector {
-    /// A collector for `sel` with arrays up to `max_array` elements.
-    pub fn new(sel: Selector, max_array: usize) -> Self {
+    /// A collector for `source` with arrays up to `max_array` elements.
+    pub fn new(source: Source, frames: Frames, max_array: usize) -> Self {
         Self {
-            sel,
+            source,
+            frames,
             max_array,
             channels: Vec::new(),
+            tf_channels: Vec::new(),
             buf: Positions::default(),
             type_name: String::new(),
             times: Vec::new(),
             tracks: BTreeMap::new(),
+            frame_names: Vec::new(),
+            tf: Buffer::new(TF_TOLERANCE_NS),
             without_id: 0,
         }
     }
 
-    /// The topic it reads.
+    /// The topic the people are on.
     pub fn topic(&self) -> &str {
-        &self.sel.worker.topic
+        self.source.topic()
     }
 
-    /// One message of the topic.
+    /// Whether the collector reads `topic` (the people's, or TF).
+    pub fn wants(&self, topic: &str) -> bool {
+        topic == self.topic() || is_tf(topic)
+    }
+
+    fn frame_ix(&mut self, f: &str) -> u32 {
+        let f = f.trim_start_matches('/');
+        match self.frame_names.iter().position(|n| n == f) {
+            Some(i) => i as u32,
+            None => {
+                self.frame_names.push(f.to_string());
+                (self.frame_names.len() - 1) as u32
+            }
+        }
+    }
+
+    fn push(&mut self, id: Option<PersonId>, index: usize, p: Point, frame: u32) {
+        let t = self.tracks.entry(id).or_default();
+        // One position per person and message: several (the joints of a
+        // skeleton) are averaged.
+        if t.message.last() == Some(&index) {
+            let (q, n) = (
+                t.points.last_mut().expect("same message"),
+                t.count.last_mut().expect("count"),
+            );
+            *n += 1;
+            for (a, b) in q.xyz.iter_mut().zip(p.xyz) {
+                *a += (b - *a) / f64::from(*n);
+            }
+        } else {
+            t.points.push(p);
+            t.message.push(index);
+            t.count.push(1);
+            t.frame.push(frame);
+        }
+    }
+
+    fn tf_message(
+        &mut self,
+        path: &Path,
+        ch: &ChannelInfo,
+        log_ns: u64,
+        data: &[u8],
+    ) -> Result<(), RecordingError> {
+        let k = match self.tf_channels.iter().position(|(id, _)| *id == ch.id) {
+            Some(k) => k,
+            None => {
+                let d = TfDecoder::new(&ch.schema_name, &ch.schema_text, wire_of(path, ch)?)
+                    .map_err(|e| RecordingError::Channel {
+                        path: path.to_owned(),
+                        topic: ch.topic.clone(),
+                        type_name: ch.schema_name.clone(),
+                        source: Box::new(e.into()),
+                    })?;
+                self.tf_channels.push((ch.id, d));
+                self.tf_channels.len() - 1
+            }
+        };
+        let tfs =
+            self.tf_channels[k]
+                .1
+                .decode(data)
+                .map_err(|source| RecordingError::BadDynamic {
+                    path: path.to_owned(),
+                    topic: ch.topic.clone(),
+                    index: 0,
+                    log_time_ns: log_ns,
+                    source: Box::new(source),
+                })?;
+        let is_static = ch.topic == "/tf_static";
+        let mut matched = Vec::new();
+        for (parent, child, stamp, tf) in tfs {
+            self.tf.add(&parent, &child, stamp, tf, is_static);
+            if let (Source::Tf { prefix, suffix }, false) = (&self.source, is_static) {
+                let c = child.trim_start_matches('/');
+                if let Some(id) = c
+                    .strip_prefix(prefix.as_str())
+                    .and_then(|r| r.strip_suffix(suffix.as_str()))
+                {
+                    if !id.is_empty() {
+                        matched.push((id.to_string(), c.to_string(), stamp));
+                    }
+                }
+            }
+        }
+        if !matched.is_empty() {
+            self.type_name = ch.schema_name.clone();
+            let index = self.times.len();
+            self.times.push(matched[0].2);
+            for (id, child, stamp) in matched {
+                let f = self.frame_ix(&child);
+                let p = Point {
+                    log_ns,
+                    stamp_ns: Some(stamp).filter(|s| *s != 0),
+                    // The frame's origin, placed at finish().
+                    xyz: [0.0; 3],
+                };
+                self.push(Some(PersonId::Text(id)), index, p, f);
+            }
+        }
+        Ok(())
+    }
+
+    /// One message of a topic [`Collector::wants`].
     pub fn visit(
         &mut self,
         path: &Path,
@@ -110,27 +302,23 @@ impl Collector {
         log_ns: u64,
         data: &[u8],
     ) -> Result<(), RecordingError> {
+        if is_tf(&ch.topic) {
+            self.tf_message(path, ch, log_ns, data)?;
+            if ch.topic != self.topic() || matches!(self.source, Source::Tf { .. }) {
+                return Ok(());
+            }
+        }
+        let Source::Path(sel) = &self.source else {
+            return Ok(());
+        };
         let k = match self.channels.iter().position(|(id, _)| *id == ch.id) {
             Some(k) => k,
             None => {
-                let wire = match ch.message_encoding.as_str() {
-                    "cdr" => Wire::Cdr,
-                    "ros1" => Wire::Ros1,
-                    other => {
-                        return Err(RecordingError::WrongType {
-                            path: path.to_owned(),
-                            topic: ch.topic.clone(),
-                            found: ch.schema_name.clone(),
-                            encoding: other.to_string(),
-                            expected: "a cdr (ROS 2) or ros1 message encoding".into(),
-                        })
-                    }
-                };
                 let x = Extract::new(
                     &ch.schema_name,
                     &ch.schema_text,
-                    wire,
-                    &self.sel,
+                    wire_of(path, ch)?,
+                    sel,
                     self.max_array,
                 )
                 .map_err(|source| RecordingError::Channel {
@@ -158,68 +346,112 @@ impl Collector {
         let stamp = self.buf.stamp_ns.filter(|s| *s != 0);
         self.times.push(stamp.unwrap_or(log_ns as i64));
         self.without_id += self.buf.without_id;
-        if self.sel.person_id.is_none() && self.buf.items.len() > 1 {
+        if sel.person_id.is_none() && self.buf.items.len() > 1 {
             return Err(RecordingError::Person {
                 path: path.to_owned(),
                 reason: format!(
                     "message {index} on {:?} (log time {log_ns} ns) has {} positions at {}; name the person with --person-id (sensor.person_id) or select one with [i] or a {{field==value}} filter",
                     ch.topic,
                     self.buf.items.len(),
-                    self.sel.worker
+                    sel.worker
                 ),
             });
         }
-        for (id, xyz) in self.buf.items.drain(..) {
-            let t = self.tracks.entry(id).or_default();
-            // One position per person and message: several (the joints of
-            // a skeleton) are averaged.
-            if t.1.last() == Some(&index) {
-                let (p, n) = (
-                    t.0.last_mut().expect("same message"),
-                    t.2.last_mut().expect("count"),
-                );
-                *n += 1;
-                for (a, b) in p.xyz.iter_mut().zip(xyz) {
-                    *a += (b - *a) / f64::from(*n);
-                }
-            } else {
-                t.0.push(Point {
+        let frame = self.buf.frame_id.clone().unwrap_or_default();
+        let f = self.frame_ix(&frame);
+        let items = std::mem::take(&mut self.buf.items);
+        for (id, xyz) in &items {
+            self.push(
+                id.clone(),
+                index,
+                Point {
                     log_ns,
                     stamp_ns: stamp,
-                    xyz,
-                });
-                t.1.push(index);
-                t.2.push(1);
-            }
+                    xyz: *xyz,
+                },
+                f,
+            );
         }
+        self.buf.items = items;
         Ok(())
     }
 
-    /// The people seen, with their losses.
-    pub fn finish(self) -> People {
+    /// The people seen, in the cell frame, with their losses; a missing
+    /// transform is an error naming both frames and the frames recorded.
+    pub fn finish(self, path: &Path) -> Result<People, RecordingError> {
         let times = self.times;
-        let tracks = self
-            .tracks
-            .into_iter()
-            .map(|(id, (points, ix, _))| {
-                let mut lost_ns = Vec::new();
-                for w in ix.windows(2) {
-                    lost_ns.extend(times[w[0] + 1..w[1]].iter().copied());
-                }
-                PersonTrack {
-                    id,
-                    points,
-                    lost_ns,
-                }
-            })
-            .collect();
-        People {
-            path: self.sel.worker,
+        let tf_source = matches!(self.source, Source::Tf { .. });
+        let mut tracks = Vec::with_capacity(self.tracks.len());
+        for (id, acc) in self.tracks {
+            let mut lost_ns = Vec::new();
+            for w in acc.message.windows(2) {
+                lost_ns.extend(times[w[0] + 1..w[1]].iter().copied());
+            }
+            let mut points = acc.points;
+            for (p, &f) in points.iter_mut().zip(&acc.frame) {
+                let frame = &self.frame_names[f as usize];
+                let target = match (&self.frames.cell_frame, tf_source) {
+                    (Some(c), _) => Some(c.as_str()),
+                    // A TF person without a cell frame: in its parent's frame.
+                    (None, true) => None,
+                    (None, false) => None,
+                };
+                let xyz = match target {
+                    Some(c) if !frame.is_empty() && frame != c.trim_start_matches('/') => {
+                        let tf = self.tf.lookup(c, frame, p.t_ns()).map_err(|e| RecordingError::Person {
+                            path: path.to_owned(),
+                            reason: format!("positions in frame {frame:?} cannot be put in the cell frame {c:?} (sensor.cell_frame): {e}"),
+                        })?;
+                        tf.apply(p.xyz)
+                    }
+                    _ if tf_source => {
+                        let parent = self.tf.parent(frame).unwrap_or_default();
+                        self.tf
+                            .lookup(&parent, frame, p.t_ns())
+                            .map(|t| t.apply(p.xyz))
+                            .map_err(|e| RecordingError::Person {
+                                path: path.to_owned(),
+                                reason: e.to_string(),
+                            })?
+                    }
+                    _ => p.xyz,
+                };
+                let [a, b] = self.frames.floor;
+                let c = 3 - a - b;
+                p.xyz = [xyz[a], xyz[b], xyz[c]];
+            }
+            tracks.push(PersonTrack {
+                id,
+                points,
+                lost_ns,
+            });
+        }
+        let source = match &self.source {
+            Source::Path(s) => s.worker.to_string(),
+            Source::Tf { prefix, suffix } => format!("tf:{prefix}*{suffix}"),
+        };
+        Ok(People {
+            source,
+            topic: self.source.topic().to_string(),
             type_name: self.type_name,
             messages: times.len(),
             without_id: self.without_id,
             tracks,
-        }
+        })
+    }
+}
+
+fn wire_of(path: &Path, ch: &ChannelInfo) -> Result<Wire, RecordingError> {
+    match ch.message_encoding.as_str() {
+        "cdr" => Ok(Wire::Cdr),
+        "ros1" => Ok(Wire::Ros1),
+        other => Err(RecordingError::WrongType {
+            path: path.to_owned(),
+            topic: ch.topic.clone(),
+            found: ch.schema_name.clone(),
+            encoding: other.to_string(),
+            expected: "a cdr (ROS 2) or ros1 message encoding".into(),
+        }),
     }
 }
 
@@ -255,7 +487,7 @@ pub fn choose<'p>(
             path: path.to_owned(),
             reason: format!(
                 "{} yields no position in the {} message(s) of {}",
-                people.path, people.messages, people.path.topic
+                people.source, people.messages, people.topic
             ),
         });
     }
@@ -281,7 +513,7 @@ pub fn choose<'p>(
                 path: path.to_owned(),
                 reason: format!(
                     "no person {want:?} at {}; persons seen: {}",
-                    people.path,
+                    people.source,
                     ids()
                 ),
             }),

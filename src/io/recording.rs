@@ -40,7 +40,9 @@ pub struct ReadOptions {
     /// The worker by message path (`sensor.worker`), replacing
     /// `worker_topic`: the selector, who is the worker, and the working
     /// positions `auto` looks at.
-    pub worker: Option<(super::msg::Selector, super::people::Choice, Vec<[f64; 2]>)>,
+    pub worker: Option<(super::people::Source, super::people::Choice, Vec<[f64; 2]>)>,
+    /// The cell frame and the floor plane (`sensor.cell_frame`, `sensor.floor_axes`).
+    pub frames: super::people::Frames,
     /// Most elements an array of a message may have.
     pub max_array_len: usize,
 }
@@ -57,11 +59,14 @@ impl ReadOptions {
             paths: super::untrusted::PathPolicy::default(),
             worker: s.worker.as_ref().and_then(|w| {
                 // Checked with the cell: these parse.
-                let worker = super::msg::path::MessagePath::parse(w).ok()?;
-                let person_id = match &s.person_id {
-                    Some(p) => Some((p.clone(), super::msg::path::parse_relative(p).ok()?)),
-                    None => None,
-                };
+                let mut source = super::people::Source::parse(w).ok()?;
+                if let super::people::Source::Path(sel) = &mut source {
+                    sel.person_id = match &s.person_id {
+                        Some(p) => Some((p.clone(), super::msg::path::parse_relative(p).ok()?)),
+                        None => None,
+                    };
+                    sel.person_id_divisor = s.person_id_divisor;
+                }
                 let choice = match s.person.as_deref() {
                     None | Some("auto") => super::people::Choice::Auto,
                     Some(id) => super::people::Choice::Id(id.to_string()),
@@ -71,16 +76,12 @@ impl ReadOptions {
                     .iter()
                     .map(|p| [p.position.x, p.position.y])
                     .collect();
-                Some((
-                    super::msg::Selector {
-                        worker,
-                        person_id,
-                        person_id_divisor: s.person_id_divisor,
-                    },
-                    choice,
-                    working,
-                ))
+                Some((source, choice, working))
             }),
+            frames: super::people::Frames {
+                cell_frame: s.cell_frame.clone(),
+                floor: crate::cell::floor_axes(&s.floor_axes).unwrap_or([0, 1]),
+            },
             max_array_len: s.max_array_len as usize,
         }
     }
@@ -88,7 +89,8 @@ impl ReadOptions {
     /// The topic the worker is read from.
     pub fn topic(&self) -> &str {
         match &self.worker {
-            Some((sel, _, _)) => &sel.worker.topic,
+            Some((super::people::Source::Path(sel), _, _)) => &sel.worker.topic,
+            Some((super::people::Source::Tf { .. }, _, _)) => "/tf",
             None => &self.worker_topic,
         }
     }
@@ -373,8 +375,8 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
             losses: Vec::new(),
         });
     }
-    if let Some((sel, choice, working)) = &opts.worker {
-        return read_worker_path(path, kind, opts, sel, choice, working);
+    if let Some((source, choice, working)) = &opts.worker {
+        return read_worker_path(path, kind, opts, source, choice, working);
     }
     let mut raw: Vec<(i64, f64, f64)> = Vec::new();
     let mut found_topic = false;
@@ -439,14 +441,15 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
     })
 }
 
-/// Every person on the worker path's topic (`sensor.worker`).
+/// Every person the worker source names (`sensor.worker`), in the cell frame.
 pub fn read_people(
     path: &Path,
     opts: &ReadOptions,
-    sel: &super::msg::Selector,
+    source: &super::people::Source,
 ) -> Result<(super::people::People, Vec<Issue>, Vec<String>), RecordingError> {
     let kind = kind_of(path)?;
-    let mut c = super::people::Collector::new(sel.clone(), opts.max_array_len);
+    let mut c =
+        super::people::Collector::new(source.clone(), opts.frames.clone(), opts.max_array_len);
     let mut topics: BTreeMap<String, ()> = BTreeMap::new();
     let mut found = false;
     let (scans, warnings) = for_each_message(
@@ -457,10 +460,13 @@ pub fn read_people(
         |ch, log_ns, data| {
             if ch.topic != c.topic() {
                 topics.insert(ch.topic.clone(), ());
-                return Ok(());
+            } else {
+                found = true;
             }
-            found = true;
-            c.visit(path, ch, log_ns, data)
+            if c.wants(&ch.topic) {
+                c.visit(path, ch, log_ns, data)?;
+            }
+            Ok(())
         },
     )?;
     check_profile(&scans)?;
@@ -472,12 +478,13 @@ pub fn read_people(
         };
         return Err(RecordingError::TopicMissing {
             path: path.to_owned(),
-            topic: sel.worker.topic.clone(),
+            topic: c.topic().to_string(),
             available,
         });
     }
+    let people = c.finish(path)?;
     Ok((
-        c.finish(),
+        people,
         end_issues(&scans, warnings),
         topics.into_keys().collect(),
     ))
@@ -487,11 +494,11 @@ fn read_worker_path(
     path: &Path,
     _kind: Kind,
     opts: &ReadOptions,
-    sel: &super::msg::Selector,
+    source: &super::people::Source,
     choice: &super::people::Choice,
     working: &[[f64; 2]],
 ) -> Result<WorkerTrack, RecordingError> {
-    let (people, mut issues, _) = read_people(path, opts, sel)?;
+    let (people, mut issues, _) = read_people(path, opts, source)?;
     let (t, note) = super::people::choose(&people, choice, working, path)?;
     if !note.is_empty() {
         issues.push(Issue {

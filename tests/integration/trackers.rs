@@ -7,7 +7,7 @@
 use super::common;
 use coworker::io::msg::path::{parse_relative, MessagePath, PersonId};
 use coworker::io::msg::Selector;
-use coworker::io::people::{choose, Choice};
+use coworker::io::people::{choose, Choice, Source};
 use coworker::io::recording::{read_people, ReadOptions};
 use coworker::io::RecordingError;
 use serde_json::Value;
@@ -67,8 +67,8 @@ fn every_tracker_type_decodes_to_the_writers_values() {
             .join("tests/fixtures/trackers")
             .join(e["dir"].as_str().expect("dir"));
         let sel = selector(e);
-        let (people, issues, _) =
-            read_people(&dir, &opts(), &sel).unwrap_or_else(|err| panic!("{name}: {err}"));
+        let (people, issues, _) = read_people(&dir, &opts(), &Source::Path(sel.clone()))
+            .unwrap_or_else(|err| panic!("{name}: {err}"));
         assert!(issues.is_empty(), "{name}: {issues:?}");
         assert_eq!(
             people.type_name,
@@ -149,7 +149,7 @@ fn the_worker_is_chosen_by_id_or_by_the_working_positions() {
     let all = expected();
     let e = &all["people"];
     let dir = common::root().join("tests/fixtures/trackers/people");
-    let (people, _, _) = read_people(&dir, &opts(), &selector(e)).expect("reads");
+    let (people, _, _) = read_people(&dir, &opts(), &Source::Path(selector(e))).expect("reads");
     let (t, note) = choose(&people, &Choice::Id("bob".into()), &[], &dir).expect("bob");
     assert_eq!(t.id, Some(PersonId::Text("bob".into())));
     assert!(note.contains("person bob of 3"), "{note}");
@@ -173,14 +173,15 @@ fn arrays_without_ids_need_an_id_path_or_an_index() {
     let all = expected();
     let e = &all["pose_array"];
     let dir = common::root().join("tests/fixtures/trackers/pose_array");
-    let err = read_people(&dir, &opts(), &selector(e)).expect_err("3 per message");
+    let err = read_people(&dir, &opts(), &Source::Path(selector(e))).expect_err("3 per message");
     assert!(
         matches!(err, RecordingError::Person { .. }) && err.to_string().contains("--person-id"),
         "{err}"
     );
     let mut sel = selector(e);
     sel.worker = MessagePath::parse("/people/poses.poses[0].position").expect("index");
-    let (people, _, _) = read_people(&dir, &opts(), &sel).expect("one per message");
+    let (people, _, _) =
+        read_people(&dir, &opts(), &Source::Path(sel.clone())).expect("one per message");
     assert_eq!(people.tracks.len(), 1);
     let first = &e["messages"][0]["items"][0];
     assert_eq!(
@@ -201,7 +202,7 @@ fn bad_paths_name_the_type_and_its_fields() {
             person_id: id.map(|p| (p.to_string(), parse_relative(p).expect("rel"))),
             person_id_divisor: None,
         };
-        read_people(&dir, &opts(), &sel)
+        read_people(&dir, &opts(), &Source::Path(sel.clone()))
             .expect_err(path)
             .to_string()
     };
@@ -260,5 +261,82 @@ fn inspect_reads_a_multi_person_recording() {
     assert!(
         out.contains("--worker /people.people[:].position   person id: .name"),
         "{out}"
+    );
+}
+
+fn opts_with(cell_toml: &str) -> ReadOptions {
+    let cell =
+        coworker::io::cell_file::parse(cell_toml, std::path::Path::new("test.toml")).expect("cell");
+    ReadOptions::from_cell(&cell)
+}
+
+/// ROS4HRI people as TF frames `body_<id>`: each frame's origin, chained
+/// through `/tf_static` into the cell frame; with the cell frame `world`
+/// (rotated 90 degrees about z and moved (1, 2, 0) from `cell`) every
+/// position is that transform of the writer's.
+#[test]
+fn tf_people_are_chained_into_the_cell_frame() {
+    let all = expected();
+    let e = &all["hri_ids_tf"];
+    let dir = common::root().join("tests/fixtures/trackers/hri_ids_tf");
+    for (frame, map) in [
+        (
+            "cell",
+            Box::new(|p: [f64; 3]| p) as Box<dyn Fn([f64; 3]) -> [f64; 3]>,
+        ),
+        (
+            "world",
+            Box::new(|p: [f64; 3]| [1.0 - p[1], 2.0 + p[0], p[2]]),
+        ),
+    ] {
+        let o = opts_with(&format!(
+            "[sensor]\nworker = \"tf:body_*\"\ncell_frame = \"{frame}\"\n"
+        ));
+        let source = o.worker.as_ref().expect("tf source").0.clone();
+        let (people, _, _) = read_people(&dir, &o, &source).expect("reads");
+        assert_eq!(people.tracks.len(), 3, "{frame}");
+        let mut n = 0;
+        for m in e["messages"].as_array().expect("messages") {
+            let log = m["log_time_ns"].as_u64().expect("t");
+            for it in m["items"].as_array().expect("items") {
+                let id = PersonId::Text(it[0].as_str().expect("id").to_string());
+                let want = map([1, 2, 3].map(|k| it[k].as_f64().expect("x")));
+                let t = people
+                    .tracks
+                    .iter()
+                    .find(|t| t.id.as_ref() == Some(&id))
+                    .expect("person");
+                // The TF message is logged 0.1 ms after the ids message.
+                let p = t
+                    .points
+                    .iter()
+                    .find(|p| p.log_ns.abs_diff(log) < 1_000_000)
+                    .expect("point");
+                for k in 0..3 {
+                    assert!(
+                        (p.xyz[k] - want[k]).abs() < 1e-12,
+                        "{frame} {id}: {:?} vs {want:?}",
+                        p.xyz
+                    );
+                }
+                n += 1;
+            }
+        }
+        assert!(n > 60, "{n}");
+    }
+    // A frame the recording does not connect: an error naming both frames
+    // and the frames it has.
+    let o = opts_with("[sensor]\nworker = \"/people.people[:].position\"\nperson_id = \".name\"\ncell_frame = \"world\"\n");
+    let source = o.worker.as_ref().expect("path").0.clone();
+    let err = read_people(
+        &common::root().join("tests/fixtures/trackers/people"),
+        &o,
+        &source,
+    )
+    .expect_err("no tf");
+    let m = err.to_string();
+    assert!(
+        m.contains("\"cell\"") && m.contains("\"world\"") && m.contains("(none)"),
+        "{m}"
     );
 }

@@ -45,6 +45,8 @@ pub struct Extract {
     divisor: Option<i64>,
     /// (header field, stamp field) indices in the root, when it has a header stamp.
     stamp: Option<(usize, usize)>,
+    /// (header field, frame_id field) indices in the root.
+    frame: Option<(usize, usize)>,
 }
 
 /// What one payload holds.
@@ -52,6 +54,8 @@ pub struct Extract {
 pub struct Positions {
     /// The header stamp, ns (None without a header).
     pub stamp_ns: Option<i64>,
+    /// The header's frame id (None without a header).
+    pub frame_id: Option<String>,
     /// Each position with its person id (None without an id path).
     pub items: Vec<(Option<PersonId>, [f64; 3])>,
     /// Positions whose id path yielded no id (skipped).
@@ -93,12 +97,14 @@ impl Extract {
             None => None,
         };
         let stamp = header_stamp(&s, &mut need);
+        let frame = header_frame(&s, &mut need);
         Ok(Self {
             decoder: Decoder::new(s, need, wire, max_array),
             worker,
             id,
             divisor: sel.person_id_divisor,
             stamp,
+            frame,
         })
     }
 
@@ -113,6 +119,16 @@ impl Extract {
         out.without_id = 0;
         let v = self.decoder.decode(payload)?;
         out.stamp_ns = self.stamp.and_then(|(h, st)| stamp_of(&v, h, st));
+        out.frame_id = self.frame.and_then(|(h, fi)| match &v {
+            Value::Msg(f) => match f.get(h) {
+                Some(Value::Msg(hf)) => match hf.get(fi) {
+                    Some(Value::Str(s)) => Some(s.clone()),
+                    _ => None,
+                },
+                _ => None,
+            },
+            _ => None,
+        });
         let mut hits = Vec::new();
         self.worker.eval(&v, &mut hits);
         let mut ids = Vec::new();
@@ -156,6 +172,21 @@ fn header_stamp(s: &Schema, need: &mut Need) -> Option<(usize, usize)> {
     need.mark(Schema::ROOT, h);
     need.mark(ht, st);
     Some((h, st))
+}
+
+/// The root's `header.frame_id`, marked as needed.
+fn header_frame(s: &Schema, need: &mut Need) -> Option<(usize, usize)> {
+    let (h, hf) = s.root().field("header")?;
+    let (Elem::Msg(ht), Arity::One) = (hf.elem, hf.arity) else {
+        return None;
+    };
+    let (fi, ff) = s.types[ht].field("frame_id")?;
+    if ff.elem != Elem::Prim(Prim::String) || ff.arity != Arity::One {
+        return None;
+    }
+    need.mark(Schema::ROOT, h);
+    need.mark(ht, fi);
+    Some((h, fi))
 }
 
 fn stamp_of(v: &Value, h: usize, st: usize) -> Option<i64> {

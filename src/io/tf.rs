@@ -1,0 +1,418 @@
+//! Coordinate frames as a recording's `/tf` and `/tf_static` publish them
+//! (`tf2_msgs/TFMessage`): a buffer of parent -> child transforms over time,
+//! and lookups that chain them between any two frames of one tree, at a
+//! time (dynamic transforms interpolated: translation linearly, rotation by
+//! slerp; static ones as published). Pure.
+
+use super::msg::decode::{Decoder, Need, Value, Wire};
+use super::msg::schema::Schema;
+use std::collections::BTreeMap;
+
+/// A rigid transform: rotate by the unit quaternion `q` (x, y, z, w), then
+/// translate by `t`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transform {
+    /// Translation, m.
+    pub t: [f64; 3],
+    /// Rotation (x, y, z, w).
+    pub q: [f64; 4],
+}
+
+fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
+}
+
+impl Transform {
+    /// The identity.
+    pub const IDENTITY: Self = Self {
+        t: [0.0; 3],
+        q: [0.0, 0.0, 0.0, 1.0],
+    };
+
+    /// `q` normalised (a recorded quaternion is rarely exactly unit).
+    pub fn new(t: [f64; 3], q: [f64; 4]) -> Self {
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let q = if n > 0.0 && n.is_finite() {
+            q.map(|v| v / n)
+        } else {
+            [0.0, 0.0, 0.0, 1.0]
+        };
+        Self { t, q }
+    }
+
+    /// Rotates `p` by `q`.
+    fn rotate(&self, p: [f64; 3]) -> [f64; 3] {
+        let [x, y, z, w] = self.q;
+        let r = qmul(qmul([x, y, z, w], [p[0], p[1], p[2], 0.0]), [-x, -y, -z, w]);
+        [r[0], r[1], r[2]]
+    }
+
+    /// The point `p` (in the child frame) in the parent frame.
+    pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
+        let r = self.rotate(p);
+        [r[0] + self.t[0], r[1] + self.t[1], r[2] + self.t[2]]
+    }
+
+    /// `self` after `inner`: maps inner's child frame to self's parent frame.
+    pub fn then(&self, inner: &Self) -> Self {
+        Self::new(self.apply(inner.t), qmul(self.q, inner.q))
+    }
+
+    /// The inverse.
+    pub fn inverse(&self) -> Self {
+        let qi = [-self.q[0], -self.q[1], -self.q[2], self.q[3]];
+        let inv = Self { t: [0.0; 3], q: qi };
+        let t = inv.rotate(self.t);
+        Self {
+            t: [-t[0], -t[1], -t[2]],
+            q: qi,
+        }
+    }
+
+    /// Interpolates from `a` (s = 0) to `b` (s = 1).
+    pub fn lerp(a: &Self, b: &Self, s: f64) -> Self {
+        let t = [0, 1, 2].map(|i| a.t[i] + (b.t[i] - a.t[i]) * s);
+        let mut qb = b.q;
+        let mut dot: f64 = a.q.iter().zip(&qb).map(|(x, y)| x * y).sum();
+        if dot < 0.0 {
+            qb = qb.map(|v| -v);
+            dot = -dot;
+        }
+        let q = if dot > 0.9995 {
+            [0, 1, 2, 3].map(|i| a.q[i] + (qb[i] - a.q[i]) * s)
+        } else {
+            let th = dot.clamp(-1.0, 1.0).acos();
+            let (wa, wb) = (((1.0 - s) * th).sin() / th.sin(), (s * th).sin() / th.sin());
+            [0, 1, 2, 3].map(|i| wa * a.q[i] + wb * qb[i])
+        };
+        Self::new(t, q)
+    }
+}
+
+/// A lookup that cannot be answered.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum TfError {
+    /// The frames are not connected (or one is unknown).
+    #[error("no transform from frame {from:?} to {to:?}; frames in the recording: {frames}")]
+    Unconnected {
+        /// Source frame.
+        from: String,
+        /// Target frame.
+        to: String,
+        /// Every frame the buffer knows.
+        frames: String,
+    },
+    /// A dynamic transform has no sample near the time.
+    #[error(
+        "transform {parent:?} -> {child:?} has no sample within {tolerance_ms} ms of {t_ns} ns"
+    )]
+    Extrapolation {
+        /// Parent frame.
+        parent: String,
+        /// Child frame.
+        child: String,
+        /// The time asked for, ns.
+        t_ns: i64,
+        /// How far a sample may be, ms.
+        tolerance_ms: i64,
+    },
+}
+
+#[derive(Debug, Clone, Default)]
+struct Edge {
+    parent: String,
+    is_static: bool,
+    /// (stamp ns, transform), by stamp.
+    samples: Vec<(i64, Transform)>,
+}
+
+/// Transforms over time, keyed by child frame (each frame has one parent).
+#[derive(Debug, Clone, Default)]
+pub struct Buffer {
+    edges: BTreeMap<String, Edge>,
+    /// A dynamic transform is used up to this far outside its samples, ns.
+    pub tolerance_ns: i64,
+}
+
+fn clean(frame: &str) -> &str {
+    frame.trim_start_matches('/')
+}
+
+impl Buffer {
+    /// An empty buffer using samples up to `tolerance_ns` away.
+    pub fn new(tolerance_ns: i64) -> Self {
+        Self {
+            edges: BTreeMap::new(),
+            tolerance_ns,
+        }
+    }
+
+    /// Adds `parent -> child` at `stamp_ns` (static: valid at every time).
+    pub fn add(
+        &mut self,
+        parent: &str,
+        child: &str,
+        stamp_ns: i64,
+        tf: Transform,
+        is_static: bool,
+    ) {
+        let e = self.edges.entry(clean(child).to_string()).or_default();
+        e.parent = clean(parent).to_string();
+        e.is_static |= is_static;
+        if is_static {
+            e.samples = vec![(stamp_ns, tf)];
+            return;
+        }
+        match e.samples.last() {
+            Some((t, _)) if *t > stamp_ns => {
+                let i = e.samples.partition_point(|(t, _)| *t <= stamp_ns);
+                e.samples.insert(i, (stamp_ns, tf));
+            }
+            _ => e.samples.push((stamp_ns, tf)),
+        }
+    }
+
+    /// The parent of `child`, if it has one.
+    pub fn parent(&self, child: &str) -> Option<String> {
+        self.edges.get(clean(child)).map(|e| e.parent.clone())
+    }
+
+    /// Every frame named, sorted.
+    pub fn frames(&self) -> Vec<String> {
+        let mut v: Vec<String> = self
+            .edges
+            .iter()
+            .flat_map(|(c, e)| [c.clone(), e.parent.clone()])
+            .collect();
+        v.sort();
+        v.dedup();
+        v
+    }
+
+    fn edge_at(&self, child: &str, e: &Edge, t_ns: i64) -> Result<Transform, TfError> {
+        let s = &e.samples;
+        if e.is_static || s.len() == 1 && (s[0].0 - t_ns).abs() <= self.tolerance_ns {
+            return Ok(s[0].1);
+        }
+        let i = s.partition_point(|(t, _)| *t <= t_ns);
+        let far = || TfError::Extrapolation {
+            parent: e.parent.clone(),
+            child: child.to_string(),
+            t_ns,
+            tolerance_ms: self.tolerance_ns / 1_000_000,
+        };
+        match (i.checked_sub(1).and_then(|j| s.get(j)), s.get(i)) {
+            (Some(a), Some(b)) => {
+                let s = (t_ns - a.0) as f64 / (b.0 - a.0).max(1) as f64;
+                Ok(Transform::lerp(&a.1, &b.1, s))
+            }
+            (Some(a), None) if t_ns - a.0 <= self.tolerance_ns => Ok(a.1),
+            (None, Some(b)) if b.0 - t_ns <= self.tolerance_ns => Ok(b.1),
+            _ => Err(far()),
+        }
+    }
+
+    /// `frame` -> the tree's root: the chain of (child, transform) at `t_ns`.
+    fn to_root(&self, frame: &str, t_ns: i64) -> Result<(String, Transform), TfError> {
+        let mut f = clean(frame).to_string();
+        let mut acc = Transform::IDENTITY;
+        for _ in 0..64 {
+            let Some(e) = self.edges.get(&f) else {
+                return Ok((f, acc));
+            };
+            acc = self.edge_at(&f, e, t_ns)?.then(&acc);
+            f = e.parent.clone();
+        }
+        Ok((f, acc))
+    }
+
+    /// The transform mapping points in `from` to points in `to` at `t_ns`.
+    pub fn lookup(&self, to: &str, from: &str, t_ns: i64) -> Result<Transform, TfError> {
+        if clean(to) == clean(from) {
+            return Ok(Transform::IDENTITY);
+        }
+        let (ra, a) = self.to_root(from, t_ns)?;
+        let (rb, b) = self.to_root(to, t_ns)?;
+        let known = |f: &str| {
+            self.edges.contains_key(clean(f)) || self.edges.values().any(|e| e.parent == clean(f))
+        };
+        if ra != rb || !known(from) || !known(to) {
+            let frames = self.frames();
+            return Err(TfError::Unconnected {
+                from: from.to_string(),
+                to: to.to_string(),
+                frames: if frames.is_empty() {
+                    "(none)".into()
+                } else {
+                    frames.join(", ")
+                },
+            });
+        }
+        Ok(b.inverse().then(&a))
+    }
+}
+
+/// Decodes `tf2_msgs/TFMessage` payloads into (parent, child, stamp ns, transform).
+#[derive(Debug, Clone)]
+pub struct TfDecoder {
+    decoder: Decoder,
+}
+
+impl TfDecoder {
+    /// From the channel's definition text.
+    pub fn new(
+        type_name: &str,
+        text: &str,
+        wire: Wire,
+    ) -> Result<Self, super::msg::schema::SchemaError> {
+        let s = Schema::parse(type_name, text)?;
+        let need = Need::all(&s);
+        Ok(Self {
+            decoder: Decoder::new(s, need, wire, 10_000),
+        })
+    }
+
+    /// The transforms of one message.
+    pub fn decode(
+        &self,
+        payload: &[u8],
+    ) -> Result<Vec<(String, String, i64, Transform)>, super::msg::decode::DecodeError> {
+        let s = self.decoder.schema();
+        let v = self.decoder.decode(payload)?;
+        let bad = |what: &str| super::msg::decode::DecodeError {
+            offset: 0,
+            field: what.to_string(),
+            reason: "not a tf2_msgs/TFMessage field layout".into(),
+        };
+        let field = |v: &Value, ty: usize, name: &str| -> Option<(Value, usize)> {
+            let (i, f) = s.types[ty].field(name)?;
+            let Value::Msg(fs) = v else { return None };
+            let t = match f.elem {
+                super::msg::schema::Elem::Msg(m) => m,
+                super::msg::schema::Elem::Prim(_) => usize::MAX,
+            };
+            Some((fs.get(i)?.clone(), t))
+        };
+        let num =
+            |v: &Value, ty: usize, name: &str| field(v, ty, name).and_then(|(x, _)| x.as_f64());
+        let (arr, tst) = field(&v, Schema::ROOT, "transforms").ok_or_else(|| bad("transforms"))?;
+        let Value::Array(items) = arr else {
+            return Err(bad("transforms"));
+        };
+        let mut out = Vec::with_capacity(items.len());
+        for it in &items {
+            let (h, ht) = field(it, tst, "header").ok_or_else(|| bad("header"))?;
+            let (stamp, stt) = field(&h, ht, "stamp").ok_or_else(|| bad("header.stamp"))?;
+            let ns = match &stamp {
+                Value::Nanos(n) => *n,
+                _ => {
+                    (num(&stamp, stt, "sec").unwrap_or(0.0) as i64) * 1_000_000_000
+                        + num(&stamp, stt, "nanosec")
+                            .or_else(|| num(&stamp, stt, "nsec"))
+                            .unwrap_or(0.0) as i64
+                }
+            };
+            let Some((Value::Str(parent), _)) = field(&h, ht, "frame_id") else {
+                return Err(bad("header.frame_id"));
+            };
+            let Some((Value::Str(child), _)) = field(it, tst, "child_frame_id") else {
+                return Err(bad("child_frame_id"));
+            };
+            let (tf, tft) = field(it, tst, "transform").ok_or_else(|| bad("transform"))?;
+            let (tr, trt) =
+                field(&tf, tft, "translation").ok_or_else(|| bad("transform.translation"))?;
+            let (ro, rot) = field(&tf, tft, "rotation").ok_or_else(|| bad("transform.rotation"))?;
+            let t = ["x", "y", "z"].map(|n| num(&tr, trt, n).unwrap_or(f64::NAN));
+            let q = ["x", "y", "z", "w"].map(|n| num(&ro, rot, n).unwrap_or(f64::NAN));
+            out.push((parent, child, ns, Transform::new(t, q)));
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: [f64; 3], b: [f64; 3]) -> bool {
+        a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-12)
+    }
+
+    /// Worked by hand: cell -> world rotated 90 degrees about z and moved
+    /// (1, 2, 0); a point at (1, 0, 0) in cell is (1, 3, 0) in world.
+    #[test]
+    fn chains_and_inverts_by_hand() {
+        let h = 0.5f64.sqrt();
+        let mut b = Buffer::new(0);
+        b.add(
+            "world",
+            "cell",
+            0,
+            Transform::new([1.0, 2.0, 0.0], [0.0, 0.0, h, h]),
+            true,
+        );
+        b.add(
+            "cell",
+            "/body_a",
+            0,
+            Transform::new([1.0, 0.0, 0.5], [0.0, 0.0, 0.0, 1.0]),
+            true,
+        );
+        let w = b.lookup("world", "cell", 0).expect("w");
+        assert!(close(w.apply([1.0, 0.0, 0.0]), [1.0, 3.0, 0.0]));
+        let p = b
+            .lookup("world", "body_a", 0)
+            .expect("chain")
+            .apply([0.0; 3]);
+        assert!(close(p, [1.0, 3.0, 0.5]), "{p:?}");
+        let back = b.lookup("body_a", "world", 0).expect("inverse").apply(p);
+        assert!(close(back, [0.0; 3]), "{back:?}");
+        let e = b.lookup("cell", "camera", 0).expect_err("unknown");
+        assert!(e.to_string().contains("body_a, cell, world"), "{e}");
+    }
+
+    #[test]
+    fn dynamic_transforms_interpolate_and_do_not_extrapolate_far() {
+        let mut b = Buffer::new(50_000_000);
+        b.add(
+            "cell",
+            "tracker",
+            0,
+            Transform::new([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+            false,
+        );
+        let q90 = [0.0, 0.0, 0.5f64.sqrt(), 0.5f64.sqrt()];
+        b.add(
+            "cell",
+            "tracker",
+            1_000_000_000,
+            Transform::new([2.0, 0.0, 0.0], q90),
+            false,
+        );
+        let m = b.lookup("cell", "tracker", 500_000_000).expect("mid");
+        assert!(close(m.t, [1.0, 0.0, 0.0]));
+        // Half of 90 degrees about z: 45 degrees.
+        let p = m.apply([1.0, 0.0, 0.0]);
+        let r = 0.5f64.sqrt();
+        assert!(close(p, [1.0 + r, r, 0.0]), "{p:?}");
+        assert!(b.lookup("cell", "tracker", 1_040_000_000).is_ok());
+        let e = b.lookup("cell", "tracker", 2_000_000_000).expect_err("far");
+        assert!(matches!(e, TfError::Extrapolation { .. }), "{e}");
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn inverse_undoes_apply(t in proptest::array::uniform3(-5.0f64..5.0), q in proptest::array::uniform4(-1.0f64..1.0), p in proptest::array::uniform3(-5.0f64..5.0)) {
+            let tf = Transform::new(t, q);
+            let back = tf.inverse().apply(tf.apply(p));
+            proptest::prop_assert!(back.iter().zip(&p).all(|(a, b)| (a - b).abs() < 1e-9));
+        }
+    }
+}
