@@ -340,3 +340,70 @@ fn tf_people_are_chained_into_the_cell_frame() {
         "{m}"
     );
 }
+
+/// `export`: one row per person and message with the writer's values, in
+/// CSV and in Parquet (read back through the crate's reader); strings are
+/// raw; a recording without the topic is a warning, not a failure.
+#[test]
+fn export_writes_every_value_raw_per_row() {
+    let all = expected();
+    let d = tempfile::tempdir().expect("tmp");
+    let out = d.path().join("exp");
+    let o = common::run(&[
+        "export",
+        "tests/fixtures/trackers/people",
+        "tests/fixtures/trackers/joint_state",
+        "--path",
+        "/people.people[:].position",
+        "--person-id",
+        ".name",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(common::code(&o), 3, "{}", common::stderr(&o));
+    assert!(common::stderr(&o).contains("no topic \"/people\""));
+    let csv = std::fs::read_to_string(out.join("people/people_people_position.csv")).expect("csv");
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("log_time_ns,stamp_ns,person_id,x,y,z"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let mut want = Vec::new();
+    for m in all["people"]["messages"].as_array().expect("messages") {
+        for it in m["items"].as_array().expect("items") {
+            want.push((
+                m["log_time_ns"].as_u64().expect("t"),
+                it[0].as_str().expect("id").to_string(),
+                it[1].as_f64().expect("x"),
+            ));
+        }
+    }
+    assert_eq!(rows.len(), want.len());
+    for (r, (t, id, x)) in rows.iter().zip(&want) {
+        assert_eq!(r[0].parse::<u64>().expect("t"), *t);
+        assert_eq!(r[2], id);
+        assert_eq!(r[3].parse::<f64>().expect("x").to_bits(), x.to_bits());
+    }
+    let df = coworker::io::table::read_parquet(
+        &out.join("people/people_people_position.parquet"),
+        "coworker.export",
+        1,
+    )
+    .expect("parquet");
+    assert_eq!(df.height(), want.len());
+    assert!(df.column("person_id").is_ok() && df.column("x").is_ok());
+    // Strings: one row per element of a sequence.
+    let o = common::run(&[
+        "export",
+        "tests/fixtures/trackers/joint_state",
+        "--path",
+        "/joint_states.name[:]",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(common::code(&o), 0, "{}", common::stderr(&o));
+    let csv = std::fs::read_to_string(out.join("joint_state/joint_states_name.csv")).expect("csv");
+    assert!(
+        csv.lines().nth(1).expect("row").ends_with(",shoulder"),
+        "{csv}"
+    );
+    assert_eq!(csv.lines().count(), 1 + 60);
+}

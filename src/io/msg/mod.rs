@@ -10,7 +10,7 @@ pub mod path;
 pub mod schema;
 
 use decode::{Decoder, Need, Value, Wire};
-use path::{check, Checked, MessagePath, PathError, PersonId, Step};
+use path::{check, Checked, Leaf, MessagePath, PathError, PersonId, Step, Want};
 use schema::{Arity, Elem, Prim, Schema, SchemaError};
 
 /// Why a channel cannot be read with the given paths.
@@ -49,6 +49,26 @@ pub struct Extract {
     frame: Option<(usize, usize)>,
 }
 
+/// A payload's stamp and its values, each with its person id.
+pub type Values = (Option<i64>, Vec<(Option<PersonId>, ExportValue)>);
+
+/// One exported value.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ExportValue {
+    /// A position (x, y, z).
+    Point([f64; 3]),
+    /// A float.
+    Float(f64),
+    /// A signed integer (ROS 1 time/duration as ns).
+    Int(i64),
+    /// An unsigned integer.
+    UInt(u64),
+    /// A string.
+    Text(String),
+    /// A boolean.
+    Bool(bool),
+}
+
 /// What one payload holds.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Positions {
@@ -71,6 +91,19 @@ impl Extract {
         sel: &Selector,
         max_array: usize,
     ) -> Result<Self, ExtractError> {
+        Self::with_want(type_name, schema_text, wire, sel, max_array, Want::Position)
+    }
+
+    /// [`Extract::new`] for a path ending on a position or (`Want::Any`)
+    /// any primitive, for [`Extract::values`].
+    pub fn with_want(
+        type_name: &str,
+        schema_text: &str,
+        wire: Wire,
+        sel: &Selector,
+        max_array: usize,
+        want: Want,
+    ) -> Result<Self, ExtractError> {
         let s = Schema::parse(type_name, schema_text)?;
         let mut need = Need::none(&s);
         let path_text = sel.worker.to_string();
@@ -79,12 +112,12 @@ impl Extract {
             &path_text,
             &sel.worker.steps,
             Elem::Msg(Schema::ROOT),
-            true,
+            want,
             &mut need,
         )?;
         let id = match &sel.person_id {
             Some((text, steps)) => {
-                let c = check(&s, text, steps, worker.anchor, false, &mut need)?;
+                let c = check(&s, text, steps, worker.anchor, Want::Id, &mut need)?;
                 if sel.person_id_divisor.is_some() && c.leaf != path::Leaf::Integer {
                     return Err(PathError {
                         path: text.clone(),
@@ -111,6 +144,46 @@ impl Extract {
     /// The channel's schema.
     pub fn schema(&self) -> &Schema {
         self.decoder.schema()
+    }
+
+    /// What the path ends on.
+    pub fn leaf(&self) -> Leaf {
+        self.worker.leaf
+    }
+
+    /// Decodes one payload: its stamp and every value the path reaches,
+    /// each with its person id (export).
+    pub fn values(&self, payload: &[u8]) -> Result<Values, decode::DecodeError> {
+        let v = self.decoder.decode(payload)?;
+        let stamp = self.stamp.and_then(|(h, st)| stamp_of(&v, h, st));
+        let mut hits = Vec::new();
+        self.worker.eval(&v, &mut hits);
+        let mut out = Vec::with_capacity(hits.len());
+        let mut ids = Vec::new();
+        for (x, anchor) in hits {
+            let id = self.id.as_ref().and_then(|c| {
+                ids.clear();
+                c.eval(anchor, &mut ids);
+                ids.first().and_then(|(v, _)| c.person_id(v, self.divisor))
+            });
+            let val = match self.worker.leaf {
+                Leaf::Point { .. } | Leaf::Vector => match self.worker.position(x) {
+                    Some(p) => ExportValue::Point(p),
+                    None => continue,
+                },
+                _ => match x {
+                    Value::Str(s) => ExportValue::Text(s.clone()),
+                    Value::Bool(b) => ExportValue::Bool(*b),
+                    Value::Nanos(n) => ExportValue::Int(*n),
+                    Value::Int(i) => ExportValue::Int(*i),
+                    Value::UInt(u) => ExportValue::UInt(*u),
+                    Value::Float(f) => ExportValue::Float(*f),
+                    _ => continue,
+                },
+            };
+            out.push((id, val));
+        }
+        Ok((stamp, out))
     }
 
     /// Decodes one payload into `out` (cleared first).

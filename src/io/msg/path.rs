@@ -270,9 +270,22 @@ enum CStep {
     Filter(Vec<usize>, Literal),
 }
 
+/// What a path must end on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Want {
+    /// A position.
+    Position,
+    /// A person id (integer or string).
+    Id,
+    /// A position or any primitive (export).
+    Any,
+}
+
 /// What a checked path ends on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Leaf {
+    /// A primitive (export): a number, string or boolean.
+    Scalar,
     /// A message with numeric `x` and `y` (and maybe `z`) fields.
     Point {
         /// Field index of x.
@@ -317,9 +330,10 @@ pub fn check(
     path: &str,
     steps: &[Step],
     start: Elem,
-    want_position: bool,
+    want: Want,
     need: &mut Need,
 ) -> Result<Checked, PathError> {
+    let want_position = want != Want::Id;
     let mut at = At::One(start);
     let mut anchor = start;
     let mut many = false;
@@ -484,6 +498,7 @@ pub fn check(
             }
         }
         At::Many(Elem::Prim(p)) if want_position && p.is_numeric() => Leaf::Vector,
+        At::One(Elem::Prim(_)) if want == Want::Any => Leaf::Scalar,
         At::One(Elem::Prim(p)) if !want_position && p.is_integer() => Leaf::Integer,
         At::One(Elem::Prim(Prim::String)) if !want_position => Leaf::Text,
         At::One(e) | At::Many(e) => {
@@ -701,14 +716,22 @@ mod tests {
         let (s, v) = people_value();
         let mut need = Need::none(&s);
         let p = MessagePath::parse("/people.people[:].position").expect("p");
-        let c = check(&s, "p", &p.steps, Elem::Msg(Schema::ROOT), true, &mut need).expect("checks");
+        let c = check(
+            &s,
+            "p",
+            &p.steps,
+            Elem::Msg(Schema::ROOT),
+            Want::Position,
+            &mut need,
+        )
+        .expect("checks");
         assert!(c.many);
         let id = check(
             &s,
             ".name",
             &parse_relative(".name").expect("r"),
             c.anchor,
-            false,
+            Want::Id,
             &mut need,
         )
         .expect("id checks");
@@ -735,7 +758,7 @@ mod tests {
             ("/people.people[5:].position", vec![]),
         ] {
             let p = MessagePath::parse(path).expect("p");
-            let c = check(&s, path, &p.steps, Elem::Msg(0), true, &mut need).expect(path);
+            let c = check(&s, path, &p.steps, Elem::Msg(0), Want::Position, &mut need).expect(path);
             let mut hits = Vec::new();
             c.eval(&v, &mut hits);
             let xs: Vec<f64> = hits
@@ -761,9 +784,16 @@ mod tests {
             } else {
                 parse_relative(path).expect("parses")
             };
-            check(&s, path, &steps, Elem::Msg(0), pos, &mut need.clone())
-                .expect_err(path)
-                .to_string()
+            check(
+                &s,
+                path,
+                &steps,
+                Elem::Msg(0),
+                if pos { Want::Position } else { Want::Id },
+                &mut need.clone(),
+            )
+            .expect_err(path)
+            .to_string()
         };
         let m = e("/people.persons[:].position", true);
         assert!(
@@ -785,7 +815,7 @@ mod tests {
         assert!(m.contains("cannot equal"), "{m}");
         // The decoder then reads only what the checked paths need.
         let p = MessagePath::parse("/people.people[:].position").expect("p");
-        check(&s, "p", &p.steps, Elem::Msg(0), true, &mut need).expect("ok");
+        check(&s, "p", &p.steps, Elem::Msg(0), Want::Position, &mut need).expect("ok");
         assert_eq!(need.0[0], vec![false, true]);
         let d = Decoder::new(s.clone(), need, Wire::Cdr, 100);
         assert!(d.decode(&[0, 1, 0, 0]).is_err());

@@ -1,5 +1,6 @@
 //! Command-line interface (clap derive): one module per group of commands.
 
+mod export;
 mod learn;
 mod plan;
 mod recording;
@@ -7,6 +8,7 @@ mod run;
 mod simulate;
 mod worker;
 
+pub use export::ExportArgs;
 pub use learn::{LearnArgs, ModelRunArgs, PredictArgs};
 pub use plan::{PlanArgs, SolverArg};
 pub use recording::{CsvArgs, InspectArgs, SynthArgs};
@@ -33,6 +35,8 @@ pub struct Cli {
 pub enum Command {
     /// Inspect recordings: topics, types, counts, rates, duration, data quality.
     Inspect(InspectArgs),
+    /// Message-path values of recordings as CSV and Parquet (raw values).
+    Export(ExportArgs),
     /// Generate a scenario dataset (rosbag2 + manifest) following the paper's protocol.
     Synth(SynthArgs),
     /// Incremental GMM/GMR training over trial logs, a model snapshot per trial.

@@ -1,6 +1,6 @@
 //! `inspect`, `synth` and `learn`.
 
-use crate::cli::{CsvArgs, InspectArgs, LearnArgs, SynthArgs};
+use crate::cli::{CsvArgs, ExportArgs, InspectArgs, LearnArgs, SynthArgs};
 use crate::progress::Bar;
 use anyhow::Result;
 use coworker::pipeline::{inspect::Inspect, learn::Learn, synth::Synth, Outcome};
@@ -57,6 +57,20 @@ pub fn learn(a: LearnArgs) -> Result<Outcome> {
         lines: Default::default(),
     };
     coworker::pipeline::learn::run(&p, &Bar::new("learn"))
+}
+
+pub fn export(a: ExportArgs) -> Result<Outcome> {
+    let p = coworker::pipeline::export::Export {
+        recordings: a.recordings,
+        paths: a.paths,
+        person_id: a.person_id,
+        person_id_divisor: a.person_id_divisor,
+        out: a.out,
+        force: a.force,
+        allow_outside_paths: a.allow_outside_paths,
+        lines: Default::default(),
+    };
+    coworker::pipeline::export::run(&p, &Bar::new("export"))
 }
 
 /// The library's CSV layout.
