@@ -24,9 +24,123 @@ pub enum Kind {
     Csv,
 }
 
+/// One end of a time window: seconds from the recording's first message,
+/// or an absolute time (ns since the epoch, from RFC 3339).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Bound {
+    /// Seconds after the first message's log time.
+    FromStart(f64),
+    /// Log time, ns since the epoch.
+    At(i64),
+}
+
+impl Bound {
+    /// `12.5` (seconds from the first message) or an RFC 3339 time
+    /// (`2026-01-05T09:00:30Z`, `...+01:00`, fractional seconds allowed).
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let t = text.trim();
+        if let Ok(s) = t.parse::<f64>() {
+            return if s.is_finite() && s >= 0.0 {
+                Ok(Self::FromStart(s))
+            } else {
+                Err(format!(
+                    "{text:?}: seconds from the first message must be >= 0"
+                ))
+            };
+        }
+        rfc3339_ns(t).map(Self::At).ok_or_else(|| {
+            format!("{text:?} is neither seconds from the first message nor an RFC 3339 time such as 2026-01-05T09:00:30Z")
+        })
+    }
+
+    fn ns(self, origin_ns: u64) -> i64 {
+        match self {
+            Self::FromStart(s) => origin_ns as i64 + (s * 1e9).round() as i64,
+            Self::At(ns) => ns,
+        }
+    }
+}
+
+/// `YYYY-MM-DDTHH:MM:SS[.f](Z|+HH:MM|-HH:MM)` -> ns since the epoch.
+pub fn rfc3339_ns(t: &str) -> Option<i64> {
+    let b = t.as_bytes();
+    if b.len() < 20
+        || b[4] != b'-'
+        || b[7] != b'-'
+        || !matches!(b[10], b'T' | b't' | b' ')
+        || b[13] != b':'
+        || b[16] != b':'
+    {
+        return None;
+    }
+    let num = |r: std::ops::Range<usize>| t.get(r)?.parse::<i64>().ok();
+    let (y, mo, d, h, mi, se) = (
+        num(0..4)?,
+        num(5..7)?,
+        num(8..10)?,
+        num(11..13)?,
+        num(14..16)?,
+        num(17..19)?,
+    );
+    if !(1..=12).contains(&mo) || !(1..=31).contains(&d) || h > 23 || mi > 59 || se > 60 {
+        return None;
+    }
+    let mut i = 19;
+    let mut frac_ns = 0i64;
+    if b.get(i) == Some(&b'.') {
+        let start = i + 1;
+        i = start;
+        while i < b.len() && b[i].is_ascii_digit() {
+            i += 1;
+        }
+        let digits = &t[start..i];
+        if digits.is_empty() {
+            return None;
+        }
+        let d9: String = digits
+            .chars()
+            .chain(std::iter::repeat('0'))
+            .take(9)
+            .collect();
+        frac_ns = d9.parse().ok()?;
+    }
+    let offset_s = match &t[i..] {
+        "Z" | "z" => 0,
+        o if o.len() == 6 && (o.starts_with('+') || o.starts_with('-')) && &o[3..4] == ":" => {
+            let sign = if o.starts_with('-') { -1 } else { 1 };
+            sign * (o[1..3].parse::<i64>().ok()? * 3600 + o[4..6].parse::<i64>().ok()? * 60)
+        }
+        _ => return None,
+    };
+    // Days from the civil date (proleptic Gregorian), Howard Hinnant's algorithm.
+    let (y2, m2) = if mo <= 2 {
+        (y - 1, mo + 9)
+    } else {
+        (y, mo - 3)
+    };
+    let era = y2.div_euclid(400);
+    let yoe = y2 - era * 400;
+    let doy = (153 * m2 + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    let secs = days * 86_400 + h * 3600 + mi * 60 + se - offset_s;
+    Some(secs * 1_000_000_000 + frac_ns)
+}
+
+/// The messages to read: log times from `start` to `end` (inclusive).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TimeWindow {
+    /// First log time kept.
+    pub start: Option<Bound>,
+    /// Last log time kept.
+    pub end: Option<Bound>,
+}
+
 /// How to read recordings.
 #[derive(Debug, Clone)]
 pub struct ReadOptions {
+    /// The messages to read (`--start`, `--end`).
+    pub window: TimeWindow,
     /// Worker-position topic (MCAP/rosbag2).
     pub worker_topic: String,
     /// Its expected type.
@@ -52,6 +166,7 @@ impl ReadOptions {
     pub fn from_cell(cell: &crate::cell::Cell) -> Self {
         let s = &cell.params().sensor;
         Self {
+            window: TimeWindow::default(),
             worker_topic: s.worker_topic.clone(),
             worker_type: s.worker_type,
             record_length_limit: s.record_length_limit_bytes as usize,
@@ -121,8 +236,33 @@ fn for_each_message(
     kind: Kind,
     limit: usize,
     policy: super::untrusted::PathPolicy,
+    visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<Scans, RecordingError> {
+    for_each_message_in(path, kind, limit, policy, TimeWindow::default(), visit)
+}
+
+/// [`for_each_message`] of the messages in `window` (relative bounds count
+/// from the first message in file order).
+fn for_each_message_in(
+    path: &Path,
+    kind: Kind,
+    limit: usize,
+    policy: super::untrusted::PathPolicy,
+    window: TimeWindow,
     mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
 ) -> Result<Scans, RecordingError> {
+    let mut origin: Option<u64> = None;
+    let mut visit = move |ch: &ChannelInfo, log_ns: u64, data: &[u8]| {
+        if window == TimeWindow::default() {
+            return visit(ch, log_ns, data);
+        }
+        let o = *origin.get_or_insert(log_ns);
+        let t = log_ns as i64;
+        if window.start.is_some_and(|b| t < b.ns(o)) || window.end.is_some_and(|b| t > b.ns(o)) {
+            return Ok(());
+        }
+        visit(ch, log_ns, data)
+    };
     match kind {
         Kind::Mcap => {
             if std::fs::metadata(path)
@@ -383,11 +523,12 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
     let mut topics: BTreeMap<String, ()> = BTreeMap::new();
     let mut checked: Option<u16> = None;
     let mut others: Vec<u16> = Vec::new();
-    let (scans, warnings) = for_each_message(
+    let (scans, warnings) = for_each_message_in(
         path,
         kind,
         opts.record_length_limit,
         opts.paths,
+        opts.window,
         |ch, log_ns, data| {
             // Compare channel ids first; topic strings only once per channel.
             if checked != Some(ch.id) {
@@ -452,11 +593,12 @@ pub fn read_people(
         super::people::Collector::new(source.clone(), opts.frames.clone(), opts.max_array_len);
     let mut topics: BTreeMap<String, ()> = BTreeMap::new();
     let mut found = false;
-    let (scans, warnings) = for_each_message(
+    let (scans, warnings) = for_each_message_in(
         path,
         kind,
         opts.record_length_limit,
         opts.paths,
+        opts.window,
         |ch, log_ns, data| {
             if ch.topic != c.topic() {
                 topics.insert(ch.topic.clone(), ());
@@ -580,11 +722,12 @@ pub fn inspect(
     let mut worker: Vec<Sample> = Vec::new();
     let mut worker_origin: Option<i64> = None;
     let mut bad_worker: Option<RecordingError> = None;
-    let (scans, warnings) = for_each_message(
+    let (scans, warnings) = for_each_message_in(
         path,
         kind,
         opts.record_length_limit,
         opts.paths,
+        opts.window,
         |ch, log_ns, data| {
             let e = topics.entry(ch.topic.clone()).or_insert_with(|| T {
                 type_name: ch.schema_name.clone(),
@@ -691,11 +834,12 @@ pub fn worker_messages(
     let kind = kind_of(path)?;
     let mut out = Vec::new();
     let mut checked: Option<u16> = None;
-    for_each_message(
+    for_each_message_in(
         path,
         kind,
         opts.record_length_limit,
         opts.paths,
+        opts.window,
         |ch, log_ns, data| {
             if ch.topic != opts.worker_topic {
                 return Ok(());
@@ -733,11 +877,12 @@ pub fn for_each_topic_message(
 pub fn channels(path: &Path, opts: &ReadOptions) -> Result<Vec<ChannelInfo>, RecordingError> {
     let kind = kind_of(path)?;
     let mut out: Vec<ChannelInfo> = Vec::new();
-    for_each_message(
+    for_each_message_in(
         path,
         kind,
         opts.record_length_limit,
         opts.paths,
+        opts.window,
         |ch, _, _| {
             if !out.iter().any(|c| c.id == ch.id && c.topic == ch.topic) {
                 out.push(ch.clone());
@@ -746,4 +891,42 @@ pub fn channels(path: &Path, opts: &ReadOptions) -> Result<Vec<ChannelInfo>, Rec
         },
     )?;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Worked by hand: 2026-01-05T09:00:00Z is 1_767_603_600 s after the
+    /// epoch (the shipped dataset's first log time).
+    #[test]
+    fn rfc3339_times_by_hand() {
+        let t0 = 1_767_603_600_000_000_000i64;
+        assert_eq!(rfc3339_ns("2026-01-05T09:00:00Z"), Some(t0));
+        assert_eq!(rfc3339_ns("2026-01-05T10:00:00+01:00"), Some(t0));
+        assert_eq!(rfc3339_ns("2026-01-05T08:30:00-00:30"), Some(t0));
+        assert_eq!(
+            rfc3339_ns("2026-01-05T09:00:00.25Z"),
+            Some(t0 + 250_000_000)
+        );
+        assert_eq!(rfc3339_ns("1970-01-01T00:00:00Z"), Some(0));
+        assert_eq!(
+            rfc3339_ns("2000-03-01T00:00:00Z"),
+            Some(951_868_800_000_000_000)
+        );
+        for bad in [
+            "2026-01-05",
+            "2026-13-05T09:00:00Z",
+            "2026-01-05T09:00:00",
+            "2026-01-05T09:00:00.Z",
+        ] {
+            assert_eq!(rfc3339_ns(bad), None, "{bad}");
+        }
+        assert_eq!(Bound::parse("12.5"), Ok(Bound::FromStart(12.5)));
+        assert!(Bound::parse("-1").is_err());
+        assert_eq!(
+            Bound::parse("1970-01-01T00:00:01Z"),
+            Ok(Bound::At(1_000_000_000))
+        );
+    }
 }

@@ -67,6 +67,7 @@ pub fn run(a: &Inspect, out: &mut dyn Write, bar: Progress) -> Result<Outcome> {
         };
         let mut opts = ReadOptions::from_cell(&cell);
         opts.paths = super::path_policy(a.allow_outside_paths);
+        opts.window = a.worker.window()?;
         if let Some(t) = &a.topic {
             opts.worker_topic = t.clone();
         }

@@ -70,6 +70,7 @@ pub fn run(a: &Learn, bar: Progress) -> Result<Outcome> {
     };
     let (s, mut opts) = (&cell.params().sensor, ReadOptions::from_cell(&cell));
     opts.paths = super::path_policy(a.allow_outside_paths);
+    opts.window = a.worker.window()?;
     let mut warned = false;
     for p in participants {
         let sel = Selection {

@@ -85,12 +85,35 @@ pub struct WorkerFlags {
     pub person_id_divisor: Option<i64>,
     /// Which person (`sensor.person`: an id or `auto`).
     pub person: Option<String>,
+    /// First message read: seconds from the recording's first message, or RFC 3339.
+    pub start: Option<String>,
+    /// Last message read, the same way.
+    pub end: Option<String>,
 }
 
 impl WorkerFlags {
+    /// The time window of `--start` / `--end`.
+    pub fn window(&self) -> Result<crate::io::recording::TimeWindow> {
+        use crate::io::recording::{Bound, TimeWindow};
+        let b = |v: &Option<String>, flag: &str| {
+            v.as_deref()
+                .map(Bound::parse)
+                .transpose()
+                .map_err(|e| anyhow::anyhow!("{flag}: {e}"))
+        };
+        Ok(TimeWindow {
+            start: b(&self.start, "--start")?,
+            end: b(&self.end, "--end")?,
+        })
+    }
+
     /// The cell with these overrides, checked again.
     pub fn apply(&self, cell: Cell) -> Result<Cell> {
-        if *self == Self::default() {
+        if self.worker.is_none()
+            && self.person_id.is_none()
+            && self.person_id_divisor.is_none()
+            && self.person.is_none()
+        {
             return Ok(cell);
         }
         let mut p = cell.params().clone();
@@ -145,6 +168,8 @@ pub struct ModelInputs {
     pub trials: Vec<Trial>,
     /// `--allow-outside-paths`.
     pub paths: PathPolicy,
+    /// `--start` / `--end`.
+    pub window: crate::io::recording::TimeWindow,
     /// Where detail lines go.
     pub lines: Lines,
 }
@@ -183,6 +208,7 @@ impl ModelInputs {
             cell,
             trials,
             paths: path_policy(a.allow_outside_paths),
+            window: a.worker.window()?,
             lines: a.lines.clone(),
         })
     }
@@ -193,6 +219,7 @@ impl ModelInputs {
         let s = &self.cell.params().sensor;
         let mut opts = ReadOptions::from_cell(&self.cell);
         opts.paths = self.paths;
+        opts.window = self.window;
         let w =
             read_worker(&self.root.join(rel), &opts).with_context(|| format!("reading {rel}"))?;
         let (r, issues) = w.prepare(s.dt_s, s.max_gap_periods);

@@ -407,3 +407,36 @@ fn export_writes_every_value_raw_per_row() {
     );
     assert_eq!(csv.lines().count(), 1 + 60);
 }
+
+/// `--start` / `--end`: seconds from the first message, or RFC 3339 times,
+/// select the same messages.
+#[test]
+fn start_and_end_select_messages_by_time() {
+    let rec = "datasets/paper-cell/B/trial_11";
+    let count = |extra: &[&str]| {
+        let mut args = vec!["inspect", "--json", rec];
+        args.extend_from_slice(extra);
+        let o = common::run(&args);
+        assert!(matches!(common::code(&o), 0 | 3), "{}", common::stderr(&o));
+        let v: Value = serde_json::from_slice(&o.stdout).expect("json");
+        v[0]["topics"][0]["count"].as_u64().expect("count")
+    };
+    let all = count(&[]);
+    let rel = count(&["--start", "5", "--end", "10"]);
+    // The dataset's trial 11 of B starts at 2026-01-05T09:48:00Z.
+    let abs = count(&[
+        "--start",
+        "2026-01-05T09:48:05Z",
+        "--end",
+        "2026-01-05T10:48:10+01:00",
+    ]);
+    assert!(rel > 100 && rel < all / 2, "{rel} of {all}");
+    assert_eq!(rel, abs);
+    let o = common::run(&["inspect", rec, "--end", "soon"]);
+    assert_eq!(common::code(&o), 1);
+    assert!(
+        common::stderr(&o).contains("--end"),
+        "{}",
+        common::stderr(&o)
+    );
+}

@@ -1,9 +1,10 @@
-//! Who the worker is in a recording: flags shared by every command that
-//! reads recordings (each overrides the cell's `[sensor]` key of its name).
+//! Who the worker is in a recording and which part to read: flags shared by
+//! every command that reads recordings (the worker flags override the
+//! cell's `[sensor]` keys of their names).
 
 use clap::Args;
 
-/// `--worker`, `--person-id`, `--person-id-divisor`, `--person`.
+/// `--worker`, `--person-id`, `--person-id-divisor`, `--person`, `--start`, `--end`.
 #[derive(Debug, Args, Clone, Default)]
 pub struct WorkerArgs {
     /// The worker's position as a Foxglove message path, e.g.
@@ -21,4 +22,11 @@ pub struct WorkerArgs {
     /// working positions; the default).
     #[arg(long)]
     pub person: Option<String>,
+    /// Read from this time: seconds from the recording's first message
+    /// (`12.5`) or an RFC 3339 time (`2026-01-05T09:00:30Z`).
+    #[arg(long)]
+    pub start: Option<String>,
+    /// Read up to this time, the same way.
+    #[arg(long)]
+    pub end: Option<String>,
 }

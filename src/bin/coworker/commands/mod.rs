@@ -78,6 +78,8 @@ impl From<crate::cli::WorkerArgs> for coworker::pipeline::WorkerFlags {
             person_id: a.person_id,
             person_id_divisor: a.person_id_divisor,
             person: a.person,
+            start: a.start,
+            end: a.end,
         }
     }
 }
