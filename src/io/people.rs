@@ -263,6 +263,8 @@ impl Collector {
         let is_static = ch.topic == "/tf_static";
         let mut matched = Vec::new();
         for (parent, child, stamp, tf) in tfs {
+            // A zero stamp means "now" (tf2: latest): the log time.
+            let stamp = if stamp == 0 { log_ns as i64 } else { stamp };
             self.tf.add(&parent, &child, stamp, tf, is_static);
             if let (Source::Tf { prefix, suffix }, false) = (&self.source, is_static) {
                 let c = child.trim_start_matches('/');
@@ -383,9 +385,13 @@ impl Collector {
         let tf_source = matches!(self.source, Source::Tf { .. });
         let mut tracks = Vec::with_capacity(self.tracks.len());
         for (id, acc) in self.tracks {
+            // TF people share /tf with every other frame (and may come one
+            // body per message): their losses are the gaps in time only.
             let mut lost_ns = Vec::new();
-            for w in acc.message.windows(2) {
-                lost_ns.extend(times[w[0] + 1..w[1]].iter().copied());
+            if !tf_source {
+                for w in acc.message.windows(2) {
+                    lost_ns.extend(times[w[0] + 1..w[1]].iter().copied());
+                }
             }
             let mut points = acc.points;
             for (p, &f) in points.iter_mut().zip(&acc.frame) {
@@ -492,6 +498,15 @@ pub fn choose<'p>(
         });
     }
     if people.tracks.len() == 1 && people.tracks[0].id.is_none() {
+        if let Choice::Id(want) = choice {
+            return Err(RecordingError::Person {
+                path: path.to_owned(),
+                reason: format!(
+                    "--person {want}: {} has no person ids (give --person-id)",
+                    people.source
+                ),
+            });
+        }
         return Ok((&people.tracks[0], String::new()));
     }
     match choice {
@@ -528,9 +543,11 @@ pub fn choose<'p>(
                     })
                     .count()
             };
+            // Ties go to the first track (in id order).
             let best = people
                 .tracks
                 .iter()
+                .rev()
                 .max_by_key(|t| (at(t), t.points.len()))
                 .expect("non-empty");
             Ok((

@@ -165,7 +165,11 @@ impl Buffer {
     ) {
         let e = self.edges.entry(clean(child).to_string()).or_default();
         e.parent = clean(parent).to_string();
-        e.is_static |= is_static;
+        // A frame republished the other way (static <-> dynamic) starts over.
+        if e.is_static != is_static {
+            e.samples.clear();
+        }
+        e.is_static = is_static;
         if is_static {
             e.samples = vec![(stamp_ns, tf)];
             return;
@@ -219,31 +223,41 @@ impl Buffer {
         }
     }
 
-    /// `frame` -> the tree's root: the chain of (child, transform) at `t_ns`.
-    fn to_root(&self, frame: &str, t_ns: i64) -> Result<(String, Transform), TfError> {
-        let mut f = clean(frame).to_string();
-        let mut acc = Transform::IDENTITY;
-        for _ in 0..64 {
-            let Some(e) = self.edges.get(&f) else {
-                return Ok((f, acc));
-            };
-            acc = self.edge_at(&f, e, t_ns)?.then(&acc);
-            f = e.parent.clone();
+    /// `frame` and its ancestors up to the tree's root.
+    fn ancestors(&self, frame: &str) -> Vec<String> {
+        let mut v = vec![clean(frame).to_string()];
+        while v.len() < 64 {
+            match self.edges.get(v.last().expect("non-empty")) {
+                Some(e) => v.push(e.parent.clone()),
+                None => break,
+            }
         }
-        Ok((f, acc))
+        v
     }
 
-    /// The transform mapping points in `from` to points in `to` at `t_ns`.
+    /// `frame` -> `up` (an ancestor of it) at `t_ns`, composing only the
+    /// edges between them.
+    fn up_to(&self, chain: &[String], up: &str, t_ns: i64) -> Result<Transform, TfError> {
+        let mut acc = Transform::IDENTITY;
+        for f in chain.iter().take_while(|f| f.as_str() != up) {
+            let e = &self.edges[f];
+            acc = self.edge_at(f, e, t_ns)?.then(&acc);
+        }
+        Ok(acc)
+    }
+
+    /// The transform mapping points in `from` to points in `to` at `t_ns`,
+    /// through their lowest common ancestor (edges above it are not used).
     pub fn lookup(&self, to: &str, from: &str, t_ns: i64) -> Result<Transform, TfError> {
         if clean(to) == clean(from) {
             return Ok(Transform::IDENTITY);
         }
-        let (ra, a) = self.to_root(from, t_ns)?;
-        let (rb, b) = self.to_root(to, t_ns)?;
+        let (ca, cb) = (self.ancestors(from), self.ancestors(to));
         let known = |f: &str| {
             self.edges.contains_key(clean(f)) || self.edges.values().any(|e| e.parent == clean(f))
         };
-        if ra != rb || !known(from) || !known(to) {
+        let common = ca.iter().find(|f| cb.contains(f));
+        let Some(common) = common.filter(|_| known(from) && known(to)) else {
             let frames = self.frames();
             return Err(TfError::Unconnected {
                 from: from.to_string(),
@@ -254,7 +268,9 @@ impl Buffer {
                     frames.join(", ")
                 },
             });
-        }
+        };
+        let a = self.up_to(&ca, common, t_ns)?;
+        let b = self.up_to(&cb, common, t_ns)?;
         Ok(b.inverse().then(&a))
     }
 }
@@ -374,8 +390,20 @@ mod tests {
         assert!(close(p, [1.0, 3.0, 0.5]), "{p:?}");
         let back = b.lookup("body_a", "world", 0).expect("inverse").apply(p);
         assert!(close(back, [0.0; 3]), "{back:?}");
+        // Only the edges up to the common ancestor are used: a dynamic
+        // edge above it with no sample near the time does not matter.
+        b.add("map", "world", 10_000_000_000, Transform::IDENTITY, false);
+        let p2 = b
+            .lookup("world", "body_a", 0)
+            .expect("below the stale edge")
+            .apply([0.0; 3]);
+        assert!(close(p2, p), "{p2:?}");
+        assert!(
+            b.lookup("map", "body_a", 0).is_err(),
+            "through the stale edge"
+        );
         let e = b.lookup("cell", "camera", 0).expect_err("unknown");
-        assert!(e.to_string().contains("body_a, cell, world"), "{e}");
+        assert!(e.to_string().contains("body_a, cell, map, world"), "{e}");
     }
 
     #[test]

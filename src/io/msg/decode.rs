@@ -249,6 +249,11 @@ impl Decoder {
 
     fn message(&self, c: &mut Cursor<'_>, ty: usize, keep: bool) -> Result<Value, DecodeError> {
         let def = &self.schema.types[ty];
+        // ROS 2 gives an empty type one `uint8` member that its definition
+        // text does not list (rosidl's structure_needs_at_least_one_member).
+        if def.fields.is_empty() && self.wire == Wire::Cdr {
+            c.take(1)?;
+        }
         let mut out = Vec::with_capacity(if keep { def.fields.len() } else { 0 });
         for (i, f) in def.fields.iter().enumerate() {
             let want = keep && self.need.0[ty][i];
@@ -290,7 +295,9 @@ impl Decoder {
                         bound.unwrap_or(0)
                     )));
                 }
-                if n > self.max_array {
+                // The limit guards what is decoded; a skipped primitive
+                // sequence is bounded by the bytes left (checked below).
+                if n > self.max_array && (keep || matches!(elem, Elem::Msg(_))) {
                     return Err(err(format!(
                         "sequence of {n} elements exceeds the limit of {}",
                         self.max_array
@@ -310,7 +317,7 @@ impl Decoder {
                 n
             }
         };
-        if n > self.max_array {
+        if n > self.max_array && (keep || matches!(elem, Elem::Msg(_))) {
             return Err(DecodeError {
                 offset: c.base + c.pos,
                 field: String::new(),
@@ -528,6 +535,38 @@ mod tests {
                 assert!(!e.field.is_empty(), "cut {cut}: {e}");
             }
         }
+    }
+
+    /// An empty ROS 2 type takes one byte on the wire; a long primitive
+    /// sequence nobody reads is skipped whatever the array limit.
+    #[test]
+    fn empty_types_and_skipped_long_sequences() {
+        let s = Schema::parse(
+            "p/T",
+            "std_msgs/Empty e\nuint8[] data\nfloat64 x\n===\nMSG: std_msgs/Empty\n",
+        )
+        .expect("schema");
+        let mut w = vec![0u8, 1, 0, 0, 0, 0, 0, 0];
+        w.extend_from_slice(&1000u32.to_le_bytes());
+        w.extend(std::iter::repeat_n(7u8, 1000));
+        while (w.len() - 4) % 8 != 0 {
+            w.push(0);
+        }
+        w.extend_from_slice(&2.5f64.to_le_bytes());
+        let mut need = Need::none(&s);
+        need.mark(Schema::ROOT, 2);
+        let v = Decoder::new(s.clone(), need, Wire::Cdr, 10)
+            .decode(&w)
+            .expect("decodes");
+        assert_eq!(
+            v,
+            Value::Msg(vec![Value::Skipped, Value::Skipped, Value::Float(2.5)])
+        );
+        // Decoded, the same sequence is over the limit.
+        let e = Decoder::new(s.clone(), Need::all(&s), Wire::Cdr, 10)
+            .decode(&w)
+            .expect_err("limit");
+        assert!(e.reason.contains("limit of 10"), "{e}");
     }
 
     #[test]

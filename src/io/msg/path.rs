@@ -1,5 +1,6 @@
 //! Message paths in the syntax Foxglove users write: `/topic.field.sub`,
-//! `[i]` (negative from the end), `[a:b]` slices (`[:]` every element), and
+//! `[i]` (negative from the end), `[a:b]` slices that include both ends
+//! (`[:]` every element), and
 //! `{field==value}` filters on a message (numbers, `"strings"`, `true` /
 //! `false`). A path names where the worker's positions are; a relative path
 //! (`.id`) names a field of each element the path's last slice yields (the
@@ -612,10 +613,17 @@ fn walk<'v>(
             }
         }
         (CStep::Slice(s, e), Value::Array(a)) => {
+            // Foxglove's slices include their end: [1:3] is elements 1, 2, 3.
             let n = a.len() as i64;
-            let clamp = |x: i64| (if x < 0 { n + x } else { x }).clamp(0, n) as usize;
-            let (lo, hi) = (s.map_or(0, clamp), e.map_or(a.len(), clamp));
-            for x in a.get(lo..hi.max(lo)).unwrap_or(&[]) {
+            let at = |x: i64| if x < 0 { n + x } else { x };
+            let lo = s.map_or(0, at).max(0);
+            let hi = e.map_or(n - 1, at).min(n - 1);
+            let range = if lo > hi || n == 0 {
+                0..0
+            } else {
+                lo as usize..hi as usize + 1
+            };
+            for x in &a[range] {
                 walk(rest, x, x, out);
             }
         }
@@ -754,8 +762,13 @@ mod tests {
         for (path, want) in [
             ("/people.people[:]{name==\"carol\"}.position", vec![3.0]),
             ("/people.people[-1].position", vec![3.0]),
-            ("/people.people[0:2].position", vec![1.0, 2.0]),
+            // Slices include their end, as in Foxglove.
+            ("/people.people[0:1].position", vec![1.0, 2.0]),
+            ("/people.people[1:1].position", vec![2.0]),
+            ("/people.people[-2:-1].position", vec![2.0, 3.0]),
+            ("/people.people[:].position", vec![1.0, 2.0, 3.0]),
             ("/people.people[5:].position", vec![]),
+            ("/people.people[2:0].position", vec![]),
         ] {
             let p = MessagePath::parse(path).expect("p");
             let c = check(&s, path, &p.steps, Elem::Msg(0), Want::Position, &mut need).expect(path);
