@@ -30,6 +30,8 @@ pub struct Inspect {
     /// Print the message paths to positions in this topic's type (and the
     /// person-id fields beside them) instead of describing the recordings.
     pub schema: Option<String>,
+    /// List only these topics (names, `*` matching any run of characters).
+    pub topics: Vec<String>,
     /// Where errors of single recordings go.
     pub lines: Lines,
 }
@@ -88,7 +90,11 @@ pub fn run(a: &Inspect, out: &mut dyn Write, bar: Progress) -> Result<Outcome> {
         }
         let s = &cell.params().sensor;
         match recording::inspect(path, &opts, s.dt_s, s.max_gap_periods) {
-            Ok(info) => {
+            Ok(mut info) => {
+                if !a.topics.is_empty() {
+                    info.topics
+                        .retain(|t| a.topics.iter().any(|p| glob(p, &t.name)));
+                }
                 warned |= info.has_warnings();
                 if a.json {
                     infos.push(serde_json::to_value(&info)?);
@@ -204,4 +210,36 @@ fn print_schema(
         writeln!(out, "  --worker {topic}{p}{ids}")?;
     }
     Ok(())
+}
+
+/// `*` matches any run of characters; everything else itself.
+pub fn glob(pattern: &str, name: &str) -> bool {
+    let parts: Vec<&str> = pattern.split('*').collect();
+    if parts.len() == 1 {
+        return pattern == name;
+    }
+    let (first, last) = (parts[0], parts[parts.len() - 1]);
+    if !name.starts_with(first) || name.len() < first.len() + last.len() || !name.ends_with(last) {
+        return false;
+    }
+    let mut rest = &name[first.len()..name.len() - last.len()];
+    for p in &parts[1..parts.len() - 1] {
+        match rest.find(p) {
+            Some(i) => rest = &rest[i + p.len()..],
+            None => return false,
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn topic_globs() {
+        use super::glob;
+        assert!(glob("/tf", "/tf") && !glob("/tf", "/tf_static"));
+        assert!(glob("/tf*", "/tf_static") && glob("/people/*", "/people/poses"));
+        assert!(glob("*/markers", "/body_tracking/markers") && glob("/a*b*c", "/aXbYc"));
+        assert!(!glob("/a*b*c", "/aXcYb") && !glob("/ab*ba", "/aba"));
+    }
 }

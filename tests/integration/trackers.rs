@@ -440,3 +440,62 @@ fn start_and_end_select_messages_by_time() {
         common::stderr(&o)
     );
 }
+
+/// The fixtures without positions: every JointState position and velocity,
+/// and every hri IdsList id, exported and equal to the writer's.
+#[test]
+fn joint_states_and_id_lists_export_the_writers_values() {
+    let all = expected();
+    let d = tempfile::tempdir().expect("tmp");
+    let out = d.path().to_str().expect("utf-8").to_string();
+    for (dir, path, key) in [
+        ("joint_state", "/joint_states.position[:]", "position"),
+        ("joint_state", "/joint_states.velocity[:]", "velocity"),
+        ("hri_ids_tf", "/humans/bodies/tracked.ids[:]", "ids"),
+    ] {
+        let o = common::run(&[
+            "export",
+            &format!("tests/fixtures/trackers/{dir}"),
+            "--path",
+            path,
+            "--out",
+            &out,
+            "--force",
+        ]);
+        assert_eq!(common::code(&o), 0, "{}", common::stderr(&o));
+        let file = std::path::Path::new(&out).join(dir).join(format!(
+            "{}.csv",
+            path.trim_start_matches('/')
+                .replace(['/', '.'], "_")
+                .replace("[:]", "")
+        ));
+        let csv =
+            std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+        let got: Vec<(u64, String)> = csv
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let c: Vec<&str> = l.split(',').collect();
+                (c[0].parse().expect("log time"), c[2].to_string())
+            })
+            .collect();
+        let e = &all[if dir == "joint_state" {
+            "joint_state"
+        } else {
+            "hri_ids_tf"
+        }];
+        let mut want = Vec::new();
+        for m in e["messages"].as_array().expect("messages") {
+            for v in m[key].as_array().expect("values") {
+                let t = m["log_time_ns"].as_u64().expect("t");
+                want.push((
+                    t,
+                    v.as_str()
+                        .map(String::from)
+                        .unwrap_or_else(|| format!("{:?}", v.as_f64().expect("number"))),
+                ));
+            }
+        }
+        assert_eq!(got, want, "{dir} {path}");
+    }
+}

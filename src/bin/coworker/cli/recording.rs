@@ -62,6 +62,9 @@ pub struct InspectArgs {
     /// person-id fields beside each), what `--worker` and `--person-id` take.
     #[arg(long, value_name = "TOPIC")]
     pub schema: Option<String>,
+    /// List only these topics (comma-separated; `*` matches any characters).
+    #[arg(long, value_delimiter = ',')]
+    pub topics: Vec<String>,
 }
 
 /// `coworker synth`.

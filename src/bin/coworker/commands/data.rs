@@ -16,6 +16,7 @@ pub fn inspect(a: InspectArgs) -> Result<Outcome> {
         allow_outside_paths: a.allow_outside_paths,
         worker: a.who.into(),
         schema: a.schema,
+        topics: a.topics,
         lines: Default::default(),
     };
     coworker::pipeline::inspect::run(&p, &mut std::io::stdout().lock(), &Bar::new("inspect"))
