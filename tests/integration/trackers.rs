@@ -125,11 +125,9 @@ fn every_tracker_type_decodes_to_the_writers_values() {
                 .count();
             assert_eq!(t.lost_ns.len(), lost, "{name} {id}");
         }
-        // The stamps are the headers' where the type has one.
-        if let Some(s) = msgs[0]["stamp_ns"]
-            .as_i64()
-            .filter(|_| name != "marker_array" && name != "tf_only")
-        {
+        // The stamps are the headers' where the type has one (the
+        // markers' own for MarkerArray, which has no root header).
+        if let Some(s) = msgs[0]["stamp_ns"].as_i64().filter(|_| name != "tf_only") {
             let first = people
                 .tracks
                 .iter()

@@ -47,6 +47,9 @@ pub struct Extract {
     stamp: Option<(usize, usize)>,
     /// (header field, frame_id field) indices in the root.
     frame: Option<(usize, usize)>,
+    /// Without a root header: (header, stamp) indices in the elements of
+    /// the path's last slice.
+    element_stamp: Option<(usize, usize)>,
 }
 
 /// A payload's stamp and its values, each with its person id.
@@ -130,6 +133,11 @@ impl Extract {
             None => None,
         };
         let stamp = header_stamp(&s, &mut need);
+        // Types without a root header (MarkerArray): the elements' own stamp.
+        let element_stamp = match (stamp, worker.anchor) {
+            (None, Elem::Msg(t)) if t != Schema::ROOT => header_stamp_of(&s, t, &mut need),
+            _ => None,
+        };
         let frame = header_frame(&s, &mut need);
         Ok(Self {
             decoder: Decoder::new(s, need, wire, max_array),
@@ -138,6 +146,7 @@ impl Extract {
             divisor: sel.person_id_divisor,
             stamp,
             frame,
+            element_stamp,
         })
     }
 
@@ -155,9 +164,14 @@ impl Extract {
     /// each with its person id (export).
     pub fn values(&self, payload: &[u8]) -> Result<Values, decode::DecodeError> {
         let v = self.decoder.decode(payload)?;
-        let stamp = self.stamp.and_then(|(h, st)| stamp_of(&v, h, st));
+        let mut stamp = self.stamp.and_then(|(h, st)| stamp_of(&v, h, st));
         let mut hits = Vec::new();
         self.worker.eval(&v, &mut hits);
+        if stamp.is_none() {
+            if let (Some((h, st)), Some((_, anchor))) = (self.element_stamp, hits.first()) {
+                stamp = stamp_of(anchor, h, st);
+            }
+        }
         let mut out = Vec::with_capacity(hits.len());
         let mut ids = Vec::new();
         for (x, anchor) in hits {
@@ -204,6 +218,11 @@ impl Extract {
         });
         let mut hits = Vec::new();
         self.worker.eval(&v, &mut hits);
+        if out.stamp_ns.is_none() {
+            if let (Some((h, st)), Some((_, anchor))) = (self.element_stamp, hits.first()) {
+                out.stamp_ns = stamp_of(anchor, h, st);
+            }
+        }
         let mut ids = Vec::new();
         for (pos, anchor) in hits {
             let Some(p) = self.worker.position(pos) else {
@@ -232,7 +251,12 @@ impl Extract {
 /// The root's `header.stamp` (ROS 2 `builtin_interfaces/Time` or ROS 1
 /// `time`), marked as needed.
 fn header_stamp(s: &Schema, need: &mut Need) -> Option<(usize, usize)> {
-    let (h, hf) = s.root().field("header")?;
+    header_stamp_of(s, Schema::ROOT, need)
+}
+
+/// `header.stamp` of type `ty`, marked as needed.
+fn header_stamp_of(s: &Schema, ty: usize, need: &mut Need) -> Option<(usize, usize)> {
+    let (h, hf) = s.types[ty].field("header")?;
     let (Elem::Msg(ht), Arity::One) = (hf.elem, hf.arity) else {
         return None;
     };
@@ -242,7 +266,7 @@ fn header_stamp(s: &Schema, need: &mut Need) -> Option<(usize, usize)> {
         Elem::Prim(Prim::Time) => {}
         _ => return None,
     }
-    need.mark(Schema::ROOT, h);
+    need.mark(ty, h);
     need.mark(ht, st);
     Some((h, st))
 }
