@@ -396,13 +396,9 @@ impl Collector {
             let mut points = acc.points;
             for (p, &f) in points.iter_mut().zip(&acc.frame) {
                 let frame = &self.frame_names[f as usize];
-                let target = match (&self.frames.cell_frame, tf_source) {
-                    (Some(c), _) => Some(c.as_str()),
-                    // A TF person without a cell frame: in its parent's frame.
-                    (None, true) => None,
-                    (None, false) => None,
-                };
-                let xyz = match target {
+                // Without a cell frame: as recorded (a TF person in its
+                // parent's frame).
+                let xyz = match self.frames.cell_frame.as_deref() {
                     Some(c) if !frame.is_empty() && frame != c.trim_start_matches('/') => {
                         let tf = self.tf.lookup(c, frame, p.t_ns()).map_err(|e| RecordingError::Person {
                             path: path.to_owned(),
@@ -447,7 +443,8 @@ impl Collector {
     }
 }
 
-fn wire_of(path: &Path, ch: &ChannelInfo) -> Result<Wire, RecordingError> {
+/// The wire format of a channel's message encoding (`cdr` or `ros1`).
+pub fn wire_of(path: &Path, ch: &ChannelInfo) -> Result<Wire, RecordingError> {
     match ch.message_encoding.as_str() {
         "cdr" => Ok(Wire::Cdr),
         "ros1" => Ok(Wire::Ros1),

@@ -516,7 +516,7 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
         });
     }
     if let Some((source, choice, working)) = &opts.worker {
-        return read_worker_path(path, kind, opts, source, choice, working);
+        return read_worker_path(path, opts, source, choice, working);
     }
     let mut raw: Vec<(i64, f64, f64)> = Vec::new();
     let mut found_topic = false;
@@ -552,16 +552,7 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
     )?;
     check_profile(&scans)?;
     if !found_topic {
-        let available = if topics.is_empty() {
-            "(none)".to_string()
-        } else {
-            topics.keys().cloned().collect::<Vec<_>>().join(", ")
-        };
-        return Err(RecordingError::TopicMissing {
-            path: path.to_owned(),
-            topic: opts.worker_topic.clone(),
-            available,
-        });
+        return Err(topic_missing(path, &opts.worker_topic, topics.keys()));
     }
     let origin_ns = raw.first().map(|r| r.0).unwrap_or(0);
     let samples = raw
@@ -580,6 +571,24 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
         issues: end_issues(&scans, warnings),
         losses: Vec::new(),
     })
+}
+
+/// The worker's topic is not in the recording: the error lists the topics it has.
+fn topic_missing<'a>(
+    path: &Path,
+    topic: &str,
+    have: impl Iterator<Item = &'a String>,
+) -> RecordingError {
+    let have: Vec<&str> = have.map(String::as_str).collect();
+    RecordingError::TopicMissing {
+        path: path.to_owned(),
+        topic: topic.to_string(),
+        available: if have.is_empty() {
+            "(none)".into()
+        } else {
+            have.join(", ")
+        },
+    }
 }
 
 /// Every person the worker source names (`sensor.worker`), in the cell frame.
@@ -613,16 +622,7 @@ pub fn read_people(
     )?;
     check_profile(&scans)?;
     if !found {
-        let available = if topics.is_empty() {
-            "(none)".to_string()
-        } else {
-            topics.keys().cloned().collect::<Vec<_>>().join(", ")
-        };
-        return Err(RecordingError::TopicMissing {
-            path: path.to_owned(),
-            topic: c.topic().to_string(),
-            available,
-        });
+        return Err(topic_missing(path, c.topic(), topics.keys()));
     }
     let people = c.finish(path)?;
     Ok((
@@ -634,7 +634,6 @@ pub fn read_people(
 
 fn read_worker_path(
     path: &Path,
-    _kind: Kind,
     opts: &ReadOptions,
     source: &super::people::Source,
     choice: &super::people::Choice,

@@ -8,7 +8,6 @@
 
 use super::{Lines, Outcome, Progress};
 use crate::io::mcap_scan::ChannelInfo;
-use crate::io::msg::decode::Wire;
 use crate::io::msg::path::{parse_relative, MessagePath, Want};
 use crate::io::msg::{ExportValue, Extract, Selector};
 use crate::io::recording::{for_each_topic_message, ReadOptions};
@@ -172,15 +171,10 @@ fn read_rows(rec: &std::path::Path, opts: &ReadOptions, sel: &Selector) -> Resul
             let k = match chans.iter().position(|(i, _)| *i == ch.id) {
                 Some(k) => k,
                 None => {
-                    let wire = if ch.message_encoding == "ros1" {
-                        Wire::Ros1
-                    } else {
-                        Wire::Cdr
-                    };
                     let x = Extract::with_want(
                         &ch.schema_name,
                         &ch.schema_text,
-                        wire,
+                        crate::io::people::wire_of(rec, ch)?,
                         sel,
                         opts.max_array_len,
                         Want::Any,

@@ -307,11 +307,6 @@ impl Lines {
         true
     }
 
-    /// Whether the command draws its own progress bars (not inside `run`).
-    pub fn bars(&self) -> bool {
-        self.log.is_none()
-    }
-
     /// A result line (stdout when run alone).
     pub fn out(&self, s: &str) {
         if !self.logged(s) {
