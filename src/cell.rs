@@ -123,6 +123,11 @@ pub struct SensorParams {
     pub cell_frame: Option<String>,
     /// The floor plane's two axes of the cell frame, e.g. `xy` (default) or `xz`.
     pub floor_axes: String,
+    /// Directories of `.msg` definitions (`DIR/<pkg>/msg/<Type>.msg`) for
+    /// recordings that carry only type names (rosbag2 sqlite3 from Humble),
+    /// besides the definitions coworker ships; relative to the cell file.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub msg_paths: Vec<std::path::PathBuf>,
 }
 
 /// `xy` -> [0, 1]: the floor plane's axes (two distinct of x, y, z).
@@ -154,6 +159,7 @@ impl Default for SensorParams {
             max_array_len: 100_000,
             cell_frame: None,
             floor_axes: "xy".into(),
+            msg_paths: Vec::new(),
         }
     }
 }

@@ -315,6 +315,39 @@ pub fn decode_stamped_xy(payload: &[u8]) -> Result<(i64, f64, f64, f64), CdrErro
     Ok((sec as i64 * 1_000_000_000 + nanosec as i64, x, y, z))
 }
 
+/// [`decode_stamped_xy`] for the ROS 1 serialisation (a ROS 1 bag): little
+/// endian, no alignment, `Header` = uint32 seq, time (uint32 sec, uint32
+/// nsec), string (uint32 length, bytes).
+#[inline]
+pub fn decode_stamped_xy_ros1(payload: &[u8]) -> Result<(i64, f64, f64, f64), CdrError> {
+    let short = |offset: usize, field: &'static str, need: usize| CdrError::Short {
+        offset,
+        field,
+        need: need.saturating_sub(payload.len().saturating_sub(offset)),
+    };
+    let u32_at = |i: usize, field| {
+        payload
+            .get(i..i + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .ok_or_else(|| short(i, field, 4))
+    };
+    let sec = u32_at(4, "header.stamp.secs")?;
+    let nsec = u32_at(8, "header.stamp.nsecs")?;
+    let len = u32_at(12, "header.frame_id")?;
+    let at = 16usize
+        .checked_add(len as usize)
+        .filter(|&a| a <= payload.len())
+        .ok_or(CdrError::BadLength { offset: 12, len })?;
+    let f = |i: usize, field| {
+        payload
+            .get(i..i + 8)
+            .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
+            .ok_or_else(|| short(i, field, 8))
+    };
+    let (x, y, z) = (f(at, "x")?, f(at + 8, "y")?, f(at + 16, "z")?);
+    Ok((sec as i64 * 1_000_000_000 + nsec as i64, x, y, z))
+}
+
 /// Little-endian CDR writer.
 #[derive(Debug, Default)]
 pub struct Writer {

@@ -47,10 +47,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Cell, CellFileError> {
             });
         }
     }
-    let params: CellParams = toml::from_str(text).map_err(|e| CellFileError::Parse {
+    let mut params: CellParams = toml::from_str(text).map_err(|e| CellFileError::Parse {
         path: path.to_owned(),
         message: e.to_string().trim_end().to_owned(),
     })?;
+    // Message definition directories are relative to the cell file.
+    let dir = path.parent().unwrap_or(Path::new(""));
+    for p in &mut params.sensor.msg_paths {
+        if p.is_relative() {
+            *p = dir.join(&*p);
+        }
+    }
     params.check().map_err(|source| CellFileError::Check {
         path: path.to_owned(),
         source,

@@ -5,6 +5,7 @@ pub mod atomic;
 pub mod cdr;
 pub mod cell_file;
 pub mod csv_track;
+pub mod db3;
 pub mod manifest;
 pub mod mcap_scan;
 pub mod model_file;
@@ -12,6 +13,7 @@ pub mod msg;
 pub mod panic_guard;
 pub mod people;
 pub mod recording;
+pub mod rosbag1;
 pub mod rosbag2;
 pub mod table;
 pub mod tf;
@@ -53,6 +55,26 @@ pub enum RecordingError {
         /// Bytes read when the problem was found.
         offset: u64,
         /// What the reader reported.
+        reason: String,
+    },
+    /// A ROS 1 bag is broken before its end.
+    #[error("{}: corrupt ROS 1 bag in the record at byte {offset}: {reason}", path.display())]
+    CorruptBag {
+        /// The file.
+        path: PathBuf,
+        /// Where the record starts.
+        offset: u64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A rosbag2 sqlite3 database cannot be read (or is not one).
+    #[error("{}: unreadable rosbag2 sqlite3 database ({place}): {reason}", path.display())]
+    CorruptDb {
+        /// The file.
+        path: PathBuf,
+        /// The table and row, or the step, where it failed.
+        place: String,
+        /// What SQLite or the shape check reported.
         reason: String,
     },
     /// The header profile is not ROS 2.

@@ -22,6 +22,10 @@ pub enum Kind {
     Rosbag2,
     /// A CSV tracker export.
     Csv,
+    /// A ROS 1 bag (format 2.0).
+    Ros1Bag,
+    /// A rosbag2 sqlite3 file (`.db3`) on its own.
+    Db3,
 }
 
 /// One end of a time window: seconds from the recording's first message,
@@ -159,6 +163,9 @@ pub struct ReadOptions {
     pub frames: super::people::Frames,
     /// Most elements an array of a message may have.
     pub max_array_len: usize,
+    /// Directories of `.msg` definitions besides the shipped ones
+    /// (`sensor.msg_paths`), for recordings that carry only type names.
+    pub msg_paths: Vec<PathBuf>,
 }
 
 impl ReadOptions {
@@ -198,6 +205,7 @@ impl ReadOptions {
                 floor: crate::cell::floor_axes(&s.floor_axes).unwrap_or([0, 1]),
             },
             max_array_len: s.max_array_len as usize,
+            msg_paths: s.msg_paths.clone(),
         }
     }
 
@@ -222,6 +230,8 @@ pub fn kind_of(path: &Path) -> Result<Kind, RecordingError> {
     }
     match path.extension().and_then(|e| e.to_str()) {
         Some(e) if e.eq_ignore_ascii_case("csv") => Ok(Kind::Csv),
+        Some(e) if e.eq_ignore_ascii_case("bag") => Ok(Kind::Ros1Bag),
+        Some(e) if e.eq_ignore_ascii_case("db3") => Ok(Kind::Db3),
         _ => Ok(Kind::Mcap),
     }
 }
@@ -238,7 +248,7 @@ fn for_each_message(
     policy: super::untrusted::PathPolicy,
     visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
 ) -> Result<Scans, RecordingError> {
-    for_each_message_in(path, kind, limit, policy, TimeWindow::default(), visit)
+    for_each_message_in(path, kind, limit, policy, TimeWindow::default(), &[], visit)
 }
 
 /// [`for_each_message`] of the messages in `window` (relative bounds count
@@ -249,6 +259,7 @@ fn for_each_message_in(
     limit: usize,
     policy: super::untrusted::PathPolicy,
     window: TimeWindow,
+    msg_paths: &[PathBuf],
     mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
 ) -> Result<Scans, RecordingError> {
     let mut origin: Option<u64> = None;
@@ -277,22 +288,50 @@ fn for_each_message_in(
             Ok((vec![(path.to_owned(), s)], Vec::new()))
         }
         Kind::Rosbag2 => {
-            let (files, compression, warnings) = rosbag2::bag_files_with(path, policy)?;
+            let bag = rosbag2::bag_files_with(path, policy)?;
+            let mut warnings = bag.warnings;
+            let lib = match bag.storage {
+                rosbag2::Storage::Sqlite3 => Some(library(msg_paths)?),
+                rosbag2::Storage::Mcap => None,
+            };
             let mut out = Vec::new();
-            for f in files {
+            for f in bag.files {
                 if std::fs::metadata(&f).map(|m| m.len() == 0).unwrap_or(false) {
                     return Err(RecordingError::Empty { path: f });
                 }
-                let s = rosbag2::scan_file(&f, compression, limit, &mut visit)?;
+                let s = match &lib {
+                    Some(lib) => {
+                        let (s, w) =
+                            rosbag2::scan_db3(&f, bag.compression, limit, lib, &mut visit)?;
+                        warnings.extend(w);
+                        s
+                    }
+                    None => rosbag2::scan_file(&f, bag.compression, limit, &mut visit)?,
+                };
                 out.push((f, s));
             }
             Ok((out, warnings))
+        }
+        Kind::Db3 => {
+            let lib = library(msg_paths)?;
+            let (s, w) = rosbag2::scan_db3(path, rosbag2::Compression::None, limit, &lib, visit)?;
+            Ok((vec![(path.to_owned(), s)], w))
+        }
+        Kind::Ros1Bag => {
+            let (s, w) = super::rosbag1::scan_file(path, limit, visit)?;
+            Ok((vec![(path.to_owned(), s)], w))
         }
         Kind::Csv => Err(RecordingError::Unsupported {
             path: path.to_owned(),
             reason: "CSV has no topics".into(),
         }),
     }
+}
+
+/// The shipped message definitions and those under `msg_paths`.
+fn library(msg_paths: &[PathBuf]) -> Result<super::msg::library::Library, RecordingError> {
+    super::msg::library::Library::with_dirs(msg_paths)
+        .map_err(|(path, source)| RecordingError::Io { path, source })
 }
 
 /// One topic of a recording.
@@ -401,12 +440,14 @@ fn end_issues(scans: &[(PathBuf, ScanSummary)], warnings: Vec<String>) -> Vec<Is
 }
 
 /// Both PointStamped and PoseStamped are accepted whatever `sensor.worker_type` says:
-/// their CDR layouts share the header and position prefix that is decoded.
+/// their layouts (CDR and ROS 1) share the header and position prefix that is decoded.
 fn check_worker_channel(path: &Path, ch: &ChannelInfo) -> Result<PositionType, RecordingError> {
     let found = PositionType::from_ros_name(&ch.schema_name);
     match found {
-        Some(t) if ch.message_encoding == "cdr" => {
-            if ch.schema_encoding == "ros2msg" && !ch.schema_text.trim().is_empty() {
+        Some(t) if ch.message_encoding == "cdr" || ch.message_encoding == "ros1" => {
+            if matches!(ch.schema_encoding.as_str(), "ros2msg" | "ros1msg")
+                && !ch.schema_text.trim().is_empty()
+            {
                 let fields = ros2msg_fields(&ch.schema_text);
                 let want: &[(&str, &str)] = match t {
                     PositionType::PointStamped => &[("Header", "header"), ("Point", "point")],
@@ -437,7 +478,7 @@ fn check_worker_channel(path: &Path, ch: &ChannelInfo) -> Result<PositionType, R
             found: ch.schema_name.clone(),
             encoding: ch.message_encoding.clone(),
             expected: format!(
-                "{} or {} with cdr encoding",
+                "{} or {} with cdr or ros1 encoding",
                 PositionType::PointStamped.ros_name(),
                 PositionType::PoseStamped.ros_name()
             ),
@@ -476,7 +517,12 @@ fn decode_worker(
     log_ns: u64,
     data: &[u8],
 ) -> Result<(i64, f64, f64, f64), RecordingError> {
-    cdr::decode_stamped_xy(data).map_err(|source| RecordingError::BadMessage {
+    let d = if ch.message_encoding == "ros1" {
+        cdr::decode_stamped_xy_ros1(data)
+    } else {
+        cdr::decode_stamped_xy(data)
+    };
+    d.map_err(|source| RecordingError::BadMessage {
         path: path.to_owned(),
         topic: ch.topic.clone(),
         index,
@@ -489,7 +535,7 @@ fn decode_worker(
 fn check_profile(scans: &[(PathBuf, ScanSummary)]) -> Result<(), RecordingError> {
     match scans
         .iter()
-        .find(|(_, s)| !(s.profile == "ros2" || s.profile.is_empty()))
+        .find(|(_, s)| !(s.profile == "ros2" || s.profile == "ros1" || s.profile.is_empty()))
     {
         Some((f, s)) => Err(RecordingError::Profile {
             path: f.clone(),
@@ -529,6 +575,7 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
         opts.record_length_limit,
         opts.paths,
         opts.window,
+        &opts.msg_paths,
         |ch, log_ns, data| {
             // Compare channel ids first; topic strings only once per channel.
             if checked != Some(ch.id) {
@@ -608,6 +655,7 @@ pub fn read_people(
         opts.record_length_limit,
         opts.paths,
         opts.window,
+        &opts.msg_paths,
         |ch, log_ns, data| {
             if ch.topic != c.topic() {
                 topics.insert(ch.topic.clone(), ());
@@ -727,6 +775,7 @@ pub fn inspect(
         opts.record_length_limit,
         opts.paths,
         opts.window,
+        &opts.msg_paths,
         |ch, log_ns, data| {
             let e = topics.entry(ch.topic.clone()).or_insert_with(|| T {
                 type_name: ch.schema_name.clone(),
@@ -839,6 +888,7 @@ pub fn worker_messages(
         opts.record_length_limit,
         opts.paths,
         opts.window,
+        &opts.msg_paths,
         |ch, log_ns, data| {
             if ch.topic != opts.worker_topic {
                 return Ok(());
@@ -882,6 +932,7 @@ pub fn channels(path: &Path, opts: &ReadOptions) -> Result<Vec<ChannelInfo>, Rec
         opts.record_length_limit,
         opts.paths,
         opts.window,
+        &opts.msg_paths,
         |ch, _, _| {
             if !out.iter().any(|c| c.id == ch.id && c.topic == ch.topic) {
                 out.push(ch.clone());

@@ -1,7 +1,7 @@
-//! rosbag2 directories with MCAP storage: `metadata.yaml` (versions 4-9),
-//! `compression_mode` none, `file` (each file `*.mcap.zstd`, one zstd stream)
-//! and `message` (each payload its own zstd frame), and the writer coworker
-//! uses for its own bags.
+//! rosbag2 directories with MCAP or sqlite3 storage: `metadata.yaml`
+//! (versions 4-9), `compression_mode` none, `file` (each file
+//! `*.mcap.zstd` / `*.db3.zstd`, one zstd stream) and `message` (each
+//! payload its own zstd frame), and the writer coworker uses for its own bags.
 
 use super::atomic;
 use super::mcap_scan::{scan, ChannelInfo, ScanSummary};
@@ -25,13 +25,37 @@ pub enum Compression {
     Message,
 }
 
+/// The storage plugin of a bag's data files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Storage {
+    /// `mcap`.
+    Mcap,
+    /// `sqlite3` (`*.db3`).
+    Sqlite3,
+}
+
+/// A bag directory's data files, as [`bag_files`] finds them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BagFiles {
+    /// Data files in order.
+    pub files: Vec<PathBuf>,
+    /// Their compression.
+    pub compression: Compression,
+    /// Their storage.
+    pub storage: Storage,
+    /// What the reader had to guess (no metadata.yaml).
+    pub warnings: Vec<String>,
+}
+
 /// What coworker uses from `metadata.yaml`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Metadata {
     /// rosbag2 metadata version.
     pub version: u32,
-    /// Storage plugin (`mcap` is supported).
+    /// Storage plugin (`mcap` or `sqlite3`).
     pub storage_identifier: String,
+    /// The same, parsed.
+    pub storage: Storage,
     /// Data files relative to the bag directory.
     pub relative_file_paths: Vec<String>,
     /// Compression mode.
@@ -73,12 +97,15 @@ pub fn parse_metadata_with(
     let top: Top =
         serde_yaml::from_str(text).map_err(|e| meta(format!("not rosbag2 metadata: {e}")))?;
     let info = top.rosbag2_bagfile_information;
-    if info.storage_identifier != "mcap" {
-        return Err(meta(format!(
-            "storage {:?} is not supported; coworker reads MCAP storage (convert with `ros2 bag convert`)",
-            info.storage_identifier
-        )));
-    }
+    let storage = match info.storage_identifier.as_str() {
+        "mcap" => Storage::Mcap,
+        "sqlite3" => Storage::Sqlite3,
+        other => {
+            return Err(meta(format!(
+                "storage {other:?} is not supported; coworker reads mcap and sqlite3 storage"
+            )))
+        }
+    };
     let format = info.compression_format.unwrap_or_default();
     let mode = info.compression_mode.unwrap_or_default();
     let compression = match (mode.to_ascii_lowercase().as_str(), format.as_str()) {
@@ -106,6 +133,7 @@ pub fn parse_metadata_with(
     Ok(Metadata {
         version: info.version,
         storage_identifier: info.storage_identifier,
+        storage,
         relative_file_paths: info.relative_file_paths,
         compression,
     })
@@ -113,17 +141,14 @@ pub fn parse_metadata_with(
 
 /// A bag directory's data files and how they are compressed. A directory with
 /// no `metadata.yaml` (a recorder killed before writing it) falls back to its
-/// `*.mcap` files in name order, with a warning.
-pub fn bag_files(dir: &Path) -> Result<(Vec<PathBuf>, Compression, Vec<String>), RecordingError> {
+/// `*.mcap` (else `*.db3`) files in name order, with a warning.
+pub fn bag_files(dir: &Path) -> Result<BagFiles, RecordingError> {
     bag_files_with(dir, PathPolicy::default())
 }
 
 /// [`bag_files`] under a path policy: by default every data file must
 /// resolve inside the bag directory (symlinks followed).
-pub fn bag_files_with(
-    dir: &Path,
-    policy: PathPolicy,
-) -> Result<(Vec<PathBuf>, Compression, Vec<String>), RecordingError> {
+pub fn bag_files_with(dir: &Path, policy: PathPolicy) -> Result<BagFiles, RecordingError> {
     let meta_path = dir.join("metadata.yaml");
     let mut warnings = Vec::new();
     if meta_path.is_file() {
@@ -142,29 +167,48 @@ pub fn bag_files_with(
                 })
             })
             .collect::<Result<_, _>>()?;
-        return Ok((files, m.compression, warnings));
+        return Ok(BagFiles {
+            files,
+            compression: m.compression,
+            storage: m.storage,
+            warnings,
+        });
     }
     let rd = std::fs::read_dir(dir).map_err(|source| RecordingError::Io {
         path: dir.to_owned(),
         source,
     })?;
-    let mut files: Vec<PathBuf> = rd
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    files.sort();
-    if files.is_empty() {
-        return Err(RecordingError::Unsupported {
-            path: dir.to_owned(),
-            reason: "directory has neither metadata.yaml nor .mcap files".into(),
-        });
-    }
+    let all: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    let of = |ext: &str| {
+        let mut v: Vec<PathBuf> = all
+            .iter()
+            .filter(|p| p.extension().is_some_and(|e| e == ext))
+            .cloned()
+            .collect();
+        v.sort();
+        v
+    };
+    let (files, storage, ext) = match (of("mcap"), of("db3")) {
+        (m, _) if !m.is_empty() => (m, Storage::Mcap, "mcap"),
+        (_, d) if !d.is_empty() => (d, Storage::Sqlite3, "db3"),
+        _ => {
+            return Err(RecordingError::Unsupported {
+                path: dir.to_owned(),
+                reason: "directory has neither metadata.yaml nor .mcap or .db3 files".into(),
+            })
+        }
+    };
     warnings.push(format!(
-        "{}: no metadata.yaml (recorder stopped early?); reading {} .mcap file(s) in name order",
+        "{}: no metadata.yaml (recorder stopped early?); reading {} .{ext} file(s) in name order",
         dir.display(),
         files.len()
     ));
-    Ok((files, Compression::None, warnings))
+    Ok(BagFiles {
+        files,
+        compression: Compression::None,
+        storage,
+        warnings,
+    })
 }
 
 /// Scans one data file of a bag, undoing file or message compression.
@@ -194,15 +238,7 @@ pub fn scan_file(
                 source,
             })?;
             scan(f, file, limit, |ch, t, payload| {
-                buf.clear();
-                // The frame records its content size; cap it by the record limit.
-                let size = zstd::zstd_safe::get_frame_content_size(payload)
-                    .ok()
-                    .flatten()
-                    .unwrap_or(limit as u64)
-                    .min(limit as u64) as usize;
-                buf.reserve(size);
-                dec.decompress_to_buffer(payload, &mut buf).map_err(|e| {
+                unzstd(&mut dec, &mut buf, payload, limit).map_err(|e| {
                     RecordingError::Corrupt {
                         path: file.to_owned(),
                         offset: 0,
@@ -212,6 +248,79 @@ pub fn scan_file(
                 visit(ch, t, &buf)
             })
         }
+    }
+}
+
+/// Decompresses one zstd-framed payload into `buf` (cleared first), at most
+/// `limit` bytes.
+pub fn unzstd(
+    dec: &mut zstd::bulk::Decompressor<'_>,
+    buf: &mut Vec<u8>,
+    payload: &[u8],
+    limit: usize,
+) -> std::io::Result<()> {
+    buf.clear();
+    // The frame records its content size; cap it by the record limit.
+    let size = zstd::zstd_safe::get_frame_content_size(payload)
+        .ok()
+        .flatten()
+        .unwrap_or(limit as u64)
+        .min(limit as u64) as usize;
+    buf.reserve(size);
+    dec.decompress_to_buffer(payload, buf).map(|_| ())
+}
+
+/// Scans one sqlite3 data file of a bag, undoing file or message
+/// compression (a `*.db3.zstd` file is decompressed to a temporary file
+/// first: SQLite needs random access). Returns the summary and warnings.
+pub fn scan_db3(
+    file: &Path,
+    compression: Compression,
+    limit: usize,
+    lib: &super::msg::library::Library,
+    visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<(ScanSummary, Vec<String>), RecordingError> {
+    use super::db3::{scan_file, Payloads};
+    match compression {
+        Compression::None => scan_file(file, file, Payloads::Plain, limit, lib, visit),
+        Compression::Message => scan_file(file, file, Payloads::Zstd, limit, lib, visit),
+        Compression::File => {
+            let io = |source| RecordingError::Io {
+                path: file.to_owned(),
+                source,
+            };
+            let tmp = TempFile::new("db3");
+            let f = File::open(file).map_err(io)?;
+            let mut dec = zstd::stream::read::Decoder::new(f).map_err(io)?;
+            let mut out = File::create(&tmp.0).map_err(|source| RecordingError::Io {
+                path: tmp.0.clone(),
+                source,
+            })?;
+            std::io::copy(&mut dec, &mut out).map_err(|e| RecordingError::CorruptDb {
+                path: file.to_owned(),
+                place: "zstd file compression".into(),
+                reason: e.to_string(),
+            })?;
+            drop(out);
+            scan_file(&tmp.0, file, Payloads::Plain, limit, lib, visit)
+        }
+    }
+}
+
+/// A temporary file, removed when dropped.
+struct TempFile(PathBuf);
+
+impl TempFile {
+    fn new(ext: &str) -> Self {
+        static N: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Self(std::env::temp_dir().join(format!("coworker-{}-{n}.{ext}", std::process::id())))
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
     }
 }
 

@@ -288,7 +288,7 @@ impl TfDecoder {
         text: &str,
         wire: Wire,
     ) -> Result<Self, super::msg::schema::SchemaError> {
-        let s = Schema::parse(type_name, text)?;
+        let s = Schema::parse_dialect(type_name, text, wire.dialect())?;
         let need = Need::all(&s);
         Ok(Self {
             decoder: Decoder::new(s, need, wire, 10_000),

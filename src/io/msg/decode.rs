@@ -20,6 +20,16 @@ pub enum Wire {
     Ros1,
 }
 
+impl Wire {
+    /// The definition dialect of recordings on this wire.
+    pub fn dialect(self) -> super::schema::Dialect {
+        match self {
+            Self::Cdr => super::schema::Dialect::Ros2,
+            Self::Ros1 => super::schema::Dialect::Ros1,
+        }
+    }
+}
+
 /// A decoded value; a field nobody needed is [`Value::Skipped`].
 #[derive(Debug, Clone, PartialEq)]
 pub enum Value {

@@ -6,6 +6,7 @@
 //! ids) the paths name, plus the header stamp. Pure.
 
 pub mod decode;
+pub mod library;
 pub mod path;
 pub mod schema;
 
@@ -107,7 +108,7 @@ impl Extract {
         max_array: usize,
         want: Want,
     ) -> Result<Self, ExtractError> {
-        let s = Schema::parse(type_name, schema_text)?;
+        let s = Schema::parse_dialect(type_name, schema_text, wire.dialect())?;
         let mut need = Need::none(&s);
         let path_text = sel.worker.to_string();
         let worker = check(

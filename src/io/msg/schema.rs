@@ -18,9 +18,9 @@
 pub enum Prim {
     /// `bool`, one byte.
     Bool,
-    /// `byte` / `char` / `int8` / `uint8` (ROS 1 `char` is unsigned, `byte` signed).
+    /// `int8`, and ROS 1 `byte` (signed there).
     I8,
-    /// `uint8`, `char` (ROS 2 `byte` and `char` are unsigned octets).
+    /// `uint8`, `char`, and ROS 2 `byte` (an unsigned octet there).
     U8,
     /// `int16`.
     I16,
@@ -48,11 +48,24 @@ pub enum Prim {
     Duration,
 }
 
+/// Which ROS the definition text is from: the two disagree on `byte`
+/// (ROS 1: a signed `int8`, deprecated alias; ROS 2: an unsigned octet).
+/// `char` is an unsigned octet in both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Dialect {
+    /// `ros2msg` (MCAP, rosbag2).
+    #[default]
+    Ros2,
+    /// `ros1msg` (ROS 1 bags).
+    Ros1,
+}
+
 impl Prim {
-    fn parse(name: &str) -> Option<Self> {
+    fn parse(name: &str, dialect: Dialect) -> Option<Self> {
         Some(match name {
             "bool" => Self::Bool,
             "int8" => Self::I8,
+            "byte" if dialect == Dialect::Ros1 => Self::I8,
             "byte" | "char" | "uint8" => Self::U8,
             "int16" => Self::I16,
             "uint16" => Self::U16,
@@ -233,8 +246,17 @@ impl Schema {
         &self.types[Self::ROOT]
     }
 
-    /// Parses the definition `text` of the type `type_name`.
+    /// Parses the ROS 2 definition `text` of the type `type_name`.
     pub fn parse(type_name: &str, text: &str) -> Result<Self, SchemaError> {
+        Self::parse_dialect(type_name, text, Dialect::Ros2)
+    }
+
+    /// Parses the definition `text` of the type `type_name`, written for `dialect`.
+    pub fn parse_dialect(
+        type_name: &str,
+        text: &str,
+        dialect: Dialect,
+    ) -> Result<Self, SchemaError> {
         let root_name = normalize(type_name.trim());
         let err = |line: usize, message: String| SchemaError {
             type_name: root_name.clone(),
@@ -258,7 +280,7 @@ impl Schema {
             let pkg = r.name.split('/').next().unwrap_or("");
             let mut fields = Vec::with_capacity(r.fields.len());
             for (line, ty, arity, name) in &r.fields {
-                let elem = match Prim::parse(ty) {
+                let elem = match Prim::parse(ty, dialect) {
                     Some(p) => Elem::Prim(p),
                     None => {
                         let full = if ty == "Header" {
@@ -350,6 +372,16 @@ fn sections(text: &str, root: Option<&str>) -> Result<Vec<Raw>, (usize, String)>
     }
     out.extend(cur);
     Ok(out)
+}
+
+/// The message types the fields of one definition (no `MSG:` sections) use,
+/// as written (`Header`, `Point`, `geometry_msgs/Point`).
+pub fn used_types(text: &str) -> Vec<String> {
+    text.lines()
+        .filter_map(|l| parse_line(l.trim()).ok().flatten())
+        .map(|(ty, _, _)| ty)
+        .filter(|ty| Prim::parse(ty, Dialect::Ros2).is_none())
+        .collect()
 }
 
 /// A field line: Some((type, arity, name)); None for blanks, comments and constants.

@@ -1,0 +1,479 @@
+//! rosbag2 sqlite3 storage (`*.db3`), the default of `ros2 bag record` up to
+//! ROS 2 Humble: a `topics` table (id, name, type, serialization_format),
+//! a `messages` table (id, topic_id, timestamp, data) and, from Iron on, a
+//! `message_definitions` table (topic_type, encoding,
+//! encoded_message_definition) and a `schema` table (schema_version,
+//! ros_distro).
+//!
+//! The file is untrusted: it is opened read-only with `trusted_schema` off,
+//! SQLite's defensive mode on and the longest string or blob capped at the
+//! record length limit; a database with views or triggers is refused, and
+//! the tables' columns are checked before anything is read.
+//!
+//! Messages stream in timestamp order (rowid breaks ties): through the
+//! `timestamp` index where the recorder made one, else SQLite's sorter,
+//! which spills to temporary files, so memory stays bounded either way. A
+//! type without a `ros2msg` definition in the file (every Humble file)
+//! takes its definition from the message [`Library`]. A file shorter than
+//! its header says (a recorder killed mid-write) is read in rowid (write)
+//! order up to the first unreadable page: every message before it is kept
+//! and the scan reports [`ScanEnd::Truncated`]; any other failure is a
+//! [`RecordingError::CorruptDb`] naming the table and row.
+
+use super::mcap_scan::{ChannelInfo, ScanEnd, ScanSummary};
+use super::msg::library::Library;
+use super::RecordingError;
+use rusqlite::config::DbConfig;
+use rusqlite::limits::Limit;
+use rusqlite::{Connection, OpenFlags};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// The 16 bytes every SQLite 3 database starts with.
+pub const MAGIC: &[u8] = b"SQLite format 3\0";
+
+/// What the database header says about the file's size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Geometry {
+    page_size: u64,
+    /// Pages the header declares (None where the field is stale).
+    pages: Option<u64>,
+}
+
+fn geometry(head: &[u8]) -> Option<Geometry> {
+    if head.len() < 100 || &head[..16] != MAGIC {
+        return None;
+    }
+    let ps = u16::from_be_bytes([head[16], head[17]]) as u64;
+    let page_size = if ps == 1 { 65536 } else { ps };
+    let be = |i: usize| u32::from_be_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]);
+    // The in-header size is valid when "version-valid-for" equals the change counter.
+    let pages = (be(92) == be(24) && be(28) > 0).then(|| be(28) as u64);
+    Some(Geometry { page_size, pages })
+}
+
+/// How message payloads are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Payloads {
+    /// As serialised.
+    Plain,
+    /// Each one a zstd frame (`compression_mode: message`).
+    Zstd,
+}
+
+/// Scans a `.db3` file: `visit(channel, log_time_ns, payload)` for every
+/// message in timestamp order. `name` is the path errors report (the
+/// compressed file when `file` is its decompressed copy). Returns the scan
+/// summary and warnings.
+pub fn scan_file(
+    file: &Path,
+    name: &Path,
+    payloads: Payloads,
+    limit: usize,
+    lib: &Library,
+    mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<(ScanSummary, Vec<String>), RecordingError> {
+    let bad = |place: &str, reason: String| RecordingError::CorruptDb {
+        path: name.to_owned(),
+        place: place.to_string(),
+        reason,
+    };
+    let io = |source| RecordingError::Io {
+        path: name.to_owned(),
+        source,
+    };
+    let len = std::fs::metadata(file).map_err(io)?.len();
+    if len == 0 {
+        return Err(RecordingError::Empty {
+            path: name.to_owned(),
+        });
+    }
+    let mut head = [0u8; 100];
+    {
+        use std::io::Read;
+        let mut f = std::fs::File::open(file).map_err(io)?;
+        let n = f.read(&mut head).map_err(io)?;
+        if n < 100 {
+            return Err(bad(
+                "header",
+                format!("{n} bytes, shorter than an SQLite header"),
+            ));
+        }
+    }
+    let g = geometry(&head).ok_or_else(|| {
+        bad(
+            "header",
+            "not an SQLite 3 database (missing the `SQLite format 3` header)".into(),
+        )
+    })?;
+    let truncated = len % g.page_size != 0 || g.pages.is_some_and(|p| len < p * g.page_size);
+    let conn = open(file).map_err(|e| bad("open", e.to_string()))?;
+    check_shape(&conn).map_err(|(place, why)| bad(&place, why))?;
+    conn.set_limit(
+        Limit::SQLITE_LIMIT_LENGTH,
+        limit.min(i32::MAX as usize) as i32,
+    )
+    .map_err(|e| bad("open", e.to_string()))?;
+    let (channels, by_id, warnings) =
+        topics(&conn, name, lib).map_err(|(place, why)| bad(&place, why))?;
+    let distro = conn
+        .query_row("SELECT ros_distro FROM schema LIMIT 1", [], |r| {
+            r.get::<_, String>(0)
+        })
+        .ok();
+    let mut summary = ScanSummary {
+        profile: "ros2".into(),
+        library: match distro {
+            Some(d) => format!("rosbag2 sqlite3 ({d})"),
+            None => "rosbag2 sqlite3".into(),
+        },
+        bytes: len,
+        end: ScanEnd::Complete,
+    };
+    let sql = if truncated {
+        "SELECT id, topic_id, timestamp, data FROM messages ORDER BY id"
+    } else {
+        "SELECT id, topic_id, timestamp, data FROM messages ORDER BY timestamp, id"
+    };
+    let mut stmt = match conn.prepare(sql) {
+        Ok(s) => s,
+        Err(e) => {
+            return match cut_or(truncated, &mut summary, "messages", e) {
+                Ok(()) => Ok((summary, warnings)),
+                Err(e) => Err(bad("messages", e)),
+            }
+        }
+    };
+    let mut rows = match stmt.query([]) {
+        Ok(r) => r,
+        Err(e) => {
+            return match cut_or(truncated, &mut summary, "messages", e) {
+                Ok(()) => Ok((summary, warnings)),
+                Err(e) => Err(bad("messages", e)),
+            }
+        }
+    };
+    let mut dec = zstd::bulk::Decompressor::new().map_err(io)?;
+    let mut buf = Vec::new();
+    let mut last: Option<i64> = None;
+    loop {
+        let row = match rows.next() {
+            Ok(Some(r)) => r,
+            Ok(None) => break,
+            Err(e) => {
+                let place = match last {
+                    Some(id) => format!("messages, after row id {id}"),
+                    None => "messages, first row".into(),
+                };
+                return match cut_or(truncated, &mut summary, &place, e) {
+                    Ok(()) => Ok((summary, warnings)),
+                    Err(e) => Err(bad(&place, e)),
+                };
+            }
+        };
+        let cell = |i: usize| row.get_ref(i);
+        let id: i64 = cell(0)
+            .and_then(|v| Ok(v.as_i64()?))
+            .map_err(|e| bad("messages", format!("a row's id: {e}")))?;
+        let place = || format!("messages row id {id}");
+        let topic: i64 = cell(1)
+            .and_then(|v| Ok(v.as_i64()?))
+            .map_err(|e| bad(&place(), format!("topic_id: {e}")))?;
+        let ts: i64 = cell(2)
+            .and_then(|v| Ok(v.as_i64()?))
+            .map_err(|e| bad(&place(), format!("timestamp: {e}")))?;
+        let data = cell(3)
+            .and_then(|v| Ok(v.as_blob()?))
+            .map_err(|e| bad(&place(), format!("data: {e}")))?;
+        let ch = usize::try_from(topic)
+            .ok()
+            .and_then(|t| by_id.get(&t))
+            .map(|&i| &channels[i])
+            .ok_or_else(|| {
+                bad(
+                    &place(),
+                    format!("topic_id {topic} is not in the topics table"),
+                )
+            })?;
+        let t = u64::try_from(ts).map_err(|_| bad(&place(), format!("negative timestamp {ts}")))?;
+        last = Some(id);
+        match payloads {
+            Payloads::Plain => visit(ch, t, data)?,
+            Payloads::Zstd => {
+                super::rosbag2::unzstd(&mut dec, &mut buf, data, limit)
+                    .map_err(|e| bad(&place(), format!("zstd payload on {:?}: {e}", ch.topic)))?;
+                visit(ch, t, &buf)?;
+            }
+        }
+    }
+    Ok((summary, warnings))
+}
+
+/// A read error of a truncated file ends the scan there (Ok); of a whole
+/// file it is corruption (Err with SQLite's message).
+fn cut_or(
+    truncated: bool,
+    summary: &mut ScanSummary,
+    place: &str,
+    e: rusqlite::Error,
+) -> Result<(), String> {
+    if truncated {
+        summary.end = ScanEnd::Truncated {
+            at_byte: summary.bytes,
+            reason: format!("the database file is shorter than its header says; {place}: {e}"),
+        };
+        Ok(())
+    } else {
+        Err(e.to_string())
+    }
+}
+
+/// Opens an untrusted database: read-only, schema untrusted, defensive.
+fn open(file: &Path) -> rusqlite::Result<Connection> {
+    let conn = Connection::open_with_flags(
+        file,
+        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )?;
+    conn.set_db_config(DbConfig::SQLITE_DBCONFIG_TRUSTED_SCHEMA, false)?;
+    conn.set_db_config(DbConfig::SQLITE_DBCONFIG_DEFENSIVE, true)?;
+    conn.execute_batch("PRAGMA query_only = ON; PRAGMA cell_size_check = ON;")?;
+    Ok(conn)
+}
+
+/// The columns each table must have.
+const SHAPE: &[(&str, &[&str], bool)] = &[
+    (
+        "topics",
+        &["id", "name", "type", "serialization_format"],
+        true,
+    ),
+    ("messages", &["id", "topic_id", "timestamp", "data"], true),
+    (
+        "message_definitions",
+        &["topic_type", "encoding", "encoded_message_definition"],
+        false,
+    ),
+];
+
+/// Refuses views and triggers; checks the tables' columns. Err: (place, why).
+fn check_shape(conn: &Connection) -> Result<(), (String, String)> {
+    let q = |e: rusqlite::Error| ("schema".to_string(), e.to_string());
+    let mut stmt = conn
+        .prepare("SELECT type, name FROM sqlite_master WHERE type IN ('view', 'trigger')")
+        .map_err(q)?;
+    let found: Vec<(String, String)> = stmt
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .map_err(q)?
+        .collect::<Result<_, _>>()
+        .map_err(q)?;
+    if let Some((kind, name)) = found.first() {
+        return Err((
+            "schema".into(),
+            format!("it defines a {kind} {name:?}; a rosbag2 database has none, and coworker does not read databases with views or triggers"),
+        ));
+    }
+    for (table, want, required) in SHAPE {
+        let cols = columns(conn, table).map_err(q)?;
+        if cols.is_empty() {
+            if *required {
+                return Err((
+                    "schema".into(),
+                    format!("no {table} table: not a rosbag2 database"),
+                ));
+            }
+            continue;
+        }
+        if let Some(miss) = want.iter().find(|c| !cols.iter().any(|h| h == *c)) {
+            return Err((
+                format!("table {table}"),
+                format!("no column {miss} (it has {})", cols.join(", ")),
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn columns(conn: &Connection, table: &str) -> rusqlite::Result<Vec<String>> {
+    let mut stmt = conn.prepare("SELECT name FROM pragma_table_info(?1)")?;
+    let v = stmt
+        .query_map([table], |r| r.get::<_, String>(0))?
+        .collect::<Result<_, _>>()?;
+    Ok(v)
+}
+
+type Topics = (Vec<ChannelInfo>, HashMap<usize, usize>, Vec<String>);
+
+/// The channels, by topic id, with their definitions: the file's own
+/// `ros2msg` text, else the library's.
+fn topics(conn: &Connection, name: &Path, lib: &Library) -> Result<Topics, (String, String)> {
+    let q = |place: &str| {
+        let place = place.to_string();
+        move |e: rusqlite::Error| (place.clone(), e.to_string())
+    };
+    let mut defs: HashMap<String, (String, String)> = HashMap::new();
+    if !columns(conn, "message_definitions")
+        .map_err(q("message_definitions"))?
+        .is_empty()
+    {
+        let mut stmt = conn
+            .prepare(
+                "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions",
+            )
+            .map_err(q("message_definitions"))?;
+        let rows = stmt
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, String>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, String>(2)?,
+                ))
+            })
+            .map_err(q("message_definitions"))?;
+        for r in rows {
+            let (ty, enc, text) = r.map_err(q("message_definitions"))?;
+            defs.insert(ty, (enc, text));
+        }
+    }
+    let mut stmt = conn
+        .prepare("SELECT id, name, type, serialization_format FROM topics ORDER BY id")
+        .map_err(q("topics"))?;
+    let rows = stmt
+        .query_map([], |r| {
+            Ok((
+                r.get::<_, i64>(0)?,
+                r.get::<_, String>(1)?,
+                r.get::<_, String>(2)?,
+                r.get::<_, String>(3)?,
+            ))
+        })
+        .map_err(q("topics"))?;
+    let mut channels = Vec::new();
+    let mut by_id = HashMap::new();
+    let mut unknown = Vec::new();
+    for r in rows {
+        let (id, topic, ty, format) = r.map_err(q("topics"))?;
+        let ix = channels.len();
+        let cid = u16::try_from(ix)
+            .map_err(|_| ("topics".to_string(), "more than 65536 topics".to_string()))?;
+        let own = defs
+            .get(&ty)
+            .filter(|(enc, text)| enc == "ros2msg" && !text.trim().is_empty())
+            .map(|(_, text)| text.clone());
+        let text = match own.or_else(|| lib.full_text(&ty)) {
+            Some(t) => t,
+            None => {
+                unknown.push(format!("{topic} ({ty})"));
+                String::new()
+            }
+        };
+        let id = usize::try_from(id).map_err(|_| {
+            (
+                format!("topics row id {id}"),
+                "a negative topic id".to_string(),
+            )
+        })?;
+        by_id.insert(id, ix);
+        channels.push(ChannelInfo {
+            id: cid,
+            topic,
+            schema_name: ty,
+            schema_encoding: "ros2msg".into(),
+            schema_text: text,
+            message_encoding: format,
+        });
+    }
+    let mut warnings = Vec::new();
+    if !unknown.is_empty() {
+        warnings.push(format!(
+            "{}: no message definition in the file or the message library for {}; add its .msg files under a [sensor] msg_paths directory to read them",
+            name.display(),
+            unknown.join(", ")
+        ));
+    }
+    Ok((channels, by_id, warnings))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn make(path: &Path, extra: &str) {
+        let c = Connection::open(path).expect("create");
+        c.execute_batch(&format!(
+            "CREATE TABLE topics (id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL, serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL);
+             CREATE TABLE messages (id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL, timestamp INTEGER NOT NULL, data BLOB NOT NULL);
+             INSERT INTO topics VALUES (1, '/n', 'std_msgs/msg/Int32', 'cdr', '');
+             INSERT INTO messages VALUES (1, 1, 300, x'0001000005000000');
+             INSERT INTO messages VALUES (2, 1, 100, x'00010000f9ffffff');
+             {extra}"
+        ))
+        .expect("fill");
+    }
+
+    fn read(
+        p: &Path,
+    ) -> Result<(Vec<(u64, Vec<u8>, String)>, ScanSummary, Vec<String>), RecordingError> {
+        let mut got = Vec::new();
+        let (s, w) = scan_file(
+            p,
+            p,
+            Payloads::Plain,
+            1 << 20,
+            &Library::shipped(),
+            |ch, t, d| {
+                got.push((t, d.to_vec(), ch.schema_text.clone()));
+                Ok(())
+            },
+        )?;
+        Ok((got, s, w))
+    }
+
+    #[test]
+    fn messages_come_in_timestamp_order_with_the_library_definition() {
+        let d = tempfile::tempdir().expect("tmp");
+        let p = d.path().join("a.db3");
+        make(&p, "");
+        let (got, s, w) = read(&p).expect("reads");
+        assert!(w.is_empty(), "{w:?}");
+        assert_eq!(s.end, ScanEnd::Complete);
+        assert_eq!(got.iter().map(|g| g.0).collect::<Vec<_>>(), [100, 300]);
+        assert_eq!(got[0].1, [0, 1, 0, 0, 0xf9, 0xff, 0xff, 0xff]);
+        assert_eq!(got[0].2.trim(), "int32 data");
+    }
+
+    #[test]
+    fn views_triggers_and_wrong_tables_are_refused() {
+        let d = tempfile::tempdir().expect("tmp");
+        for (i, (extra, want)) in [
+            ("CREATE VIEW v AS SELECT * FROM topics;", "view \"v\""),
+            (
+                "CREATE TRIGGER t AFTER INSERT ON topics BEGIN DELETE FROM messages; END;",
+                "trigger \"t\"",
+            ),
+            (
+                "ALTER TABLE messages RENAME COLUMN data TO payload;",
+                "no column data",
+            ),
+            (
+                "INSERT INTO messages VALUES (3, 9, 5, x'00');",
+                "topic_id 9",
+            ),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let p = d.path().join(format!("{i}.db3"));
+            make(&p, extra);
+            let e = read(&p).expect_err(want).to_string();
+            assert!(e.contains(want) && e.contains(&format!("{i}.db3")), "{e}");
+        }
+        let p = d.path().join("text.db3");
+        std::fs::write(
+            &p,
+            "not a database, just some text that is longer than a header; ".repeat(4),
+        )
+        .expect("w");
+        let e = read(&p).expect_err("text").to_string();
+        assert!(e.contains("not an SQLite 3 database"), "{e}");
+    }
+}
