@@ -8,6 +8,7 @@ mod citr;
 mod cli;
 mod common;
 mod degenerate;
+mod formats;
 mod fuzz_regressions;
 mod gmr_reference;
 mod golden;

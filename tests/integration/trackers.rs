@@ -13,7 +13,7 @@ use coworker::io::RecordingError;
 use serde_json::Value;
 use std::collections::BTreeMap;
 
-fn expected() -> serde_json::Map<String, Value> {
+pub fn expected() -> serde_json::Map<String, Value> {
     let p = common::root().join("tests/fixtures/trackers/expected.json");
     let v: Value =
         serde_json::from_str(&std::fs::read_to_string(p).expect("expected.json")).expect("json");
@@ -66,78 +66,84 @@ fn every_tracker_type_decodes_to_the_writers_values() {
         let dir = common::root()
             .join("tests/fixtures/trackers")
             .join(e["dir"].as_str().expect("dir"));
-        let sel = selector(e);
-        let (people, issues, _) = read_people(&dir, &opts(), &Source::Path(sel.clone()))
-            .unwrap_or_else(|err| panic!("{name}: {err}"));
-        assert!(issues.is_empty(), "{name}: {issues:?}");
-        assert_eq!(
-            people.type_name,
-            e["type"].as_str().expect("type"),
-            "{name}"
-        );
-        let msgs = e["messages"].as_array().expect("messages");
-        assert_eq!(people.messages, msgs.len(), "{name}");
-        // The writer's values, per person: (log time, mean position).
-        let div = sel.person_id_divisor;
-        let mut want: BTreeMap<PersonId, Vec<(u64, [f64; 3], usize)>> = BTreeMap::new();
-        for m in msgs {
-            let log = m["log_time_ns"].as_u64().expect("log time");
-            for it in m["items"].as_array().expect("items") {
-                let it = it.as_array().expect("item");
-                let id = id_of(&it[0], div);
-                let p = [0, 1, 2].map(|k| it[k + 1].as_f64().expect("coordinate"));
-                let v = want.entry(id).or_default();
-                match v.last_mut() {
-                    Some((t, sum, n)) if *t == log => {
-                        *n += 1;
-                        for k in 0..3 {
-                            sum[k] += p[k];
-                        }
-                    }
-                    _ => v.push((log, p, 1)),
-                }
-            }
-        }
-        assert_eq!(people.tracks.len(), want.len(), "{name}: persons");
-        for t in &people.tracks {
-            let id = t.id.clone().expect("id");
-            let w = &want[&id];
-            assert_eq!(t.points.len(), w.len(), "{name} {id}");
-            for (p, (log, sum, n)) in t.points.iter().zip(w) {
-                assert_eq!(p.log_ns, *log, "{name} {id}");
-                for (k, (got, s)) in p.xyz.iter().zip(sum).enumerate() {
-                    let mean = s / *n as f64;
-                    let tol = if *n == 1 { 0.0 } else { 1e-12 };
-                    assert!(
-                        (got - mean).abs() <= tol,
-                        "{name} {id} {k}: {got} vs {mean}"
-                    );
-                }
-            }
-            // Losses: inside the person's span, the messages without them.
-            let present: Vec<u64> = w.iter().map(|x| x.0).collect();
-            let lost = msgs
-                .iter()
-                .map(|m| m["log_time_ns"].as_u64().expect("t"))
-                .filter(|t| {
-                    *t > present[0] && *t < *present.last().expect("last") && !present.contains(t)
-                })
-                .count();
-            assert_eq!(t.lost_ns.len(), lost, "{name} {id}");
-        }
-        // The stamps are the headers' where the type has one (the
-        // markers' own for MarkerArray, which has no root header).
-        if let Some(s) = msgs[0]["stamp_ns"].as_i64().filter(|_| name != "tf_only") {
-            let first = people
-                .tracks
-                .iter()
-                .flat_map(|t| &t.points)
-                .find(|p| p.log_ns == msgs[0]["log_time_ns"].as_u64().expect("t"));
-            assert_eq!(first.and_then(|p| p.stamp_ns), Some(s), "{name}");
-        }
+        check_people(name, &dir, e);
         checked += 1;
     }
     assert_eq!(checked, 6);
+}
+
+/// Reads the people of fixture `name` from `dir` (any container) and checks
+/// every position, id, loss and stamp against the writer's values `e`.
+pub fn check_people(name: &str, dir: &std::path::Path, e: &Value) {
+    let sel = selector(e);
+    let (people, issues, _) = read_people(&dir, &opts(), &Source::Path(sel.clone()))
+        .unwrap_or_else(|err| panic!("{name}: {err}"));
+    assert!(issues.is_empty(), "{name}: {issues:?}");
+    assert_eq!(
+        people.type_name,
+        e["type"].as_str().expect("type"),
+        "{name}"
+    );
+    let msgs = e["messages"].as_array().expect("messages");
+    assert_eq!(people.messages, msgs.len(), "{name}");
+    // The writer's values, per person: (log time, mean position).
+    let div = sel.person_id_divisor;
+    let mut want: BTreeMap<PersonId, Vec<(u64, [f64; 3], usize)>> = BTreeMap::new();
+    for m in msgs {
+        let log = m["log_time_ns"].as_u64().expect("log time");
+        for it in m["items"].as_array().expect("items") {
+            let it = it.as_array().expect("item");
+            let id = id_of(&it[0], div);
+            let p = [0, 1, 2].map(|k| it[k + 1].as_f64().expect("coordinate"));
+            let v = want.entry(id).or_default();
+            match v.last_mut() {
+                Some((t, sum, n)) if *t == log => {
+                    *n += 1;
+                    for k in 0..3 {
+                        sum[k] += p[k];
+                    }
+                }
+                _ => v.push((log, p, 1)),
+            }
+        }
+    }
+    assert_eq!(people.tracks.len(), want.len(), "{name}: persons");
+    for t in &people.tracks {
+        let id = t.id.clone().expect("id");
+        let w = &want[&id];
+        assert_eq!(t.points.len(), w.len(), "{name} {id}");
+        for (p, (log, sum, n)) in t.points.iter().zip(w) {
+            assert_eq!(p.log_ns, *log, "{name} {id}");
+            for (k, (got, s)) in p.xyz.iter().zip(sum).enumerate() {
+                let mean = s / *n as f64;
+                let tol = if *n == 1 { 0.0 } else { 1e-12 };
+                assert!(
+                    (got - mean).abs() <= tol,
+                    "{name} {id} {k}: {got} vs {mean}"
+                );
+            }
+        }
+        // Losses: inside the person's span, the messages without them.
+        let present: Vec<u64> = w.iter().map(|x| x.0).collect();
+        let lost = msgs
+            .iter()
+            .map(|m| m["log_time_ns"].as_u64().expect("t"))
+            .filter(|t| {
+                *t > present[0] && *t < *present.last().expect("last") && !present.contains(t)
+            })
+            .count();
+        assert_eq!(t.lost_ns.len(), lost, "{name} {id}");
+    }
+    // The stamps are the headers' where the type has one (the
+    // markers' own for MarkerArray, which has no root header).
+    if let Some(s) = msgs[0]["stamp_ns"].as_i64().filter(|_| name != "tf_only") {
+        let first = people
+            .tracks
+            .iter()
+            .flat_map(|t| &t.points)
+            .find(|p| p.log_ns == msgs[0]["log_time_ns"].as_u64().expect("t"));
+        assert_eq!(first.and_then(|p| p.stamp_ns), Some(s), "{name}");
+    }
 }
 
 /// `auto` picks the person who stays at the working positions; an id picks
