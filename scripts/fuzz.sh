@@ -14,7 +14,7 @@ secs=${1:-600}
 shift || true
 targets=("$@")
 if [ ${#targets[@]} -eq 0 ]; then
-  targets=(recording cdr model_file parquet_table cell_file manifest)
+  targets=(recording cdr model_file parquet_table cell_file manifest msg_decode msg_path rosbag1 db3)
 fi
 seed() { # target files...
   local d="fuzz/corpus/$1"; shift
@@ -27,6 +27,14 @@ seed model_file tests/fixtures/model-v1.json tests/fixtures/golden/model-v1.json
 seed parquet_table tests/fixtures/golden/*.parquet
 seed cell_file datasets/paper-cell/cell.toml tests/fixtures/golden/cell-v0.toml
 seed manifest datasets/paper-cell/manifest.toml tests/fixtures/golden/manifest-v1.toml
+seed rosbag1 tests/fixtures/formats/ros1/*.bag
+seed db3 tests/fixtures/formats/humble/*/*.db3 tests/fixtures/formats/db3/*/*.db3
+seed msg_path scripts/fuzz_seeds/paths/*
+# msg_decode seeds: a definition, NUL, a payload (see the target)
+mkdir -p fuzz/corpus/msg_decode fuzz/corpus/msg_path
+for f in msgs/*/msg/*.msg; do
+  [ -f "fuzz/corpus/msg_decode/seed_$(basename "$f")" ] || { cat "$f"; printf '\0\0\1\0\0\5\0\0\0'; } > "fuzz/corpus/msg_decode/seed_$(basename "$f")"
+done
 mkdir -p fuzz/corpus/cdr
 cargo +nightly fuzz build -O || exit 1
 failed=0

@@ -107,6 +107,37 @@ pub fn scan_file(
         )
     })?;
     let truncated = len % g.page_size != 0 || g.pages.is_some_and(|p| len < p * g.page_size);
+    // SQLite refuses a file shorter than its header's page count: a copy of
+    // its whole pages, padded with zero pages up to that count, opens and
+    // reads up to the first missing page (a zero page is malformed).
+    let _copy;
+    let file = if truncated {
+        let pages = g.pages.unwrap_or(0).max(len.div_ceil(g.page_size));
+        let tmp = super::rosbag2::TempFile::new("db3");
+        let copy = (|| -> std::io::Result<()> {
+            use std::io::{Seek, SeekFrom, Write};
+            // Only whole pages: a page's cells sit at its end, so a cut
+            // page's pointers would lead into the missing part.
+            let whole = len / g.page_size * g.page_size;
+            let mut dst = std::fs::File::create(&tmp.0)?;
+            std::io::copy(
+                &mut std::io::Read::take(std::fs::File::open(file)?, whole),
+                &mut dst,
+            )?;
+            dst.set_len(pages * g.page_size)?;
+            dst.seek(SeekFrom::Start(28))?;
+            dst.write_all(&u32::try_from(pages).unwrap_or(u32::MAX).to_be_bytes())?;
+            Ok(())
+        })();
+        copy.map_err(|source| RecordingError::Io {
+            path: tmp.0.clone(),
+            source,
+        })?;
+        _copy = tmp;
+        _copy.0.as_path()
+    } else {
+        file
+    };
     let conn = open(file).map_err(|e| bad("open", e.to_string()))?;
     check_shape(&conn).map_err(|(place, why)| bad(&place, why))?;
     conn.set_limit(
@@ -172,6 +203,19 @@ pub fn scan_file(
             }
         };
         let cell = |i: usize| row.get_ref(i);
+        if truncated {
+            // A row on a missing page reads as NULLs: the cut.
+            if let Err(e) = cell(1).and_then(|v| Ok(v.as_i64()?)) {
+                let place = format!("messages, after row id {}", last.unwrap_or(0));
+                let e = rusqlite::Error::InvalidColumnType(
+                    1,
+                    e.to_string(),
+                    rusqlite::types::Type::Null,
+                );
+                cut_or(true, &mut summary, &place, e).ok();
+                return Ok((summary, warnings));
+            }
+        }
         let id: i64 = cell(0)
             .and_then(|v| Ok(v.as_i64()?))
             .map_err(|e| bad("messages", format!("a row's id: {e}")))?;

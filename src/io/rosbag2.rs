@@ -308,10 +308,10 @@ pub fn scan_db3(
 }
 
 /// A temporary file, removed when dropped.
-struct TempFile(PathBuf);
+pub(crate) struct TempFile(pub(crate) PathBuf);
 
 impl TempFile {
-    fn new(ext: &str) -> Self {
+    pub(crate) fn new(ext: &str) -> Self {
         static N: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         Self(std::env::temp_dir().join(format!("coworker-{}-{n}.{ext}", std::process::id())))

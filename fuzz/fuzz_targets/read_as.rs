@@ -1,0 +1,34 @@
+//! Shared by the reader targets: the input written as a file of one kind
+//! and read through `inspect`, `read_worker` and `read_people` with a
+//! message path (the dynamic decoder).
+use coworker::io::msg::path::MessagePath;
+use coworker::io::msg::Selector;
+use coworker::io::people::Source;
+use coworker::io::recording::{inspect, read_people, read_worker, ReadOptions};
+use std::path::PathBuf;
+
+fn path(ext: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("coworker-fuzz-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    dir.join(format!("input.{ext}"))
+}
+
+pub fn read_as(ext: &str, data: &[u8]) {
+    let p = path(ext);
+    std::fs::write(&p, data).expect("write input");
+    let mut opts =
+        ReadOptions::from_cell(&coworker::cell::CellParams::default().check().expect("cell"));
+    opts.record_length_limit = 1 << 20;
+    opts.max_array_len = 4096;
+    if let Ok(w) = read_worker(&p, &opts) {
+        assert_eq!(w.messages, w.samples.len());
+        let _ = coworker::track::prepare(&w.samples, 0.03, 5.0);
+    }
+    let _ = inspect(&p, &opts, 0.03, 5.0);
+    let sel = Selector {
+        worker: MessagePath::parse("/people/poses.poses[:].position").expect("path"),
+        person_id: None,
+        person_id_divisor: None,
+    };
+    let _ = read_people(&p, &opts, &Source::Path(sel));
+}
