@@ -2,7 +2,8 @@
 """Corruption battery for the schema-driven decoder: damaged tracker recordings.
 
 Every recording of tests/fixtures/trackers (written by Python rosbags, each
-message decoded by coworker from the schema text the file carries) is
+message decoded by coworker from the schema text the file carries), and the
+same scenes as ROS 1 bags and sqlite3 files (tests/fixtures/formats), is
 damaged into copies: truncations at evenly spread and at random offsets, and
 copies with 1-8 random bit flips (seeded, so a run is repeatable). Each copy
 goes through `coworker inspect --json COPY --worker PATH [--person-id ID]`
@@ -33,6 +34,7 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent.parent / "tests" / "fixtures" / "trackers"
+FORMATS = HERE.parent / "formats"
 
 
 def run(cmd: list[str]) -> tuple[int, str, str]:
@@ -60,56 +62,12 @@ def main() -> None:
         for name, e in exp.items():
             if not e.get("worker_path"):
                 continue
-            src = next((HERE / e["dir"]).glob("*.mcap"))
-            data = src.read_bytes()
-            wpath = e["worker_path"]
-            if not e.get("person_id_path"):
-                # Without ids a message may hold one position: the first.
-                wpath = wpath.replace("[:]", "[0]")
-            worker = ["--worker", wpath]
-            if e.get("person_id_path"):
-                worker += ["--person-id", e["person_id_path"]]
-            if e.get("person_id_divisor"):
-                worker += ["--person-id-divisor", str(e["person_id_divisor"])]
-            code, out, err = run([a.coworker, "inspect", "--json", str(src)] + worker)
-            if code not in (0, 3):
-                bad.append(f"{name}: intact file fails ({code}): {err.strip()}")
-                continue
-            intact = json.loads(out)[0]["worker_samples"]
-            copies = []
-            n = len(data)
-            cuts = [int(n * (k + 1) / (a.truncations + 1)) for k in range(a.truncations // 2)]
-            cuts += [rng.randrange(1, n) for _ in range(a.truncations - len(cuts))]
-            for c in cuts:
-                copies.append((f"cut{c}", data[:c], True))
-            for k in range(a.flips):
-                b = bytearray(data)
-                for _ in range(rng.randint(1, 8)):
-                    i = rng.randrange(len(b))
-                    b[i] ^= 1 << rng.randrange(8)
-                copies.append((f"flip{k}", bytes(b), False))
-            for tag, blob, is_cut in copies:
-                p = tmp / f"{name}_{tag}.mcap"
-                p.write_bytes(blob)
-                counts["copies"] += 1
-                path_arg = ["--path", wpath] + (["--person-id", e["person_id_path"]] if e.get("person_id_path") else [])
-                for cmd in (
-                    [a.coworker, "inspect", "--json", str(p)] + worker,
-                    [a.coworker, "export", str(p), "--out", str(tmp / "out"), "--force"] + path_arg,
-                ):
-                    code, out, err = run(cmd)
-                    counts["runs"] += 1
-                    counts["exit"][str(code)] = counts["exit"].get(str(code), 0) + 1
-                    what = f"{' '.join(cmd[1:3])} {p.name}"
-                    if code not in (0, 1, 3) or "panicked" in err:
-                        bad.append(f"{what}: exit {code}: {err.strip()[:300]}")
-                    elif code == 1 and p.name not in err:
-                        bad.append(f"{what}: exit 1 without naming the file: {err.strip()[:300]}")
-                    elif is_cut and cmd[1] == "inspect" and code in (0, 3):
-                        got = json.loads(out)[0].get("worker_samples", 0)
-                        if got > intact:
-                            bad.append(f"{what}: {got} samples from a truncation of a file with {intact}")
-                p.unlink()
+            srcs = [next((HERE / e["dir"]).glob("*.mcap"))]
+            srcs += [p for p in (FORMATS / "ros1" / f"{name}.bag",
+                                 FORMATS / "humble" / name / f"{name}.db3",
+                                 FORMATS / "db3" / name / f"{name}.db3") if p.exists()]
+            for src in srcs:
+                check_source(a, rng, name, e, src, tmp, bad, counts)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     summary = {"ok": not bad, "violations": bad, **counts}
@@ -119,6 +77,60 @@ def main() -> None:
     for b in bad[:20]:
         print("  " + b)
     raise SystemExit(1 if bad else 0)
+
+
+def check_source(a, rng, name, e, src, tmp, bad, counts) -> None:
+    """Damages one recording of scene `name` into copies and runs coworker on each."""
+    data = src.read_bytes()
+    ext = src.suffix
+    wpath = e["worker_path"]
+    if not e.get("person_id_path"):
+        # Without ids a message may hold one position: the first.
+        wpath = wpath.replace("[:]", "[0]")
+    worker = ["--worker", wpath]
+    if e.get("person_id_path"):
+        worker += ["--person-id", e["person_id_path"]]
+    if e.get("person_id_divisor"):
+        worker += ["--person-id-divisor", str(e["person_id_divisor"])]
+    code, out, err = run([a.coworker, "inspect", "--json", str(src)] + worker)
+    if code not in (0, 3):
+        bad.append(f"{name}: intact file fails ({code}): {err.strip()}")
+        return
+    intact = json.loads(out)[0]["worker_samples"]
+    copies = []
+    n = len(data)
+    cuts = [int(n * (k + 1) / (a.truncations + 1)) for k in range(a.truncations // 2)]
+    cuts += [rng.randrange(1, n) for _ in range(a.truncations - len(cuts))]
+    for c in cuts:
+        copies.append((f"cut{c}", data[:c], True))
+    for k in range(a.flips):
+        b = bytearray(data)
+        for _ in range(rng.randint(1, 8)):
+            i = rng.randrange(len(b))
+            b[i] ^= 1 << rng.randrange(8)
+        copies.append((f"flip{k}", bytes(b), False))
+    for tag, blob, is_cut in copies:
+        p = tmp / f"{name}_{tag}{ext}"
+        p.write_bytes(blob)
+        counts["copies"] += 1
+        path_arg = ["--path", wpath] + (["--person-id", e["person_id_path"]] if e.get("person_id_path") else [])
+        for cmd in (
+            [a.coworker, "inspect", "--json", str(p)] + worker,
+            [a.coworker, "export", str(p), "--out", str(tmp / "out"), "--force"] + path_arg,
+        ):
+            code, out, err = run(cmd)
+            counts["runs"] += 1
+            counts["exit"][str(code)] = counts["exit"].get(str(code), 0) + 1
+            what = f"{' '.join(cmd[1:3])} {p.name}"
+            if code not in (0, 1, 3) or "panicked" in err:
+                bad.append(f"{what}: exit {code}: {err.strip()[:300]}")
+            elif code == 1 and p.name not in err:
+                bad.append(f"{what}: exit 1 without naming the file: {err.strip()[:300]}")
+            elif is_cut and cmd[1] == "inspect" and code in (0, 3):
+                got = json.loads(out)[0].get("worker_samples", 0)
+                if got > intact:
+                    bad.append(f"{what}: {got} samples from a truncation of a file with {intact}")
+        p.unlink()
 
 
 if __name__ == "__main__":
