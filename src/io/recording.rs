@@ -531,11 +531,15 @@ fn decode_worker(
     })
 }
 
-/// Only ROS 2 recordings (or files without a profile) hold CDR messages.
-fn check_profile(scans: &[(PathBuf, ScanSummary)]) -> Result<(), RecordingError> {
+/// Only ROS 2 recordings (or files without a profile) hold CDR messages; a
+/// ROS 1 bag holds ROS 1 messages (its scans say profile `ros1`).
+fn check_profile(kind: Kind, scans: &[(PathBuf, ScanSummary)]) -> Result<(), RecordingError> {
+    if kind == Kind::Ros1Bag {
+        return Ok(());
+    }
     match scans
         .iter()
-        .find(|(_, s)| !(s.profile == "ros2" || s.profile == "ros1" || s.profile.is_empty()))
+        .find(|(_, s)| !(s.profile == "ros2" || s.profile.is_empty()))
     {
         Some((f, s)) => Err(RecordingError::Profile {
             path: f.clone(),
@@ -597,7 +601,7 @@ pub fn read_worker(path: &Path, opts: &ReadOptions) -> Result<WorkerTrack, Recor
             Ok(())
         },
     )?;
-    check_profile(&scans)?;
+    check_profile(kind, &scans)?;
     if !found_topic {
         return Err(topic_missing(path, &opts.worker_topic, topics.keys()));
     }
@@ -668,7 +672,7 @@ pub fn read_people(
             Ok(())
         },
     )?;
-    check_profile(&scans)?;
+    check_profile(kind, &scans)?;
     if !found {
         return Err(topic_missing(path, c.topic(), topics.keys()));
     }
@@ -777,13 +781,22 @@ pub fn inspect(
         opts.window,
         &opts.msg_paths,
         |ch, log_ns, data| {
-            let e = topics.entry(ch.topic.clone()).or_insert_with(|| T {
-                type_name: ch.schema_name.clone(),
-                encoding: ch.message_encoding.clone(),
-                count: 0,
-                first: log_ns,
-                last: log_ns,
-            });
+            // The topic's name is cloned once, not per message.
+            if !topics.contains_key(&ch.topic) {
+                topics.insert(
+                    ch.topic.clone(),
+                    T {
+                        type_name: ch.schema_name.clone(),
+                        encoding: ch.message_encoding.clone(),
+                        count: 0,
+                        first: log_ns,
+                        last: log_ns,
+                    },
+                );
+            }
+            let Some(e) = topics.get_mut(&ch.topic) else {
+                return Ok(());
+            };
             e.count += 1;
             e.first = e.first.min(log_ns);
             e.last = e.last.max(log_ns);
@@ -808,7 +821,7 @@ pub fn inspect(
             Ok(())
         },
     )?;
-    check_profile(&scans)?;
+    check_profile(kind, &scans)?;
     if let Some(e) = bad_worker {
         return Err(e);
     }

@@ -40,17 +40,32 @@ const OP_CHUNK: u8 = 0x05;
 const OP_CHUNK_INFO: u8 = 0x06;
 const OP_CONNECTION: u8 = 0x07;
 
-/// A record header's fields: (name, value) in order.
-type Fields<'a> = Vec<(&'a [u8], &'a [u8])>;
+/// A record header's fields (`name=value`, each length-prefixed), checked
+/// once by [`parse_fields`] and then looked up without allocating.
+#[derive(Clone, Copy)]
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn iter(self) -> impl Iterator<Item = (&'a [u8], &'a [u8])> {
+        let b = self.0;
+        let mut i = 0;
+        std::iter::from_fn(move || {
+            let n = u32_at(b, i)? as usize;
+            let f = b.get(i + 4..i + 4 + n)?;
+            i += 4 + n;
+            let eq = f.iter().position(|&c| c == b'=')?;
+            Some((&f[..eq], &f[eq + 1..]))
+        })
+    }
+}
 
 fn u32_at(b: &[u8], i: usize) -> Option<u32> {
     b.get(i..i + 4)
         .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
 }
 
-/// Splits a header block into its `name=value` fields.
+/// Checks a header block's `name=value` fields.
 fn parse_fields(buf: &[u8]) -> Result<Fields<'_>, String> {
-    let mut out = Vec::new();
     let mut i = 0;
     while i < buf.len() {
         let n = u32_at(buf, i).ok_or("a header field's length is cut short")? as usize;
@@ -61,22 +76,19 @@ fn parse_fields(buf: &[u8]) -> Result<Fields<'_>, String> {
                 buf.len() - i
             ));
         }
-        let f = &buf[i..i + n];
+        if !buf[i..i + n].contains(&b'=') {
+            return Err("a header field without '='".into());
+        }
         i += n;
-        let eq = f
-            .iter()
-            .position(|&b| b == b'=')
-            .ok_or("a header field without '='")?;
-        out.push((&f[..eq], &f[eq + 1..]));
     }
-    Ok(out)
+    Ok(Fields(buf))
 }
 
 fn field<'a>(fields: &Fields<'a>, name: &str) -> Option<&'a [u8]> {
     fields
         .iter()
         .find(|(n, _)| *n == name.as_bytes())
-        .map(|(_, v)| *v)
+        .map(|(_, v)| v)
 }
 
 fn field_u32(fields: &Fields<'_>, name: &str) -> Result<u32, String> {
@@ -332,6 +344,12 @@ pub fn scan<R: Read>(
             fields,
             data: &data,
         };
+        if !saw_header && op != OP_BAG_HEADER {
+            return Err(corrupt(
+                record_at,
+                "the first record is not the bag header".into(),
+            ));
+        }
         match op {
             OP_BAG_HEADER => {
                 saw_header = true;
@@ -377,12 +395,6 @@ pub fn scan<R: Read>(
                     format!("unknown record op {other:#04x}"),
                 ))
             }
-        }
-        if !saw_header {
-            return Err(corrupt(
-                record_at,
-                "the first record is not the bag header".into(),
-            ));
         }
     }
     if summary.end == ScanEnd::Complete {

@@ -194,7 +194,7 @@ fn wrong_inputs_are_clear_errors() {
         read_worker(&man, &opts()),
         Err(RecordingError::NotMcap { .. })
     ));
-    // sqlite3 storage.
+    // sqlite3 storage whose data file is missing: named.
     let sq = d.path().join("sqlite_bag");
     std::fs::create_dir(&sq).expect("mkdir");
     std::fs::write(
@@ -203,8 +203,16 @@ fn wrong_inputs_are_clear_errors() {
     )
     .expect("write");
     let e = read_worker(&sq, &opts()).expect_err("sqlite");
+    assert!(e.to_string().contains("a.db3"), "{e}");
+    // A storage plugin coworker does not read.
+    std::fs::write(
+        sq.join("metadata.yaml"),
+        "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: ros1_bag\n  relative_file_paths: [a.bag]\n",
+    )
+    .expect("write");
+    let e = read_worker(&sq, &opts()).expect_err("plugin");
     assert!(
-        e.to_string().contains("sqlite3") && e.to_string().contains("metadata.yaml"),
+        e.to_string().contains("ros1_bag") && e.to_string().contains("metadata.yaml"),
         "{e}"
     );
 }
