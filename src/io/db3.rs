@@ -454,9 +454,9 @@ mod tests {
         .expect("fill");
     }
 
-    fn read(
-        p: &Path,
-    ) -> Result<(Vec<(u64, Vec<u8>, String)>, ScanSummary, Vec<String>), RecordingError> {
+    type Got = (Vec<(u64, Vec<u8>, String)>, ScanSummary, Vec<String>);
+
+    fn read(p: &Path) -> Result<Got, RecordingError> {
         let mut got = Vec::new();
         let (s, w) = scan_file(
             p,

@@ -572,9 +572,9 @@ mod tests {
         b
     }
 
-    fn read(
-        b: &[u8],
-    ) -> Result<(Vec<(String, u64, Vec<u8>)>, ScanSummary, Vec<String>), RecordingError> {
+    type Got = (Vec<(String, u64, Vec<u8>)>, ScanSummary, Vec<String>);
+
+    fn read(b: &[u8]) -> Result<Got, RecordingError> {
         let mut got = Vec::new();
         let (s, w) = scan(b, Path::new("t.bag"), 1 << 20, |ch, t, d| {
             got.push((

@@ -246,7 +246,7 @@ impl Planner {
         // The guard's extra starts every `guard_every` steps, and whenever
         // the target changed, the warm solve did not converge or it leans on
         // a joint limit (where a local method can stay stuck).
-        let guard_now = self.steps % self.guard_every.max(1) == 0
+        let guard_now = self.steps.is_multiple_of(self.guard_every.max(1))
             || new_target
             || !stats.termination.converged()
             || stats.cost.joint_limit > 0.0;

@@ -188,7 +188,9 @@ pub fn replay(
                 Some(d) => d,
                 None => &Unlimited,
             };
-            let record = settings.dump_every.is_some_and(|n| solves % n.max(1) == 0);
+            let record = settings
+                .dump_every
+                .is_some_and(|n| solves.is_multiple_of(n.max(1)));
             let rep = planner
                 .step_recording(
                     &q,
@@ -244,7 +246,7 @@ pub fn replay(
                 .fold(f64::INFINITY, f64::min);
             c.min_distance_m.push(min_d);
             c.wall_s.push(wall);
-            if solves % settings.table_stride.max(1) == 0 {
+            if solves.is_multiple_of(settings.table_stride.max(1)) {
                 let pc = &mut run.plan;
                 for (k, x) in xs.iter().enumerate() {
                     let e = arm.end_point_at(x);

@@ -625,7 +625,10 @@ impl<'a> Loop<'a> {
                 ev.at_rest_s = Some(ts);
             }
             self.step_count += 1;
-            if self.step_count % self.settings.decimate.max(1) == 0 {
+            if self
+                .step_count
+                .is_multiple_of(self.settings.decimate.max(1))
+            {
                 let end = arm.end_point_at(&q);
                 let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
                 let nan = Vector2::new(f64::NAN, f64::NAN);
@@ -953,7 +956,10 @@ impl<'a> Loop<'a> {
             let (de, dl) = ((end - worker).norm(), (elbow - worker).norm());
             self.delivery_metrics(ts, [end, elbow, worker], (de, dl));
             self.step_count += 1;
-            if self.step_count % self.settings.decimate.max(1) == 0 {
+            if self
+                .step_count
+                .is_multiple_of(self.settings.decimate.max(1))
+            {
                 self.run.table.push_row(
                     ts,
                     &q,

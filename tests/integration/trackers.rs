@@ -76,7 +76,7 @@ fn every_tracker_type_decodes_to_the_writers_values() {
 /// every position, id, loss and stamp against the writer's values `e`.
 pub fn check_people(name: &str, dir: &std::path::Path, e: &Value) {
     let sel = selector(e);
-    let (people, issues, _) = read_people(&dir, &opts(), &Source::Path(sel.clone()))
+    let (people, issues, _) = read_people(dir, &opts(), &Source::Path(sel.clone()))
         .unwrap_or_else(|err| panic!("{name}: {err}"));
     assert!(issues.is_empty(), "{name}: {issues:?}");
     assert_eq!(

@@ -505,7 +505,7 @@ mod tests {
                 w.extend_from_slice(&b);
             };
             let pad = |w: &mut Vec<u8>, n: usize| {
-                while (w.len() - 4) % n != 0 {
+                while !(w.len() - 4).is_multiple_of(n) {
                     w.push(0xAA);
                 }
             };

@@ -285,7 +285,7 @@ mod tests {
         std::fs::create_dir_all(d.join("acme_msgs/msg")).expect("dir");
         std::fs::write(d.join("acme_msgs/msg/Worker.msg"), "Header header\nPos p\n").expect("w");
         std::fs::write(d.join("acme_msgs/msg/Pos.msg"), "float32 x\nfloat32 y\n").expect("w");
-        let lib = Library::with_dirs(&[d.clone()]).expect("reads");
+        let lib = Library::with_dirs(std::slice::from_ref(&d)).expect("reads");
         assert_eq!(lib.len(), SHIPPED.len() + 2);
         let t = lib.full_text("acme_msgs/Worker").expect("known");
         let s = Schema::parse("acme_msgs/msg/Worker", &t).expect("parses");
