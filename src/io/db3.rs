@@ -162,7 +162,7 @@ pub fn scan_file(
         end: ScanEnd::Complete,
     };
     let sql = if truncated {
-        "SELECT id, topic_id, timestamp, data FROM messages ORDER BY id"
+        "SELECT id, topic_id, timestamp, data FROM messages ORDER BY timestamp, id"
     } else {
         "SELECT id, topic_id, timestamp, data FROM messages ORDER BY timestamp, id"
     };
@@ -187,6 +187,7 @@ pub fn scan_file(
     let mut dec = zstd::bulk::Decompressor::new().map_err(io)?;
     let mut buf = Vec::new();
     let mut last: Option<i64> = None;
+    let mut last_topic: Option<(i64, usize)> = None;
     loop {
         let row = match rows.next() {
             Ok(Some(r)) => r,
@@ -229,16 +230,19 @@ pub fn scan_file(
         let data = cell(3)
             .and_then(|v| Ok(v.as_blob()?))
             .map_err(|e| bad(&place(), format!("data: {e}")))?;
-        let ch = usize::try_from(topic)
-            .ok()
-            .and_then(|t| by_id.get(&t))
-            .map(|&i| &channels[i])
-            .ok_or_else(|| {
-                bad(
-                    &place(),
-                    format!("topic_id {topic} is not in the topics table"),
-                )
-            })?;
+        // The previous message's topic first: no hash per message on a run.
+        if last_topic.is_none_or(|(t, _)| t != topic) {
+            last_topic = usize::try_from(topic)
+                .ok()
+                .and_then(|t| by_id.get(&t))
+                .map(|&i| (topic, i));
+        }
+        let ch = last_topic.map(|(_, i)| &channels[i]).ok_or_else(|| {
+            bad(
+                &place(),
+                format!("topic_id {topic} is not in the topics table"),
+            )
+        })?;
         let t = u64::try_from(ts).map_err(|_| bad(&place(), format!("negative timestamp {ts}")))?;
         last = Some(id);
         match payloads {

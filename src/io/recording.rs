@@ -769,10 +769,14 @@ pub fn inspect(
         first: u64,
         last: u64,
     }
-    let mut topics: BTreeMap<String, T> = BTreeMap::new();
+    // Per topic, in order of first message; `last` is the topic of the
+    // previous message, so a run on one topic costs one compare a message.
+    let mut stats: Vec<(String, T)> = Vec::new();
+    let mut last = usize::MAX;
     let mut worker: Vec<Sample> = Vec::new();
     let mut worker_origin: Option<i64> = None;
     let mut bad_worker: Option<RecordingError> = None;
+    let mut checked: Option<u16> = None;
     let (scans, warnings) = for_each_message_in(
         path,
         kind,
@@ -781,29 +785,36 @@ pub fn inspect(
         opts.window,
         &opts.msg_paths,
         |ch, log_ns, data| {
-            // The topic's name is cloned once, not per message.
-            if !topics.contains_key(&ch.topic) {
-                topics.insert(
-                    ch.topic.clone(),
-                    T {
-                        type_name: ch.schema_name.clone(),
-                        encoding: ch.message_encoding.clone(),
-                        count: 0,
-                        first: log_ns,
-                        last: log_ns,
-                    },
-                );
+            if stats.get(last).is_none_or(|(t, _)| *t != ch.topic) {
+                last = match stats.iter().position(|(t, _)| *t == ch.topic) {
+                    Some(i) => i,
+                    None => {
+                        stats.push((
+                            ch.topic.clone(),
+                            T {
+                                type_name: ch.schema_name.clone(),
+                                encoding: ch.message_encoding.clone(),
+                                count: 0,
+                                first: log_ns,
+                                last: log_ns,
+                            },
+                        ));
+                        stats.len() - 1
+                    }
+                };
             }
-            let Some(e) = topics.get_mut(&ch.topic) else {
-                return Ok(());
-            };
+            let e = &mut stats[last].1;
             e.count += 1;
             e.first = e.first.min(log_ns);
             e.last = e.last.max(log_ns);
             if opts.worker.is_none() && ch.topic == opts.worker_topic && bad_worker.is_none() {
-                if let Err(err) = check_worker_channel(path, ch) {
-                    bad_worker = Some(err);
-                    return Ok(());
+                // The channel's type and schema are checked once, not per message.
+                if checked != Some(ch.id) {
+                    if let Err(err) = check_worker_channel(path, ch) {
+                        bad_worker = Some(err);
+                        return Ok(());
+                    }
+                    checked = Some(ch.id);
                 }
                 match decode_worker(path, ch, worker.len(), log_ns, data) {
                     Ok((stamp, x, y, _)) => {
@@ -832,6 +843,7 @@ pub fn inspect(
     }
     // The worker by message path: its person, losses and quality.
     let mut path_samples = 0;
+    let topics: BTreeMap<String, T> = stats.into_iter().collect();
     if opts.worker.is_some() && topics.contains_key(opts.topic()) {
         let w = read_worker(path, opts)?;
         path_samples = w.samples.len();

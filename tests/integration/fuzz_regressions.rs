@@ -69,3 +69,41 @@ fn other_targets_crashes_are_errors() {
         }
     }
 }
+
+/// Message paths the msg_path target found that did not print back to the
+/// same path (a quoted topic printed unquoted), and hand-made relatives:
+/// every path that parses prints to text that parses to the same path.
+#[test]
+fn message_paths_print_back_to_themselves() {
+    use coworker::io::msg::path::MessagePath;
+    let found = inputs("msg_path");
+    assert!(!found.is_empty());
+    let mut texts: Vec<String> = found
+        .iter()
+        .map(|p| {
+            let b = std::fs::read(p).expect("read");
+            let t = String::from_utf8_lossy(&b).into_owned();
+            t.split('\n').next().unwrap_or("").to_string()
+        })
+        .collect();
+    texts.extend(
+        [
+            "/\"a.b c\".x",
+            "/people.people[:]{name==\"a}b\"}.position",
+            "/p.q{s==\"x'\\\"y\"}.r",
+            "/p.q[-2:]{n==1e300}.r",
+        ]
+        .map(String::from),
+    );
+    for t in texts {
+        if let Ok(p) = MessagePath::parse(&t) {
+            let again = MessagePath::parse(&p.to_string())
+                .unwrap_or_else(|e| panic!("{t:?} printed as {p}: {e}"));
+            assert_eq!(p, again, "{t:?}");
+        }
+    }
+    for bad in ["/p{x==NaN}", "/p{x==inf}"] {
+        let e = MessagePath::parse(bad).expect_err(bad);
+        assert!(e.to_string().contains("finite"), "{e}");
+    }
+}

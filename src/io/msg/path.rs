@@ -62,7 +62,16 @@ fn perr(path: &str, message: String) -> PathError {
 
 impl std::fmt::Display for MessagePath {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}{}", self.topic, steps_text(&self.steps))
+        // Quoted when a plain topic could not hold it (what parse accepts).
+        let plain = self
+            .topic
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '/' | '_' | '~' | '-'));
+        if plain {
+            write!(f, "{}{}", self.topic, steps_text(&self.steps))
+        } else {
+            write!(f, "/\"{}\"{}", &self.topic[1..], steps_text(&self.steps))
+        }
     }
 }
 
@@ -86,7 +95,9 @@ pub fn steps_text(steps: &[Step]) -> String {
                 f.join("."),
                 match v {
                     Literal::Num(x) => x.to_string(),
-                    Literal::Str(x) => format!("{x:?}"),
+                    // As written: the parser takes everything between the
+                    // outer quotes, without escapes.
+                    Literal::Str(x) => format!("\"{x}\""),
                     Literal::Bool(b) => b.to_string(),
                 }
             )),
@@ -229,11 +240,11 @@ fn parse_steps(path: &str, s: &str, offset: usize) -> Result<Vec<Step>, PathErro
                 } else if r == "true" || r == "false" {
                     Literal::Bool(r == "true")
                 } else {
-                    Literal::Num(r.parse().map_err(|_| {
+                    Literal::Num(r.parse().ok().filter(|x: &f64| x.is_finite()).ok_or_else(|| {
                         perr(
                             path,
                             format!(
-                                "{r:?} is not a number, \"string\" or boolean, at character {}",
+                                "{r:?} is not a (finite) number, \"string\" or boolean, at character {}",
                                 at(i)
                             ),
                         )
