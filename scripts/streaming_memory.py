@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Peak resident memory of `coworker inspect` and `coworker learn` on a large
+"""Peak resident memory of `coworker inspect` (the point fast path and a
+message path through the schema-driven decoder) and `coworker learn` on a large
 recording (made by make_big_recording.py): both stream the file through a
 fixed buffer, so their peak stays far below the file's size.
 
@@ -57,13 +58,15 @@ def main() -> int:
         size_mb = rec.stat().st_size / 1e6
         for name, cmd in [
             ("inspect", [a.coworker, "inspect", str(rec)]),
+            # the same worker through the schema-driven decoder and a message path
+            ("inspect --worker", [a.coworker, "inspect", str(rec), "--worker", "/worker/position.point"]),
             ("learn", [a.coworker, "learn", str(ds), "--out", str(tmp / "models")]),
         ]:
             code, rss, wall = measured(cmd)
             ok = code in (0, 3) and rss <= a.limit_mb
             bad += not ok
             print(
-                f"{name:8s} {size_mb:7.0f} MB recording: peak RSS {rss:6.1f} MB, {wall:6.2f} s wall, "
+                f"{name:16s} {size_mb:7.0f} MB recording: peak RSS {rss:6.1f} MB, {wall:6.2f} s wall, "
                 f"exit {code} {'ok' if ok else 'FAIL (limit %.0f MB)' % a.limit_mb}"
             )
     finally:
