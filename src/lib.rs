@@ -32,6 +32,7 @@
 //! never touches a terminal.
 
 pub mod arm;
+pub mod audit;
 pub mod cell;
 pub mod gauss;
 pub mod io;

@@ -284,6 +284,7 @@ fn open(file: &Path) -> rusqlite::Result<Connection> {
     )?;
     conn.set_db_config(DbConfig::SQLITE_DBCONFIG_TRUSTED_SCHEMA, false)?;
     conn.set_db_config(DbConfig::SQLITE_DBCONFIG_DEFENSIVE, true)?;
+    // No mmap: a file cut while mapped would end the process with SIGBUS.
     conn.execute_batch("PRAGMA query_only = ON; PRAGMA cell_size_check = ON;")?;
     Ok(conn)
 }
