@@ -202,6 +202,89 @@ pub struct ArmParams {
     pub torque_limit_nm: [f64; 2],
     /// Gain Kv of the low-level velocity servo, 1/s (not in the paper).
     pub servo_gain_1_s: f64,
+    /// The recorded robot's `sensor_msgs/JointState` names of the shoulder
+    /// and the elbow joint (`audit`).
+    #[serde(
+        default = "default_joint_names",
+        skip_serializing_if = "is_default_joint_names"
+    )]
+    pub joint_names: [String; 2],
+}
+
+fn default_joint_names() -> [String; 2] {
+    ["shoulder".into(), "elbow".into()]
+}
+
+fn is_default_joint_names(n: &[String; 2]) -> bool {
+    *n == default_joint_names()
+}
+
+/// Speed and separation monitoring of a recorded session (ISO/TS
+/// 15066:2016, 5.5.4; `audit`). Lengths m, times s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SsmParams {
+    /// v_h: `iso` (1.6 m/s always, the standard's default) or `measured`
+    /// (the tracked speed toward the robot).
+    pub human_speed: crate::audit::HumanSpeed,
+    /// T_r: the robot system's reaction time (sensing, processing, the
+    /// stop command), s.
+    pub reaction_time_s: f64,
+    /// T_s: the robot's measured stopping time, s; unset, it is v_r / a
+    /// with `stop_deceleration_m_s2`.
+    pub stop_time_s: Option<f64>,
+    /// a: the robot's stopping deceleration, m/s^2.
+    pub stop_deceleration_m_s2: f64,
+    /// C: the intrusion distance (how far a body part reaches past the
+    /// tracked point toward the robot), m.
+    pub intrusion_m: f64,
+    /// Z_d: the person tracker's position uncertainty, m.
+    pub human_uncertainty_m: f64,
+    /// Z_r: the robot's position uncertainty, m.
+    pub robot_uncertainty_m: f64,
+    /// The tool / parts tray swept along the links as a radius, m.
+    pub tool_radius_m: f64,
+    /// A longer gap between robot (or person) samples breaks the audited series, s.
+    pub max_gap_s: f64,
+    /// Header stamps and log times that disagree by more than this on a
+    /// topic are reported, s.
+    pub max_clock_skew_s: f64,
+}
+
+impl Default for SsmParams {
+    fn default() -> Self {
+        Self {
+            human_speed: crate::audit::HumanSpeed::Iso,
+            reaction_time_s: 0.1,
+            stop_time_s: None,
+            stop_deceleration_m_s2: 2.0,
+            intrusion_m: 0.0,
+            human_uncertainty_m: 0.05,
+            robot_uncertainty_m: 0.01,
+            tool_radius_m: 0.1,
+            max_gap_s: 0.25,
+            max_clock_skew_s: 0.5,
+        }
+    }
+}
+
+impl SsmParams {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// The constants of S_p.
+    pub fn ssm(&self) -> crate::audit::Ssm {
+        crate::audit::Ssm {
+            human_speed: self.human_speed,
+            reaction_time_s: self.reaction_time_s,
+            stop_time_s: self.stop_time_s,
+            stop_deceleration_m_s2: self.stop_deceleration_m_s2,
+            intrusion_m: self.intrusion_m,
+            human_uncertainty_m: self.human_uncertainty_m,
+            robot_uncertainty_m: self.robot_uncertainty_m,
+        }
+    }
 }
 
 impl Default for ArmParams {
@@ -219,6 +302,7 @@ impl Default for ArmParams {
             home_rad: [-PI / 2.0, PI / 2.0],
             torque_limit_nm: [40.0, 20.0],
             servo_gain_1_s: 50.0,
+            joint_names: default_joint_names(),
         }
     }
 }
@@ -388,6 +472,9 @@ pub struct CellParams {
     pub planner: PlannerParams,
     /// The delivery task.
     pub task: TaskParams,
+    /// Speed and separation monitoring (`audit`).
+    #[serde(skip_serializing_if = "SsmParams::is_default")]
+    pub ssm: SsmParams,
 }
 
 impl Default for CellParams {
@@ -411,6 +498,7 @@ impl Default for CellParams {
             predictor: PredictorParams::default(),
             planner: PlannerParams::default(),
             task: TaskParams::default(),
+            ssm: SsmParams::default(),
         }
     }
 }
@@ -653,6 +741,34 @@ impl CellParams {
         finite_pos("task.max_waiting_s", t.max_waiting_s)?;
         finite_pos("task.safe_stop_after_s", t.safe_stop_after_s)?;
         finite_pos("task.safe_resume_after_s", t.safe_resume_after_s)?;
+
+        let m = &self.ssm;
+        let nonneg = |key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(invalid(key, format!("must be finite and >= 0, got {v}")))
+            }
+        };
+        nonneg("ssm.reaction_time_s", m.reaction_time_s)?;
+        if let Some(t) = m.stop_time_s {
+            nonneg("ssm.stop_time_s", t)?;
+        }
+        finite_pos("ssm.stop_deceleration_m_s2", m.stop_deceleration_m_s2)?;
+        nonneg("ssm.intrusion_m", m.intrusion_m)?;
+        nonneg("ssm.human_uncertainty_m", m.human_uncertainty_m)?;
+        nonneg("ssm.robot_uncertainty_m", m.robot_uncertainty_m)?;
+        nonneg("ssm.tool_radius_m", m.tool_radius_m)?;
+        finite_pos("ssm.max_gap_s", m.max_gap_s)?;
+        finite_pos("ssm.max_clock_skew_s", m.max_clock_skew_s)?;
+        if self.arm.joint_names.iter().any(|n| n.trim().is_empty())
+            || self.arm.joint_names[0] == self.arm.joint_names[1]
+        {
+            return Err(invalid(
+                "arm.joint_names",
+                "needs two distinct, non-empty joint names (shoulder, elbow)",
+            ));
+        }
 
         if self.working_position.len() < 2 {
             return Err(invalid(

@@ -135,9 +135,15 @@ impl Joints {
                 let dt = (self.t_ns[b] - self.t_ns[a]) as f64 * 1e-9;
                 if self.t_ns[b] - self.t_ns[a] > 3 * max_gap_ns {
                     let dt = (t1 - t0) as f64 * 1e-9;
-                    [(self.q[j][0] - self.q[i][0]) / dt, (self.q[j][1] - self.q[i][1]) / dt]
+                    [
+                        (self.q[j][0] - self.q[i][0]) / dt,
+                        (self.q[j][1] - self.q[i][1]) / dt,
+                    ]
                 } else {
-                    [(self.q[b][0] - self.q[a][0]) / dt, (self.q[b][1] - self.q[a][1]) / dt]
+                    [
+                        (self.q[b][0] - self.q[a][0]) / dt,
+                        (self.q[b][1] - self.q[a][1]) / dt,
+                    ]
                 }
             }
         };
@@ -276,7 +282,11 @@ pub fn series(arm: &Arm, joints: &Joints, people: &[PersonTrack<'_>], s: &Setup)
 fn person_velocity(pts: &[(i64, [f64; 2])], k: usize, max_gap_ns: i64) -> Vector2<f64> {
     let near = |a: usize, b: usize| pts[b].0 - pts[a].0 <= max_gap_ns && pts[b].0 > pts[a].0;
     let a = if k > 0 && near(k - 1, k) { k - 1 } else { k };
-    let b = if k + 1 < pts.len() && near(k, k + 1) { k + 1 } else { k };
+    let b = if k + 1 < pts.len() && near(k, k + 1) {
+        k + 1
+    } else {
+        k
+    };
     if a == b {
         return Vector2::zeros();
     }
@@ -496,7 +506,10 @@ mod tests {
         };
         let (q, qd) = j.at(15, 100).expect("inside");
         assert!((q[0] - 1.5).abs() < 1e-12 && (q[1] - 3.0).abs() < 1e-12);
-        assert!((qd[0] - 1e8).abs() < 1e-3 && (qd[1] - 2e8).abs() < 1e-3, "{qd:?}");
+        assert!(
+            (qd[0] - 1e8).abs() < 1e-3 && (qd[1] - 2e8).abs() < 1e-3,
+            "{qd:?}"
+        );
         assert!(j.at(-1, 100).is_none());
         assert!(j.at(500, 100).is_none(), "across the gap 30..1000");
         assert!(j.at(1001, 100).is_none());

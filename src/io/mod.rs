@@ -13,6 +13,7 @@ pub mod msg;
 pub mod panic_guard;
 pub mod people;
 pub mod recording;
+pub mod robot;
 pub mod rosbag1;
 pub mod rosbag2;
 pub mod table;

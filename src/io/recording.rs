@@ -946,6 +946,28 @@ pub fn for_each_topic_message(
     Ok(end_issues(&scans, warnings))
 }
 
+/// Every message of any supported recording in the options' window, in
+/// file order: `visit(channel, log_time_ns, payload)`. Returns the reader's
+/// findings (truncation, missing index or metadata).
+pub fn scan(
+    path: &Path,
+    opts: &ReadOptions,
+    visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<Vec<Issue>, RecordingError> {
+    let kind = kind_of(path)?;
+    let (scans, warnings) = for_each_message_in(
+        path,
+        kind,
+        opts.record_length_limit,
+        opts.paths,
+        opts.window,
+        &opts.msg_paths,
+        visit,
+    )?;
+    check_profile(kind, &scans)?;
+    Ok(end_issues(&scans, warnings))
+}
+
 /// Every channel of an MCAP file or rosbag2 directory (one pass), in the
 /// order their first message appears.
 pub fn channels(path: &Path, opts: &ReadOptions) -> Result<Vec<ChannelInfo>, RecordingError> {

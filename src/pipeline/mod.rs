@@ -4,6 +4,7 @@
 //! files of [`files`] and writes its outputs atomically; progress goes to an
 //! [`Observe`](crate::Observe), detail lines to a [`Lines`] sink.
 
+pub mod audit;
 pub mod export;
 pub mod files;
 pub mod inspect;

@@ -4,6 +4,7 @@
 //! goldens of the versioned files, recordings, learning, planning, the
 //! closed loop, independent-tool references.
 
+mod audit;
 mod citr;
 mod cli;
 mod common;

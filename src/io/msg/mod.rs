@@ -251,7 +251,7 @@ impl Extract {
 
 /// The root's `header.stamp` (ROS 2 `builtin_interfaces/Time` or ROS 1
 /// `time`), marked as needed.
-fn header_stamp(s: &Schema, need: &mut Need) -> Option<(usize, usize)> {
+pub(crate) fn header_stamp(s: &Schema, need: &mut Need) -> Option<(usize, usize)> {
     header_stamp_of(s, Schema::ROOT, need)
 }
 
@@ -287,7 +287,7 @@ fn header_frame(s: &Schema, need: &mut Need) -> Option<(usize, usize)> {
     Some((h, fi))
 }
 
-fn stamp_of(v: &Value, h: usize, st: usize) -> Option<i64> {
+pub(crate) fn stamp_of(v: &Value, h: usize, st: usize) -> Option<i64> {
     let Value::Msg(f) = v else { return None };
     let Value::Msg(hf) = f.get(h)? else {
         return None;

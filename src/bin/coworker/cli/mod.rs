@@ -1,5 +1,6 @@
 //! Command-line interface (clap derive): one module per group of commands.
 
+mod audit;
 mod export;
 mod learn;
 mod plan;
@@ -8,6 +9,7 @@ mod run;
 mod simulate;
 mod worker;
 
+pub use audit::AuditArgs;
 pub use export::ExportArgs;
 pub use learn::{LearnArgs, ModelRunArgs, PredictArgs};
 pub use plan::{PlanArgs, SolverArg};
@@ -37,6 +39,9 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Message-path values of recordings as CSV and Parquet (raw values).
     Export(ExportArgs),
+    /// The recorded robot against the recorded people: separation and
+    /// ISO/TS 15066 speed-and-separation findings.
+    Audit(AuditArgs),
     /// Generate a scenario dataset (rosbag2 + manifest) following the paper's protocol.
     Synth(SynthArgs),
     /// Incremental GMM/GMR training over trial logs, a model snapshot per trial.

@@ -1,6 +1,6 @@
 //! `inspect`, `synth` and `learn`.
 
-use crate::cli::{CsvArgs, ExportArgs, InspectArgs, LearnArgs, SynthArgs};
+use crate::cli::{AuditArgs, CsvArgs, ExportArgs, InspectArgs, LearnArgs, SynthArgs};
 use crate::progress::Bar;
 use anyhow::Result;
 use coworker::pipeline::{inspect::Inspect, learn::Learn, synth::Synth, Outcome};
@@ -86,4 +86,17 @@ fn csv_spec(a: &CsvArgs) -> coworker::io::csv_track::CsvSpec {
         person: a.csv_person.clone(),
         delimiter: b',',
     }
+}
+
+pub fn audit(a: AuditArgs) -> Result<Outcome> {
+    let p = coworker::pipeline::audit::Audit {
+        inputs: a.inputs,
+        cell: a.cell,
+        out: a.out,
+        force: a.force,
+        worker: a.who.into(),
+        allow_outside_paths: a.allow_outside_paths,
+        lines: Default::default(),
+    };
+    coworker::pipeline::audit::run(&p, &Bar::new("audit"))
 }

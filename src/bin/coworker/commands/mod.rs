@@ -17,6 +17,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Inspect(a) => data::inspect(a),
         Command::Synth(a) => data::synth(a),
         Command::Export(a) => data::export(a),
+        Command::Audit(a) => data::audit(a),
         Command::Learn(a) => data::learn(a),
         Command::Predict(a) => model::predict(a),
         Command::Plan(a) => model::plan(a),
