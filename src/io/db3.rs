@@ -162,7 +162,7 @@ pub fn scan_file(
         end: ScanEnd::Complete,
     };
     let sql = if truncated {
-        "SELECT id, topic_id, timestamp, data FROM messages ORDER BY timestamp, id"
+        "SELECT id, topic_id, timestamp, data FROM messages ORDER BY id"
     } else {
         "SELECT id, topic_id, timestamp, data FROM messages ORDER BY timestamp, id"
     };

@@ -54,6 +54,9 @@ struct Ctx {
     opts: ReadOptions,
 }
 
+/// A person's id and samples (stamp ns, x, y).
+type Track = (String, Vec<(i64, [f64; 2])>);
+
 /// One recording to audit and its partition.
 #[derive(Debug, Clone)]
 struct Job {
@@ -232,7 +235,7 @@ fn audit_one(
 ) -> Result<RecordingAudit> {
     let p = a.cell.params();
     // Every person the source names; the legacy worker topic is one track.
-    let (tracks, mut issues): (Vec<(String, Vec<(i64, [f64; 2])>)>, _) = match &a.opts.worker {
+    let (tracks, mut issues): (Vec<Track>, _) = match &a.opts.worker {
         Some((source, _, _)) => {
             let (people, issues, _) = read_people(&j.path, &a.opts, source)?;
             let t = people
