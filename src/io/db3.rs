@@ -46,6 +46,10 @@ fn geometry(head: &[u8]) -> Option<Geometry> {
     }
     let ps = u16::from_be_bytes([head[16], head[17]]) as u64;
     let page_size = if ps == 1 { 65536 } else { ps };
+    // A power of two from 512 to 65536, or it is not a database.
+    if !(page_size.is_power_of_two() && (512..=65536).contains(&page_size)) {
+        return None;
+    }
     let be = |i: usize| u32::from_be_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]);
     // The in-header size is valid when "version-valid-for" equals the change counter.
     let pages = (be(92) == be(24) && be(28) > 0).then(|| be(28) as u64);
@@ -112,7 +116,14 @@ pub fn scan_file(
     // reads up to the first missing page (a zero page is malformed).
     let _copy;
     let file = if truncated {
-        let pages = g.pages.unwrap_or(0).max(len.div_ceil(g.page_size));
+        // Padding is sparse, but a header may claim anything: at most 16
+        // times the file (and 64 MiB); a root page beyond that is an error.
+        let cap = (len.saturating_mul(16).max(64 << 20)) / g.page_size;
+        let pages = g
+            .pages
+            .unwrap_or(0)
+            .max(len.div_ceil(g.page_size))
+            .min(cap.max(len.div_ceil(g.page_size)));
         let tmp = super::rosbag2::TempFile::new("db3");
         let copy = (|| -> std::io::Result<()> {
             use std::io::{Seek, SeekFrom, Write};
@@ -524,5 +535,16 @@ mod tests {
         .expect("w");
         let e = read(&p).expect_err("text").to_string();
         assert!(e.contains("not an SQLite 3 database"), "{e}");
+        // Found by the db3 fuzz target: a page size of 0 (and any that is
+        // not a power of two from 512 to 65536) is not a database.
+        let good = d.path().join("0.db3");
+        let mut b = std::fs::read(&good).expect("read");
+        for ps in [0u16, 3, 256, 1000] {
+            b[16..18].copy_from_slice(&ps.to_be_bytes());
+            let p = d.path().join("ps.db3");
+            std::fs::write(&p, &b).expect("w");
+            let e = read(&p).expect_err("page size").to_string();
+            assert!(e.contains("not an SQLite 3 database"), "{ps}: {e}");
+        }
     }
 }

@@ -107,3 +107,29 @@ fn message_paths_print_back_to_themselves() {
         assert!(e.to_string().contains("finite"), "{e}");
     }
 }
+
+/// Inputs the ROS 1 bag and sqlite3 reader targets crashed on (a page size
+/// of 0 divided by zero), through the same reads as the target: an error
+/// naming the file, or a sound result.
+#[test]
+fn db3_and_bag_crashes_are_errors_naming_the_file() {
+    let opts = ReadOptions::from_cell(&CellParams::default().check().expect("cell"));
+    let d = tempfile::tempdir().expect("tmp");
+    let mut n = 0;
+    for (target, ext) in [("db3", "db3"), ("rosbag1", "bag")] {
+        for src in inputs(target) {
+            // The readers pick the format by extension, as the target did.
+            let p = d.path().join(format!("{}.{ext}", name(&src)));
+            std::fs::copy(&src, &p).expect("copy");
+            match read_worker(&p, &opts) {
+                Ok(w) => assert_eq!(w.messages, w.samples.len()),
+                Err(e) => assert!(e.to_string().contains(name(&p)), "{e}"),
+            }
+            if let Err(e) = inspect(&p, &opts, 0.03, 5.0) {
+                assert!(e.to_string().contains(name(&p)), "{e}");
+            }
+            n += 1;
+        }
+    }
+    assert!(n >= 1);
+}
