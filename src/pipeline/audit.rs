@@ -84,7 +84,8 @@ pub struct RecordingAudit {
     pub min_separation_person: Option<String>,
     /// When, s from the first person sample.
     pub min_separation_t_s: Option<f64>,
-    /// Time below `task.min_separation_m`, s (samples times their period).
+    /// Time below `task.min_separation_m`, s (each sample below counts
+    /// until the person's next sample).
     pub time_below_min_separation_s: f64,
     /// Runs of separation below S_p.
     pub findings: usize,
@@ -289,12 +290,17 @@ fn audit_one(
         ));
     }
     let total: usize = tracks.iter().map(|t| t.1.len()).sum();
-    let period = p.sensor.dt_s;
-    let below = rows
+    // Each sample below counts until the person's next sample (none after
+    // a gap or the last one).
+    let below: f64 = rows
         .iter()
-        .filter(|r| r.separation_m < p.task.min_separation_m)
-        .count() as f64
-        * period;
+        .zip(rows.iter().skip(1).map(Some).chain(std::iter::once(None)))
+        .filter(|(r, _)| r.separation_m < p.task.min_separation_m)
+        .filter_map(|(r, next)| {
+            let n = next.filter(|n| n.person == r.person && n.t_ns - r.t_ns <= setup.max_gap_ns)?;
+            Some((n.t_ns - r.t_ns) as f64 * 1e-9)
+        })
+        .sum();
     let min = rows
         .iter()
         .min_by(|x, y| x.separation_m.total_cmp(&y.separation_m));

@@ -71,9 +71,15 @@ fn a_walk_at_a_still_arm_gives_the_finding_worked_by_hand() {
     let rec = d.path().join("walk");
     recording(&rec, ["shoulder", "elbow"]);
     let out = d.path().join("audit");
+    // A minimum separation off the walk's 0.1 m grid (the default 0.3 m
+    // falls exactly on x = 1.7).
+    let cell = d.path().join("cell.toml");
+    std::fs::write(&cell, "[task]\nmin_separation_m = 0.25\n").expect("cell");
     let o = common::run(&[
         "audit",
         rec.to_str().expect("utf-8"),
+        "--cell",
+        cell.to_str().expect("utf-8"),
         "--out",
         out.to_str().expect("utf-8"),
     ]);
@@ -97,6 +103,13 @@ fn a_walk_at_a_still_arm_gives_the_finding_worked_by_hand() {
     // violation from x = 1.6 (1.5 s) to the end (2.5 s); the worst margin
     // is at the closest point, -0.1 - 0.22.
     assert_eq!(r["findings"], 1, "{r}");
+    // Below task.min_separation_m (0.25 m): separation < 0.25 from x = 1.6
+    // (k = 15) on; samples 15..24 each count 0.1 s until the next, the last
+    // (k = 25) none: 1.0 s.
+    assert!(
+        (r["time_below_min_separation_s"].as_f64().expect("below") - 1.0).abs() < 1e-9,
+        "{r}"
+    );
     assert!(
         (r["worst_margin_m"].as_f64().expect("worst") + 0.32).abs() < 1e-9,
         "{r}"
