@@ -1,6 +1,6 @@
 //! Shared by the reader targets: the input written as a file of one kind
-//! and read through `inspect`, `read_worker` and `read_people` with a
-//! message path (the dynamic decoder).
+//! and read through `inspect`, `read_worker`, `read_people` with a
+//! message path (the dynamic decoder) and the audit's JointState reader.
 use coworker::io::msg::path::MessagePath;
 use coworker::io::msg::Selector;
 use coworker::io::people::Source;
@@ -31,4 +31,9 @@ pub fn read_as(ext: &str, data: &[u8]) {
         person_id_divisor: None,
     };
     let _ = read_people(&p, &opts, &Source::Path(sel));
+    let names = ["shoulder".to_string(), "elbow".to_string()];
+    if let Ok(r) = coworker::io::robot::read_joints(&p, &opts, "/arm/joint_states", &names) {
+        assert_eq!(r.joints.t_ns.len(), r.joints.q.len());
+        assert!(r.joints.t_ns.windows(2).all(|w| w[0] < w[1]));
+    }
 }
