@@ -533,6 +533,14 @@ fn finite_pos(key: &str, v: f64) -> Result<(), CellError> {
     }
 }
 
+fn nonneg(key: &str, v: f64) -> Result<(), CellError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, format!("must be finite and >= 0, got {v}")))
+    }
+}
+
 fn finite(key: &str, v: f64) -> Result<(), CellError> {
     if v.is_finite() {
         Ok(())
@@ -737,19 +745,13 @@ impl CellParams {
             return Err(invalid("task.dwell_s", "must be finite and >= 0"));
         }
         finite_pos("task.min_separation_m", t.min_separation_m)?;
-        finite_pos("task.body_radius_m", t.body_radius_m)?;
+        // 0 is a point (the audit's bare distance; no contacts in simulate).
+        nonneg("task.body_radius_m", t.body_radius_m)?;
         finite_pos("task.max_waiting_s", t.max_waiting_s)?;
         finite_pos("task.safe_stop_after_s", t.safe_stop_after_s)?;
         finite_pos("task.safe_resume_after_s", t.safe_resume_after_s)?;
 
         let m = &self.ssm;
-        let nonneg = |key: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(invalid(key, format!("must be finite and >= 0, got {v}")))
-            }
-        };
         nonneg("ssm.reaction_time_s", m.reaction_time_s)?;
         if let Some(t) = m.stop_time_s {
             nonneg("ssm.stop_time_s", t)?;

@@ -25,6 +25,9 @@
 use crate::arm::Arm;
 use nalgebra::Vector2;
 
+pub mod abnormal;
+pub mod deliveries;
+
 /// How the person's speed enters S_p.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -217,6 +220,8 @@ pub struct Row {
     pub robot_speed_m_s: f64,
     /// S_p, m.
     pub s_p_m: f64,
+    /// Distance from the person's point to the end point, m (no radii).
+    pub end_distance_m: f64,
 }
 
 impl Row {
@@ -271,6 +276,7 @@ pub fn series(arm: &Arm, joints: &Joints, people: &[PersonTrack<'_>], s: &Setup)
                 v_r_m_s: v_r,
                 robot_speed_m_s: n.velocity.norm(),
                 s_p_m: s.ssm.protective_distance(v_h, v_r),
+                end_distance_m: (arm.end_point(&Vector2::new(q[0], q[1])) - p).norm(),
             });
         }
     }

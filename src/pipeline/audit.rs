@@ -14,10 +14,15 @@
 //! `task.min_separation_m`, findings, clock skew, robot gaps).
 
 use super::{Lines, Outcome, Progress};
-use crate::audit::{self, Finding, Joints, Row, Setup};
+use crate::audit::deliveries::{self, Arrival, Delivery};
+use crate::audit::{self, abnormal, Finding, Joints, Row, Setup};
 use crate::cell::Cell;
+use crate::io::model_file::ModelFile;
 use crate::io::recording::{read_people, read_worker, ReadOptions};
 use crate::io::table::write_parquet;
+use crate::predict::arrival::delivery_target;
+use crate::predict::model::Predictor;
+use crate::predict::working::WorkingPositionModel;
 use anyhow::{bail, Context, Result};
 use polars::prelude::Column;
 use serde::{Deserialize, Serialize};
@@ -42,16 +47,24 @@ pub struct Audit {
     pub force: bool,
     /// Who the worker is and which part to read.
     pub worker: super::WorkerFlags,
+    /// A learned model snapshot: its working positions place the worker
+    /// (eq. 3; else the cell's), and the worker's abnormality score and the
+    /// safe stops the rule would have made are audited.
+    pub model: Option<PathBuf>,
     /// Read bag data files that lie outside the bag directory.
     pub allow_outside_paths: bool,
     /// Where the summary lines go.
     pub lines: Lines,
 }
 
-/// The cell and the reading options of an audit.
+/// The cell, the reading options and the model of an audit.
 struct Ctx {
     cell: Cell,
     opts: ReadOptions,
+    /// Eq. 3's working positions (the model's, else the cell's).
+    working: WorkingPositionModel,
+    /// The model, with `--model`.
+    model: Option<(ModelFile, Predictor)>,
 }
 
 /// A person's id and samples (stamp ns, x, y).
@@ -91,12 +104,39 @@ pub struct RecordingAudit {
     pub findings: usize,
     /// The most negative separation - S_p, m.
     pub worst_margin_m: Option<f64>,
+    /// Deliveries (visits of a person to a position with a target).
+    pub deliveries: usize,
+    /// Of them, missed (the person left before the robot arrived).
+    pub missed_deliveries: usize,
+    /// Mean waiting time over the served deliveries, s.
+    pub waiting_mean_s: Option<f64>,
+    /// Longest waiting time, s.
+    pub waiting_max_s: Option<f64>,
+    /// With `--model`: the safe stops the rule would have made.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub safe_stops: Vec<SafeStopRecord>,
+    /// With `--model`: the largest abnormality score D_M^2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_abnormality_d2: Option<f64>,
     /// JointState messages read.
     pub robot_messages: usize,
     /// Median stamp - log time of the robot's messages, s.
     pub robot_clock_skew_s: f64,
     /// Everything the reader and the audit noticed (gaps, skew, truncation).
     pub notes: Vec<String>,
+}
+
+/// A safe stop the paper's future-work rule would have made.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SafeStopRecord {
+    /// The person whose score triggered it.
+    pub person: String,
+    /// Braking would have started, s from the first person sample.
+    pub start_s: f64,
+    /// Resumed, s (None: stopped at the end).
+    pub end_s: Option<f64>,
+    /// The largest score while stopped.
+    pub max_d2: f64,
 }
 
 /// `audit-summary.json`.
@@ -112,6 +152,11 @@ pub struct AuditSummary {
     pub body_radius_m: f64,
     /// `task.min_separation_m`.
     pub min_separation_m: f64,
+    /// `task.max_waiting_s`.
+    pub max_waiting_s: f64,
+    /// The model snapshot used (`--model`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
     /// Per recording.
     pub recordings: Vec<RecordingAudit>,
 }
@@ -172,7 +217,24 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
     let mut opts = ReadOptions::from_cell(&cell);
     opts.paths = super::path_policy(a.allow_outside_paths);
     opts.window = a.worker.window()?;
-    let ctx = Ctx { cell, opts };
+    let model = match &a.model {
+        Some(m) => {
+            let mf = ModelFile::read(m)?;
+            let predictor = mf.predictor(&cell, m)?;
+            Some((mf, predictor))
+        }
+        None => None,
+    };
+    let working = match &model {
+        Some((_, p)) => p.working.clone(),
+        None => WorkingPositionModel::from_cell(&cell)?,
+    };
+    let ctx = Ctx {
+        cell,
+        opts,
+        working,
+        model,
+    };
     let p = ctx.cell.params();
     let setup = Setup {
         ssm: p.ssm.ssm(),
@@ -196,17 +258,23 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
     let recordings = results.into_iter().collect::<Result<Vec<_>>>()?;
     let warned = recordings
         .iter()
-        .any(|r| r.findings > 0 || !r.notes.is_empty());
+        .any(|r| r.findings > 0 || r.missed_deliveries > 0 || !r.notes.is_empty());
     for r in &recordings {
         let min = r
             .min_separation_m
             .map(|m| format!("min separation {m:.3} m"))
             .unwrap_or_else(|| "no audited sample".into());
+        let wait = r
+            .waiting_max_s
+            .map(|w| format!(", waiting <= {w:.2} s"))
+            .unwrap_or_default();
         a.lines.out(&format!(
-            "{}: {} samples, {min}, {} SSM finding(s){}",
+            "{}: {} samples, {min}, {} SSM finding(s), {} deliveries ({} missed){wait}{}",
             r.path,
             r.samples,
             r.findings,
+            r.deliveries,
+            r.missed_deliveries,
             if r.notes.is_empty() {
                 String::new()
             } else {
@@ -220,6 +288,8 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
         ssm: p.ssm.clone(),
         body_radius_m: p.task.body_radius_m,
         min_separation_m: p.task.min_separation_m,
+        max_waiting_s: p.task.max_waiting_s,
+        model: a.model.as_ref().map(|m| m.display().to_string()),
         recordings,
     };
     super::files::write_json(&summary_path, &s)?;
@@ -311,6 +381,33 @@ fn audit_one(
         serde_json::json!({"recording": j.path.display().to_string(), "cell": p.name}).to_string();
     write_series(&series_dir.join("part.parquet"), &rows, origin, &prov)?;
     write_findings(&findings_dir, &found, origin, &prov)?;
+    let served = deliveries_of(a, arm, &robot.joints, &tracks, &rows, setup.max_gap_ns);
+    let names: Vec<&str> = a.cell.positions().iter().map(|w| w.name.as_str()).collect();
+    write_deliveries(
+        &crate::io::untrusted::out_path(&out.join("deliveries"), &rel)?,
+        &served,
+        &names,
+        origin,
+        &prov,
+    )?;
+    let (stops, max_d2) = match &a.model {
+        Some((mf, predictor)) => {
+            let (scores, stops) = abnormality_of(a, mf, predictor, &tracks, origin)?;
+            let max = scores
+                .iter()
+                .flat_map(|s| s.1.iter().map(|v| v.1))
+                .max_by(f64::total_cmp);
+            write_scores(
+                &crate::io::untrusted::out_path(&out.join("abnormality"), &rel)?
+                    .join("part.parquet"),
+                &scores,
+                &prov,
+            )?;
+            (stops, max)
+        }
+        None => (Vec::new(), None),
+    };
+    let waits: Vec<f64> = served.iter().filter_map(|d| d.waiting_s).collect();
     Ok(RecordingAudit {
         path: j.path.display().to_string(),
         partition: j.partition.join("/"),
@@ -326,10 +423,221 @@ fn audit_one(
             .iter()
             .map(|f| f.worst_margin_m)
             .min_by(f64::total_cmp),
+        deliveries: served.len(),
+        missed_deliveries: served.iter().filter(|d| d.missed).count(),
+        waiting_mean_s: (!waits.is_empty()).then(|| waits.iter().sum::<f64>() / waits.len() as f64),
+        waiting_max_s: waits.iter().copied().max_by(f64::total_cmp),
+        safe_stops: stops,
+        max_abnormality_d2: max_d2,
         robot_messages: robot.messages,
         robot_clock_skew_s: skew_s,
         notes,
     })
+}
+
+/// Every person's deliveries from the log: their visits (eq. 3), served by
+/// the robot's stays at the targets.
+fn deliveries_of(
+    a: &Ctx,
+    arm: &crate::arm::Arm,
+    joints: &Joints,
+    tracks: &[Track],
+    rows: &[Row],
+    max_gap_ns: i64,
+) -> Vec<Delivery> {
+    let t = &a.cell.params().task;
+    // Eq. 43: the target is the working position's mean (the model's,
+    // else the cell's) plus the cell's offset, as the robot aimed.
+    let targets: Vec<(usize, nalgebra::Vector2<f64>)> = (0..a.cell.positions().len())
+        .filter_map(|i| delivery_target(&a.working, &a.cell, i).map(|g| (i, g)))
+        .collect();
+    let rule = Arrival {
+        tolerance_m: t.target_tolerance_m,
+        rest_speed_m_s: t.rest_speed_m_s,
+    };
+    let stays = deliveries::stays(arm, joints, &targets, rule, max_gap_ns);
+    let has_target = |i: usize| a.cell.delivery_target(i).is_some();
+    let mut out = Vec::new();
+    for (id, pts) in tracks {
+        let v = deliveries::visits(pts, &a.working, max_gap_ns, (t.dwell_s * 1e9) as i64);
+        let mine: Vec<&Row> = rows.iter().filter(|r| &r.person == id).collect();
+        out.extend(deliveries::deliveries(id, &v, &stays, &has_target, &mine));
+    }
+    out.sort_by_key(|d| d.worker_arrived_ns);
+    out
+}
+
+/// A person's abnormality scores: (person, [(s from the origin, D_M^2)]).
+type Scores = (String, Vec<(f64, f64)>);
+
+/// Every person's one-step abnormality score under the model (on the
+/// cell's sensor grid, as learned) and the safe stops the rule would have
+/// made.
+fn abnormality_of(
+    a: &Ctx,
+    mf: &ModelFile,
+    predictor: &Predictor,
+    tracks: &[Track],
+    origin: i64,
+) -> Result<(Vec<Scores>, Vec<SafeStopRecord>)> {
+    let p = a.cell.params();
+    let ss = crate::sim::SafeStopParams::from_cell(&a.cell)?;
+    let mut scores = Vec::new();
+    let mut stops = Vec::new();
+    for (id, pts) in tracks {
+        let raw: Vec<crate::track::Sample> = pts
+            .iter()
+            .map(|&(t, xy)| crate::track::Sample {
+                t_s: (t - origin) as f64 * 1e-9,
+                x: xy[0],
+                y: xy[1],
+            })
+            .collect();
+        let (grid, _) = crate::track::prepare(&raw, p.sensor.dt_s, p.sensor.max_gap_periods);
+        let mut f = super::forecaster(
+            predictor,
+            mf.calibration.as_ref(),
+            super::Mode::Adaptive,
+            &a.cell,
+        )?;
+        let s = abnormal::scores(f.as_mut(), &grid);
+        let max_step = 1.5 * p.sensor.dt_s;
+        for st in abnormal::safe_stops(&s, ss.threshold_d2, ss.after_s, ss.resume_s, max_step) {
+            stops.push(SafeStopRecord {
+                person: id.clone(),
+                start_s: st.start_s,
+                end_s: st.end_s,
+                max_d2: st.max_d2,
+            });
+        }
+        scores.push((id.clone(), s));
+    }
+    Ok((scores, stops))
+}
+
+fn write_scores(path: &Path, scores: &[Scores], prov: &str) -> Result<()> {
+    let th = |v: &Scores| v.1.len();
+    let n: usize = scores.iter().map(th).sum();
+    let (mut person, mut t, mut d2) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    for (id, s) in scores {
+        for &(ts, d) in s {
+            person.push(id.clone());
+            t.push(ts);
+            d2.push(d);
+        }
+    }
+    let cols = vec![
+        Column::new("t_s".into(), t),
+        Column::new("person".into(), person),
+        Column::new("d2".into(), d2),
+    ];
+    write_parquet(path, cols, AUDIT_FORMAT, AUDIT_SCHEMA, prov)?;
+    Ok(())
+}
+
+const DELIVERY_HEADER: [&str; 11] = [
+    "person",
+    "from",
+    "to",
+    "robot_moved_s",
+    "worker_arrived_s",
+    "robot_reached_s",
+    "worker_left_s",
+    "waiting_s",
+    "missed",
+    "min_separation_m",
+    "min_end_distance_m",
+];
+
+fn write_deliveries(
+    dir: &Path,
+    d: &[Delivery],
+    names: &[&str],
+    origin: i64,
+    prov: &str,
+) -> Result<()> {
+    let s = |ns: i64| (ns - origin) as f64 * 1e-9;
+    let name = |i: Option<usize>| i.map(|i| names[i].to_string()).unwrap_or_default();
+    let opt = |v: Option<f64>, p: usize| v.map(|x| format!("{x:.p$}")).unwrap_or_default();
+    let rows: Vec<Vec<String>> = d
+        .iter()
+        .map(|x| {
+            vec![
+                x.person.clone(),
+                name(x.from),
+                name(Some(x.to)),
+                opt(x.robot_moved_ns.map(s), 3),
+                format!("{:.3}", s(x.worker_arrived_ns)),
+                opt(x.robot_reached_ns.map(s), 3),
+                format!("{:.3}", s(x.worker_left_ns)),
+                opt(x.waiting_s, 3),
+                x.missed.to_string(),
+                opt(x.min_separation_m, 4),
+                opt(x.min_end_distance_m, 4),
+            ]
+        })
+        .collect();
+    crate::io::table::write_csv(&dir.join("deliveries.csv"), &DELIVERY_HEADER, &rows)?;
+    let f = |g: fn(&Delivery) -> Option<f64>| d.iter().map(g).collect::<Vec<Option<f64>>>();
+    let cols = vec![
+        Column::new(
+            "person".into(),
+            d.iter().map(|x| x.person.clone()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "from".into(),
+            d.iter()
+                .map(|x| x.from.map(|i| names[i].to_string()))
+                .collect::<Vec<Option<String>>>(),
+        ),
+        Column::new(
+            "to".into(),
+            d.iter()
+                .map(|x| names[x.to].to_string())
+                .collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "robot_moved_s".into(),
+            d.iter()
+                .map(|x| x.robot_moved_ns.map(s))
+                .collect::<Vec<Option<f64>>>(),
+        ),
+        Column::new(
+            "worker_arrived_s".into(),
+            d.iter()
+                .map(|x| s(x.worker_arrived_ns))
+                .collect::<Vec<f64>>(),
+        ),
+        Column::new(
+            "robot_reached_s".into(),
+            d.iter()
+                .map(|x| x.robot_reached_ns.map(s))
+                .collect::<Vec<Option<f64>>>(),
+        ),
+        Column::new(
+            "worker_left_s".into(),
+            d.iter().map(|x| s(x.worker_left_ns)).collect::<Vec<f64>>(),
+        ),
+        Column::new("waiting_s".into(), f(|x| x.waiting_s)),
+        Column::new(
+            "missed".into(),
+            d.iter().map(|x| x.missed).collect::<Vec<bool>>(),
+        ),
+        Column::new("min_separation_m".into(), f(|x| x.min_separation_m)),
+        Column::new("min_end_distance_m".into(), f(|x| x.min_end_distance_m)),
+    ];
+    write_parquet(
+        &dir.join("part.parquet"),
+        cols,
+        AUDIT_FORMAT,
+        AUDIT_SCHEMA,
+        prov,
+    )?;
+    Ok(())
 }
 
 /// The robot topic's gaps longer than `max_gap_ns`: "stops at t for d s".
@@ -378,6 +686,7 @@ fn write_series(path: &Path, rows: &[Row], origin: i64, prov: &str) -> Result<()
         Column::new("robot_speed_m_s".into(), f(|r| r.robot_speed_m_s)),
         Column::new("s_p_m".into(), f(|r| r.s_p_m)),
         Column::new("margin_m".into(), f(Row::margin_m)),
+        Column::new("end_distance_m".into(), f(|r| r.end_distance_m)),
         Column::new(
             "violation".into(),
             rows.iter()

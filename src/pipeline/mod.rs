@@ -217,6 +217,12 @@ impl ModelInputs {
     /// Reads and prepares a trial's worker track (resampled, gaps split);
     /// true when reading or cleaning warned.
     pub fn track(&self, rel: &str) -> Result<(Resampled, bool)> {
+        self.track_at(rel).map(|(r, w, _)| (r, w))
+    }
+
+    /// [`Self::track`] and the recording's time origin (ns of the track's
+    /// time 0).
+    pub fn track_at(&self, rel: &str) -> Result<(Resampled, bool, i64)> {
         let s = &self.cell.params().sensor;
         let mut opts = ReadOptions::from_cell(&self.cell);
         opts.paths = self.paths;
@@ -224,7 +230,7 @@ impl ModelInputs {
         let w =
             read_worker(&self.root.join(rel), &opts).with_context(|| format!("reading {rel}"))?;
         let (r, issues) = w.prepare(s.dt_s, s.max_gap_periods);
-        Ok((r, issues.iter().any(|i| i.is_warning())))
+        Ok((r, issues.iter().any(|i| i.is_warning()), w.origin_ns))
     }
 }
 

@@ -183,6 +183,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
                 decimate: 10,
                 safe_stop: false,
                 viz: false,
+                record_hz: None,
                 learn_online: false,
                 separation_m: None,
                 sigma_const_m: None,

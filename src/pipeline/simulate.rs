@@ -89,6 +89,11 @@ pub struct Simulate {
     pub separation_m: Option<f64>,
     /// Sigma_const of the constant-variance baseline (default: the cell's).
     pub sigma_const_m: Option<SigmaConst>,
+    /// Also write each trial's closed loop as a rosbag2 recording (MCAP):
+    /// the worker as replayed, the arm's JointState and `/tf` at this rate,
+    /// Hz; with a `manifest.toml` and `cell.toml` per mode and w, so the
+    /// recordings are a dataset `audit` reads.
+    pub record_hz: Option<f64>,
     /// Replace existing state files.
     pub force: bool,
 }
@@ -141,6 +146,7 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
             .then(|| SafeStopParams::from_cell(&inp.cell))
             .transpose()?,
         viz: a.viz,
+        record_every: record_every(a.record_hz, inp.cell.params().planner.dt_fb_s)?,
     };
     // w does not matter without avoidance: that mode runs once, at w = 0.
     let ws_of = |av: Avoidance| {
@@ -193,7 +199,7 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
     let one = |(av, w, t, path): &(Avoidance, f64, &Trial, PathBuf),
                predictor: &Predictor|
      -> Result<(SimRun, bool, Resampled)> {
-        let (track, wn) = inp.track(&t.path)?;
+        let (track, wn, origin_ns) = inp.track_at(&t.path)?;
         let mut planner = Planner::new(&inp.cell, *av, SolveOptions::closed_loop(), a.link_points);
         planner.set_w(*w);
         planner.set_basin_guard(!a.no_basin_guard);
@@ -231,6 +237,12 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
                 &r.events,
                 inp.cell.params().task.body_radius_m,
             )?;
+        }
+        if settings.record_every > 0 {
+            let dir = record_path(path);
+            let msgs = crate::sim::record::messages(&inp.cell, &track, &r.arm, origin_ns);
+            crate::io::rosbag2::write_bag(&dir, &record_topics(&inp.cell)?, &msgs)
+                .with_context(|| format!("writing {}", dir.display()))?;
         }
         let n = done.fetch_add(1, Ordering::Relaxed) + 1;
         bar.progress(n, total, &t.path);
@@ -408,6 +420,9 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
         "min_distance_end_walking_m",
     ];
     write_csv(&a.out.join("segments.csv"), &header, &rows)?;
+    if settings.record_every > 0 {
+        write_record_manifests(a, &inp, &jobs)?;
+    }
     write_json(
         &a.out.join("simulate-summary.json"),
         &SimulateSummary {
@@ -418,6 +433,110 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
         },
     )?;
     Ok(Outcome::from_warned(warned))
+}
+
+/// Control steps per recorded arm sample at `hz` (0 without a recording).
+fn record_every(hz: Option<f64>, dt_fb_s: f64) -> Result<usize> {
+    let Some(hz) = hz else {
+        return Ok(0);
+    };
+    let every = 1.0 / (hz * dt_fb_s);
+    if !(hz.is_finite() && hz > 0.0 && every >= 0.999) {
+        bail!(
+            "--record-hz must be a rate > 0 Hz and at most the control rate {} Hz, got {hz}",
+            1.0 / dt_fb_s
+        );
+    }
+    Ok(every.round() as usize)
+}
+
+/// `trial_NN.sim.parquet` -> `trial_NN.record` (a rosbag2 directory).
+fn record_path(p: &std::path::Path) -> std::path::PathBuf {
+    let name = p
+        .file_name()
+        .map(|n| n.to_string_lossy().replace(".sim.parquet", ".record"))
+        .unwrap_or_default();
+    p.with_file_name(name)
+}
+
+/// The topics of a closed-loop recording, in [`crate::sim::record`]'s order.
+fn record_topics(cell: &crate::cell::Cell) -> Result<Vec<crate::io::rosbag2::TopicSpec>> {
+    use crate::io::rosbag2::TopicSpec;
+    let lib = crate::io::msg::library::Library::shipped();
+    let def = |t: &str| {
+        lib.full_text(t)
+            .with_context(|| format!("the shipped message library lacks {t}"))
+    };
+    let s = &cell.params().sensor;
+    let spec = |name: &str, type_name: &str| -> Result<TopicSpec> {
+        Ok(TopicSpec {
+            name: name.into(),
+            type_name: type_name.into(),
+            definition: def(type_name)?,
+        })
+    };
+    Ok(vec![
+        spec(&s.worker_topic, "geometry_msgs/msg/PointStamped")?,
+        spec(&s.joint_topic, "sensor_msgs/msg/JointState")?,
+        spec("/tf", "tf2_msgs/msg/TFMessage")?,
+        spec("/tf_static", "tf2_msgs/msg/TFMessage")?,
+    ])
+}
+
+/// One `manifest.toml` (and the cell file) per mode and w over the
+/// recordings written there, the trials' labels and roles as in the
+/// source dataset: a dataset `audit` (and `learn`) read.
+fn write_record_manifests(
+    a: &Simulate,
+    inp: &ModelInputs,
+    jobs: &[(Avoidance, f64, &Trial, PathBuf)],
+) -> Result<()> {
+    use crate::io::atomic;
+    use crate::io::manifest::{Manifest, Provenance};
+    let mut dirs: Vec<(PathBuf, Vec<&Trial>, Avoidance, f64)> = Vec::new();
+    for (av, w, t, _) in jobs {
+        let dir = a.out.join(format!("{}_w{w}", av.name()));
+        match dirs.last_mut() {
+            Some(d) if d.0 == dir => d.1.push(t),
+            _ => dirs.push((dir, vec![t], *av, *w)),
+        }
+    }
+    for (dir, trials, av, w) in dirs {
+        let cell_path = dir.join("cell.toml");
+        atomic::write_file(&cell_path, toml::to_string(inp.cell.params())?.as_bytes())
+            .with_context(|| format!("writing {}", cell_path.display()))?;
+        let mut parameters = toml::Table::new();
+        parameters.insert("avoidance".into(), av.name().into());
+        parameters.insert("w".into(), w.into());
+        parameters.insert("mode".into(), format!("{:?}", a.mode).into());
+        if let Some(hz) = a.record_hz {
+            parameters.insert("record_hz".into(), hz.into());
+        }
+        let mut m = Manifest::new(
+            &format!(
+                "{} recorded by simulate ({} w={w})",
+                inp.cell.params().name,
+                av.name()
+            ),
+            Provenance {
+                command: "coworker simulate --record".into(),
+                seed: None,
+                inputs: vec![InputRef::of(&a.run.model)?],
+                parameters,
+            },
+        );
+        for t in trials {
+            let rel = format!("{}/trial_{:02}.record", t.participant, t.index);
+            m.trials.push(Trial {
+                path: rel,
+                ..(*t).clone()
+            });
+        }
+        let mp = dir.join("manifest.toml");
+        atomic::write_file(&mp, m.to_toml().as_bytes())
+            .with_context(|| format!("writing {}", mp.display()))?;
+    }
+    Ok(())
 }
 
 /// `trial_NN.sim.parquet` -> `trial_NN.viz.mcap`.

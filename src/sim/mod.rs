@@ -53,6 +53,7 @@
 //!   position during the delivery movement; time spent below
 //!   `task.min_separation_m`; contacts (entries below `task.body_radius_m`).
 
+pub mod record;
 pub mod viz;
 
 use crate::arm::{Arm, State};
@@ -166,6 +167,10 @@ pub struct SimSettings {
     pub safe_stop: Option<SafeStopParams>,
     /// Keep a replay frame per sensor step and the events (for viz.mcap).
     pub viz: bool,
+    /// Keep the arm's state every this many control steps for a recording
+    /// of the closed loop (`simulate --record`; 8 is 125 Hz at dt_FB = 1
+    /// ms); 0 keeps none.
+    pub record_every: usize,
 }
 
 impl Default for SimSettings {
@@ -174,8 +179,20 @@ impl Default for SimSettings {
             decimate: 10,
             safe_stop: None,
             viz: false,
+            record_every: 0,
         }
     }
+}
+
+/// The arm's state at one control step, for a recording of the closed loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmSample {
+    /// Time, s.
+    pub t_s: f64,
+    /// Joint angles and speeds (theta1, theta2, dtheta1, dtheta2), rad, rad/s.
+    pub q: [f64; 4],
+    /// Applied torques, N m.
+    pub tau: [f64; 2],
 }
 
 /// The state table, one row every `decimate` control steps.
@@ -347,6 +364,8 @@ pub struct SimRun {
     pub viz: Vec<viz::VizFrame>,
     /// Events for the replay's log (with [`SimSettings::viz`]).
     pub events: Vec<viz::VizEvent>,
+    /// The arm every [`SimSettings::record_every`] control steps.
+    pub arm: Vec<ArmSample>,
 }
 
 /// Per-delivery bookkeeping during the run.
@@ -625,6 +644,7 @@ impl<'a> Loop<'a> {
                 ev.at_rest_s = Some(ts);
             }
             self.step_count += 1;
+            self.record_arm(ts, &tau);
             if self
                 .step_count
                 .is_multiple_of(self.settings.decimate.max(1))
@@ -956,6 +976,7 @@ impl<'a> Loop<'a> {
             let (de, dl) = ((end - worker).norm(), (elbow - worker).norm());
             self.delivery_metrics(ts, [end, elbow, worker], (de, dl));
             self.step_count += 1;
+            self.record_arm(ts, &tau);
             if self
                 .step_count
                 .is_multiple_of(self.settings.decimate.max(1))
@@ -971,6 +992,20 @@ impl<'a> Loop<'a> {
                     (per.braking, per.score),
                 );
             }
+        }
+    }
+
+    /// The arm's state after the control step ending at `ts` with torque
+    /// `tau`, kept every [`SimSettings::record_every`] steps.
+    fn record_arm(&mut self, ts: f64, tau: &Vector2<f64>) {
+        let every = self.settings.record_every;
+        if every > 0 && self.step_count.is_multiple_of(every) {
+            let q = self.q;
+            self.run.arm.push(ArmSample {
+                t_s: ts,
+                q: [q[0], q[1], q[2], q[3]],
+                tau: [tau.x, tau.y],
+            });
         }
     }
 
@@ -1458,6 +1493,7 @@ mod tests {
             decimate: 1,
             safe_stop: Some(ss),
             viz: true,
+            record_every: 0,
         };
         let mut lp = Loop::new(&pred, &mut f, &cell, &mut planner, &settings, tr.dt_s);
         let home = lp.arm.home();

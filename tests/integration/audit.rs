@@ -174,3 +174,170 @@ fn missing_joints_and_topics_are_named() {
         "{e}"
     );
 }
+
+/// A CSV file as rows of (header -> value).
+fn csv_rows(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let head: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    lines
+        .map(|l| {
+            head.iter()
+                .cloned()
+                .zip(l.split(',').map(str::to_owned))
+                .collect()
+        })
+        .collect()
+}
+
+fn num(r: &std::collections::HashMap<String, String>, k: &str) -> Option<f64> {
+    r.get(k).and_then(|v| v.parse().ok())
+}
+
+/// The test bed: `simulate --record` writes the closed loop as a cell would
+/// record it (worker, JointState at 125 Hz, /tf); `audit` of that recording
+/// with the body and tool radii 0 and the same model must give simulate's
+/// own figures per delivery, within the sampling difference: the worker at
+/// 33 Hz against the simulation's 1 kHz (the end-point distance within 2
+/// cm: relative speeds below 1.5 m/s over half a 30 ms period), the robot
+/// at 125 Hz (its arrival, so the waiting time, within one sample period
+/// plus two control steps, 10 ms). A delivery simulate finishes after the
+/// worker has left is missed in the log, its late arrival kept. The
+/// link-segment minimum never exceeds simulate's link-point minimum (+ the
+/// same 2 cm).
+#[test]
+fn audit_of_a_simulated_recording_reproduces_simulate() {
+    let d = tempfile::tempdir().expect("tmp");
+    let (models, sim, out) = (d.path().join("m"), d.path().join("sim"), d.path().join("a"));
+    let s = |p: &Path| p.to_str().expect("utf-8").to_owned();
+    let o = common::run(&[
+        "learn",
+        "datasets/paper-cell",
+        "--participant",
+        "A",
+        "--out",
+        &s(&models),
+    ]);
+    assert_eq!(common::code(&o), 0, "{}", common::stderr(&o));
+    let model = models.join("A/model_trial_09.json");
+    let o = common::run(&[
+        "simulate",
+        "--model",
+        &s(&model),
+        "--dataset",
+        "datasets/paper-cell",
+        "--trials",
+        "10,11,13",
+        "--avoidance",
+        "predicted",
+        "--record-hz",
+        "125",
+        "--out",
+        &s(&sim),
+    ]);
+    assert!(matches!(common::code(&o), 0 | 3), "{}", common::stderr(&o));
+    let rec = sim.join("predicted_w100");
+    assert!(
+        rec.join("manifest.toml").is_file()
+            && rec.join("A/trial_11.record/metadata.yaml").is_file()
+    );
+    // The cell with both radii 0: separation is the bare distance.
+    let mut cell: toml::Table =
+        toml::from_str(&std::fs::read_to_string(rec.join("cell.toml")).expect("cell"))
+            .expect("toml");
+    cell.entry("task")
+        .or_insert(toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .expect("table")
+        .insert("body_radius_m".into(), 0.0.into());
+    cell.entry("ssm")
+        .or_insert(toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .expect("table")
+        .insert("tool_radius_m".into(), 0.0.into());
+    let cell_path = d.path().join("cell0.toml");
+    std::fs::write(&cell_path, toml::to_string(&cell).expect("toml")).expect("write");
+    let o = common::run(&[
+        "audit",
+        &s(&rec),
+        "--cell",
+        &s(&cell_path),
+        "--model",
+        &s(&model),
+        "--out",
+        &s(&out),
+    ]);
+    assert!(matches!(common::code(&o), 0 | 3), "{}", common::stderr(&o));
+    let sim_rows = csv_rows(&sim.join("segments.csv"));
+    let (mut served, mut late) = (0, 0);
+    for trial in ["10", "11", "13"] {
+        let audit = csv_rows(&out.join(format!(
+            "deliveries/participant=A/trial={trial}/deliveries.csv"
+        )));
+        for sr in sim_rows.iter().filter(|r| r["trial"] == trial) {
+            let arrived = num(sr, "worker_arrived_s").expect("sim arrival");
+            let started = num(sr, "started_s").expect("start");
+            if arrived < started {
+                // The worker was there before the delivery started: the
+                // simulation counts its arrival from the start.
+                continue;
+            }
+            let a = audit
+                .iter()
+                .find(|a| {
+                    a["to"] == sr["to"]
+                        && (num(a, "worker_arrived_s").expect("arrival") - arrived).abs() < 1e-3
+                })
+                .unwrap_or_else(|| {
+                    panic!("trial {trial}: no audited delivery for {sr:?} in {audit:?}")
+                });
+            let reached = num(sr, "robot_reached_s").expect("sim finished");
+            let got = num(a, "robot_reached_s")
+                .unwrap_or_else(|| panic!("no arrival in {a:?} for {sr:?}"));
+            assert!(
+                (got - reached).abs() <= 0.010,
+                "arrival {got} vs {reached}: {a:?} {sr:?}"
+            );
+            if reached <= num(a, "worker_left_s").expect("left") {
+                served += 1;
+                assert_eq!(a["missed"], "false", "{a:?}");
+                let (w, ws) = (
+                    num(a, "waiting_s").expect("wait"),
+                    num(sr, "waiting_s").expect("wait"),
+                );
+                assert!((w - ws).abs() <= 0.010, "waiting {w} vs {ws}: {a:?} {sr:?}");
+                let (e, es) = (
+                    num(a, "min_end_distance_m").expect("d"),
+                    num(sr, "min_distance_end_m").expect("d"),
+                );
+                assert!(
+                    (e - es).abs() <= 0.02,
+                    "end-point minimum {e} vs {es}: {a:?} {sr:?}"
+                );
+                let links = [
+                    "min_distance_end_m",
+                    "min_distance_elbow_m",
+                    "min_distance_links_m",
+                ]
+                .iter()
+                .map(|k| num(sr, k).expect("d"))
+                .fold(f64::INFINITY, f64::min);
+                let seg = num(a, "min_separation_m").expect("sep");
+                assert!(
+                    seg <= links + 0.02,
+                    "segment minimum {seg} vs link points {links}"
+                );
+            } else {
+                late += 1;
+                assert_eq!(a["missed"], "true", "{a:?}");
+            }
+        }
+    }
+    assert!(served >= 4, "only {served} served deliveries compared");
+    eprintln!("compared {served} served and {late} late deliveries");
+}

@@ -13,9 +13,12 @@ pub struct AuditArgs {
     /// Cell file (arm, [arm] joint_names, [ssm]); default: the dataset's cell.toml.
     #[arg(long)]
     pub cell: Option<PathBuf>,
-    /// Output directory: series/ and findings/ (hive partitions), audit-summary.json.
+    /// Output directory: series/, findings/, deliveries/ (and abnormality/ with --model) as hive partitions, audit-summary.json.
     #[arg(long)]
     pub out: PathBuf,
+    /// A learned model snapshot (model_trial_NN.json): its working positions place the worker (eq. 3; default: the cell's), and the worker's abnormality score and the safe stops the paper's rule would have made are audited.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Replace an audit already there.
     #[arg(long)]
     pub force: bool,

@@ -52,6 +52,9 @@ pub struct SimulateArgs {
     /// Sigma_const of the constant-variance baseline, std per axis: a value in m, or `matched` for the median predicted std of the rollout mode over the regular trials the snapshot learned (the paper's rule, "considering the predicted variance in regular cases"). Default: the cell's planner.sigma_const_m.
     #[arg(long, value_parser = parse_sigma_const)]
     pub sigma_const_m: Option<SigmaConst>,
+    /// Also write each trial's closed loop as a rosbag2 recording (MCAP) at this rate, Hz: trial_NN.record/ with the worker as replayed, the arm's sensor_msgs/JointState and /tf; each mode and w directory gets a manifest.toml, a dataset `coworker audit` reads (e.g. 125).
+    #[arg(long, value_name = "HZ")]
+    pub record_hz: Option<f64>,
     /// Replace existing state files.
     #[arg(long)]
     pub force: bool,

@@ -94,6 +94,7 @@ pub fn audit(a: AuditArgs) -> Result<Outcome> {
         cell: a.cell,
         out: a.out,
         force: a.force,
+        model: a.model,
         worker: a.who.into(),
         allow_outside_paths: a.allow_outside_paths,
         lines: Default::default(),

@@ -50,6 +50,7 @@ pub fn simulate(a: SimulateArgs) -> Result<Outcome> {
         decimate: a.decimate,
         safe_stop: a.safe_stop,
         viz: a.viz,
+        record_hz: a.record_hz,
         learn_online: a.learn_online,
         guard_every: a.guard_every,
         timings: a.timings,
