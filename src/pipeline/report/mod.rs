@@ -7,6 +7,7 @@
 //! over the [`Facts`] computed once per run; a feature that adds to the
 //! report adds a section.
 
+pub mod audit;
 pub mod data;
 pub mod sections;
 
@@ -212,6 +213,16 @@ impl Buf {
 
 /// Reads the run directory and writes the report.
 pub fn run(a: &Report) -> Result<ReportSummary> {
+    if a.run_dir.join("audit-summary.json").is_file() {
+        if a.compare.is_some() {
+            anyhow::bail!(
+                "{}: --compare is for run directories, not audits",
+                a.run_dir.display()
+            );
+        }
+        let out = a.out.clone().unwrap_or_else(|| a.run_dir.join("report"));
+        return audit::render(&a.run_dir, &out, &a.lines);
+    }
     let run = load(&a.run_dir)?;
     let out_dir = a.out.clone().unwrap_or_else(|| run.dir.join("report"));
     let other = a.compare.as_deref().map(load).transpose()?;
