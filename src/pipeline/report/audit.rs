@@ -76,8 +76,11 @@ fn findings_of(dir: &Path, r: &RecordingAudit) -> Result<Vec<Row>> {
         .collect())
 }
 
-/// (t, separation, S_p) of one person around a finding.
-fn window(dir: &Path, f: &Row) -> Result<(Vec<(f64, f64)>, Vec<(f64, f64)>)> {
+/// (t, value) points of a plotted series.
+type Points = Vec<(f64, f64)>;
+
+/// (t, separation) and (t, S_p) of one person around a finding.
+fn window(dir: &Path, f: &Row) -> Result<(Points, Points)> {
     let path = dir.join("series").join(&f.partition).join("part.parquet");
     let df = read_parquet(&path, AUDIT_FORMAT, AUDIT_SCHEMA)?;
     let col = |n: &str| f64_column(&df, n, &path);
