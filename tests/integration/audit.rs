@@ -341,3 +341,62 @@ fn audit_of_a_simulated_recording_reproduces_simulate() {
     assert!(served >= 4, "only {served} served deliveries compared");
     eprintln!("compared {served} served and {late} late deliveries");
 }
+
+/// The shipped audited example: two recordings of the paper cell written by
+/// `simulate --record` (regular trial 10, irregular trial 11 with a close
+/// pass), audited as a dataset into hive partitions, and the report renders
+/// the audit.
+#[test]
+fn the_shipped_recorded_cell_audits_and_reports() {
+    let d = tempfile::tempdir().expect("tmp");
+    let out = d.path().join("audit");
+    let o = common::run(&[
+        "audit",
+        "datasets/recorded-cell",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(
+        common::code(&o),
+        3,
+        "findings exist: {}",
+        common::stderr(&o)
+    );
+    let s: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("audit-summary.json")).expect("summary"),
+    )
+    .expect("json");
+    let r = s["recordings"].as_array().expect("recordings");
+    assert_eq!(r.len(), 2);
+    let (reg, irr) = (&r[0], &r[1]);
+    assert_eq!(reg["partition"], "participant=A/trial=10");
+    assert_eq!(irr["partition"], "participant=A/trial=11");
+    for x in r {
+        assert_eq!(x["deliveries"], 3, "{x}");
+        assert!(
+            x["robot_messages"].as_u64().expect("n") > 1500,
+            "125 Hz for ~15 s: {x}"
+        );
+        assert_eq!(x["notes"].as_array().map(Vec::len), Some(0), "{x}");
+    }
+    // The irregular detour passes closer than anything in the regular trial.
+    let sep = |x: &Value| x["min_separation_m"].as_f64().expect("sep");
+    assert!(sep(irr) < 0.05 && sep(irr) < sep(reg), "{irr} vs {reg}");
+    for t in ["series", "findings", "deliveries"] {
+        assert!(
+            out.join(t)
+                .join("participant=A/trial=11/part.parquet")
+                .is_file(),
+            "{t}"
+        );
+    }
+    let o = common::run(&["report", out.to_str().expect("utf-8")]);
+    assert_eq!(common::code(&o), 0, "{}", common::stderr(&o));
+    let md = std::fs::read_to_string(out.join("report/report.md")).expect("report.md");
+    assert!(
+        md.contains("Overall: FAIL") && md.contains("participant=A/trial=11"),
+        "{md}"
+    );
+    assert!(out.join("report/plots/ssm_finding_1.svg").is_file());
+    assert!(out.join("report/tables/recordings.csv").is_file());
+}
