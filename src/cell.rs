@@ -475,6 +475,27 @@ pub struct CellParams {
     /// Speed and separation monitoring (`audit`).
     #[serde(skip_serializing_if = "SsmParams::is_default")]
     pub ssm: SsmParams,
+    /// The recorded robot's links from TF (`audit`).
+    #[serde(skip_serializing_if = "RobotParams::is_default")]
+    pub robot: RobotParams,
+}
+
+/// `[robot]`: where `audit` finds the recorded robot besides JointState.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotParams {
+    /// TF frames whose origins are the robot's joints from base to tool
+    /// (e.g. `["arm_base", "forearm", "tool"]`): the robot is the segments
+    /// between consecutive origins, chained to the people's frame through
+    /// `/tf` and `/tf_static`. Empty (the default): the joints on
+    /// `sensor.joint_topic` through the arm model.
+    pub link_frames: Vec<String>,
+}
+
+impl RobotParams {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 impl Default for CellParams {
@@ -499,6 +520,7 @@ impl Default for CellParams {
             planner: PlannerParams::default(),
             task: TaskParams::default(),
             ssm: SsmParams::default(),
+            robot: RobotParams::default(),
         }
     }
 }
@@ -751,6 +773,26 @@ impl CellParams {
         finite_pos("task.safe_stop_after_s", t.safe_stop_after_s)?;
         finite_pos("task.safe_resume_after_s", t.safe_resume_after_s)?;
 
+        let lf = &self.robot.link_frames;
+        if !lf.is_empty() {
+            if lf.len() < 2 {
+                return Err(invalid(
+                    "robot.link_frames",
+                    "needs at least two frames (base and tool), e.g. [\"arm_base\", \"forearm\", \"tool\"]",
+                ));
+            }
+            if let Some(f) = lf.iter().find(|f| f.trim_start_matches('/').is_empty()) {
+                return Err(invalid(
+                    "robot.link_frames",
+                    format!("{f:?} is not a frame name"),
+                ));
+            }
+            for (i, f) in lf.iter().enumerate() {
+                if lf[..i].contains(f) {
+                    return Err(invalid("robot.link_frames", format!("{f:?} appears twice")));
+                }
+            }
+        }
         let m = &self.ssm;
         nonneg("ssm.reaction_time_s", m.reaction_time_s)?;
         if let Some(t) = m.stop_time_s {

@@ -26,8 +26,7 @@
 //!   robot's late arrival (after the person left, before the person's next
 //!   visit ended) is kept with it.
 
-use super::{Joints, Row};
-use crate::arm::Arm;
+use super::{Robot, Row};
 use crate::predict::working::WorkingPositionModel;
 use nalgebra::Vector2;
 
@@ -127,23 +126,17 @@ pub struct Arrival {
 /// waited, reaches rest between them). A monotone or slowly hovering
 /// approach is judged by its samples alone.
 pub fn stays(
-    arm: &Arm,
-    joints: &Joints,
+    robot: &Robot<'_>,
     targets: &[(usize, Vector2<f64>)],
     rule: Arrival,
     max_gap_ns: i64,
 ) -> Vec<Stay> {
-    let states: Vec<(i64, Vector2<f64>, Vector2<f64>)> = joints
-        .t_ns
+    let states: Vec<(i64, Vector2<f64>, Vector2<f64>)> = robot
+        .times()
         .iter()
         .filter_map(|&t| {
-            let (q, qd) = joints.at(t, max_gap_ns)?;
-            let th = Vector2::new(q[0], q[1]);
-            Some((
-                t,
-                arm.end_point(&th),
-                arm.jacobian(&th) * Vector2::new(qd[0], qd[1]),
-            ))
+            let (end, v) = robot.at(t, max_gap_ns)?.end();
+            Some((t, end, v))
         })
         .collect();
     let mut out: Vec<Stay> = Vec::new();
@@ -287,6 +280,8 @@ pub fn deliveries(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::arm::Arm;
+    use crate::audit::Joints;
     use crate::cell::CellParams;
 
     fn cell() -> crate::cell::Cell {
@@ -369,7 +364,7 @@ mod tests {
             tolerance_m: 0.05,
             rest_speed_m_s: 0.02,
         };
-        let s = stays(&arm, &j, &[(2, goal)], rule, 100_000_000);
+        let s = stays(&Robot::Arm(&arm, &j), &[(2, goal)], rule, 100_000_000);
         assert_eq!(s.len(), 1, "{s:?}");
         assert_eq!(s[0].position, 2);
         // At rest before 0.5 s: the last rest sample is 0.496 s (k = 62)

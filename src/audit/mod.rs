@@ -154,12 +154,130 @@ impl Joints {
     }
 }
 
+/// The robot at one time: the origins of its joints from base to tool (the
+/// cell frame) and their velocities; the links are the segments between
+/// consecutive origins.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Links {
+    /// Joint origins, base first, tool (end point) last.
+    pub points: Vec<Vector2<f64>>,
+    /// Their velocities, m/s.
+    pub velocities: Vec<Vector2<f64>>,
+}
+
+impl Links {
+    /// The two-link arm at joints `q` with velocities `qd`: base, elbow, end point.
+    pub fn of_arm(arm: &Arm, q: [f64; 2], qd: [f64; 2]) -> Self {
+        let th = Vector2::new(q[0], q[1]);
+        let [l1, l2] = arm.lengths();
+        let (s1, c1) = q[0].sin_cos();
+        let (s12, c12) = (q[0] + q[1]).sin_cos();
+        let v_elbow = Vector2::new(-s1, c1) * (l1 * qd[0]);
+        let v_end = v_elbow + Vector2::new(-s12, c12) * (l2 * (qd[0] + qd[1]));
+        Self {
+            points: vec![arm.base(), arm.elbow(&th), arm.end_point(&th)],
+            velocities: vec![Vector2::zeros(), v_elbow, v_end],
+        }
+    }
+
+    /// The end point (the last origin) and its velocity.
+    pub fn end(&self) -> (Vector2<f64>, Vector2<f64>) {
+        let n = self.points.len() - 1;
+        (self.points[n], self.velocities[n])
+    }
+}
+
+/// Recorded joint origins over time (from TF), stamps ns.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FrameTrack {
+    /// Stamps, ns, increasing.
+    pub t_ns: Vec<i64>,
+    /// Per stamp, the origins base to tool, m.
+    pub points: Vec<Vec<[f64; 2]>>,
+}
+
+impl FrameTrack {
+    /// The origins at `t_ns`, linearly interpolated between the bracketing
+    /// samples, and their velocities: at each sample the central difference
+    /// of its neighbours (one-sided at an end or a gap), interpolated the
+    /// same way. None outside the recorded span or across a gap longer than
+    /// `max_gap_ns`.
+    pub fn at(&self, t_ns: i64, max_gap_ns: i64) -> Option<Links> {
+        let n = self.t_ns.len();
+        if n < 2 || t_ns < self.t_ns[0] || t_ns > self.t_ns[n - 1] {
+            return None;
+        }
+        let j = self.t_ns.partition_point(|&t| t <= t_ns).clamp(1, n - 1);
+        let i = j - 1;
+        let (t0, t1) = (self.t_ns[i], self.t_ns[j]);
+        if t1 - t0 > max_gap_ns || t1 <= t0 {
+            return None;
+        }
+        let w = (t_ns - t0) as f64 / (t1 - t0) as f64;
+        let v2 = |p: [f64; 2]| Vector2::new(p[0], p[1]);
+        let points = self.points[i]
+            .iter()
+            .zip(&self.points[j])
+            .map(|(p, q)| v2(*p) + (v2(*q) - v2(*p)) * w)
+            .collect();
+        // The velocity at a sample: the central difference of its
+        // neighbours (one-sided at an end or next to a gap).
+        let at_sample = |k: usize| -> Vec<Vector2<f64>> {
+            let near = |x: usize, y: usize| self.t_ns[y] - self.t_ns[x] <= max_gap_ns;
+            let a = if k > 0 && near(k - 1, k) { k - 1 } else { k };
+            let b = if k + 1 < n && near(k, k + 1) {
+                k + 1
+            } else {
+                k
+            };
+            let dt = (self.t_ns[b] - self.t_ns[a]).max(1) as f64 * 1e-9;
+            self.points[a]
+                .iter()
+                .zip(&self.points[b])
+                .map(|(p, q)| (v2(*q) - v2(*p)) / dt)
+                .collect()
+        };
+        let (va, vb) = (at_sample(i), at_sample(j));
+        let velocities = va.iter().zip(&vb).map(|(a, b)| a + (b - a) * w).collect();
+        Some(Links { points, velocities })
+    }
+}
+
+/// The recorded robot: joints through the arm model, or joint origins from TF.
+#[derive(Debug, Clone, Copy)]
+pub enum Robot<'a> {
+    /// JointState through the cell's two-link forward kinematics.
+    Arm(&'a Arm, &'a Joints),
+    /// TF frames' origins.
+    Frames(&'a FrameTrack),
+}
+
+impl Robot<'_> {
+    /// The robot at `t_ns` (None outside its span or in a gap).
+    pub fn at(&self, t_ns: i64, max_gap_ns: i64) -> Option<Links> {
+        match self {
+            Self::Arm(arm, j) => j
+                .at(t_ns, max_gap_ns)
+                .map(|(q, qd)| Links::of_arm(arm, q, qd)),
+            Self::Frames(f) => f.at(t_ns, max_gap_ns),
+        }
+    }
+
+    /// The stamps of its samples.
+    pub fn times(&self) -> &[i64] {
+        match self {
+            Self::Arm(_, j) => &j.t_ns,
+            Self::Frames(f) => &f.t_ns,
+        }
+    }
+}
+
 /// The robot's nearest point to a person: separation and speeds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Nearest {
     /// Distance from the person's point to the nearest link point, m (no radii).
     pub distance_m: f64,
-    /// Which link (1: base-elbow, 2: elbow-end point).
+    /// Which link (1: base-elbow, 2: elbow-end point; k: origin k-1 to k).
     pub link: u8,
     /// The nearest point, cell frame.
     pub point: Vector2<f64>,
@@ -169,34 +287,31 @@ pub struct Nearest {
 
 /// The nearest point of the robot at joints `q` (velocities `qd`) to `p`.
 pub fn nearest(arm: &Arm, q: [f64; 2], qd: [f64; 2], p: Vector2<f64>) -> Nearest {
-    let th = Vector2::new(q[0], q[1]);
-    let base = arm.base();
-    let elbow = arm.elbow(&th);
-    let end = arm.end_point(&th);
-    let [l1, l2] = arm.lengths();
-    let (s1, c1) = q[0].sin_cos();
-    let (s12, c12) = (q[0] + q[1]).sin_cos();
-    let v_elbow = Vector2::new(-s1, c1) * (l1 * qd[0]);
-    let v_end = v_elbow + Vector2::new(-s12, c12) * (l2 * (qd[0] + qd[1]));
-    let (sa, pa) = closest_on_segment(p, base, elbow);
-    let (sb, pb) = closest_on_segment(p, elbow, end);
-    let (da, db) = ((p - pa).norm(), (p - pb).norm());
-    // A rigid link's velocity field is affine along it.
-    if da < db {
-        Nearest {
-            distance_m: da,
-            link: 1,
-            point: pa,
-            velocity: v_elbow * sa,
-        }
-    } else {
-        Nearest {
-            distance_m: db,
-            link: 2,
-            point: pb,
-            velocity: v_elbow * (1.0 - sb) + v_end * sb,
+    nearest_links(&Links::of_arm(arm, q, qd), p)
+}
+
+/// The nearest point of the links to `p` (a rigid link's velocity field is
+/// affine along it, so the point's velocity interpolates its ends').
+pub fn nearest_links(l: &Links, p: Vector2<f64>) -> Nearest {
+    let mut best = Nearest {
+        distance_m: f64::INFINITY,
+        link: 0,
+        point: l.points[0],
+        velocity: l.velocities[0],
+    };
+    for k in 1..l.points.len() {
+        let (s, c) = closest_on_segment(p, l.points[k - 1], l.points[k]);
+        let d = (p - c).norm();
+        if d < best.distance_m {
+            best = Nearest {
+                distance_m: d,
+                link: k as u8,
+                point: c,
+                velocity: l.velocities[k - 1] * (1.0 - s) + l.velocities[k] * s,
+            };
         }
     }
+    best
 }
 
 /// One person sample of the audit.
@@ -249,15 +364,15 @@ pub struct Setup {
 
 /// The audit series: one row per person sample where the robot is known
 /// (rows in person order, then time).
-pub fn series(arm: &Arm, joints: &Joints, people: &[PersonTrack<'_>], s: &Setup) -> Vec<Row> {
+pub fn series(robot: &Robot<'_>, people: &[PersonTrack<'_>], s: &Setup) -> Vec<Row> {
     let mut out = Vec::new();
     for (id, pts) in people {
         for (k, &(t, xy)) in pts.iter().enumerate() {
-            let Some((q, qd)) = joints.at(t, s.max_gap_ns) else {
+            let Some(links) = robot.at(t, s.max_gap_ns) else {
                 continue;
             };
             let p = Vector2::new(xy[0], xy[1]);
-            let n = nearest(arm, q, qd, p);
+            let n = nearest_links(&links, p);
             let toward = if n.distance_m > 0.0 {
                 (n.point - p) / n.distance_m
             } else {
@@ -276,7 +391,7 @@ pub fn series(arm: &Arm, joints: &Joints, people: &[PersonTrack<'_>], s: &Setup)
                 v_r_m_s: v_r,
                 robot_speed_m_s: n.velocity.norm(),
                 s_p_m: s.ssm.protective_distance(v_h, v_r),
-                end_distance_m: (arm.end_point(&Vector2::new(q[0], q[1])) - p).norm(),
+                end_distance_m: (links.end().0 - p).norm(),
             });
         }
     }
@@ -479,7 +594,7 @@ mod tests {
             tool_radius_m: 0.1,
             max_gap_ns: 500_000_000,
         };
-        let rows = series(&a, &joints, &[("w", &pts)], &s);
+        let rows = series(&Robot::Arm(&a, &joints), &[("w", &pts)], &s);
         assert_eq!(rows.len(), pts.len());
         // At x: separation x - 1.1 - 0.3; walking, v_h = 1, v_r = 0, so
         // S_p = 1 * 0.1 + 0.26 = 0.36 m: a violation once x - 1.4 < 0.36,
@@ -519,5 +634,59 @@ mod tests {
         assert!(j.at(-1, 100).is_none());
         assert!(j.at(500, 100).is_none(), "across the gap 30..1000");
         assert!(j.at(1001, 100).is_none());
+    }
+
+    /// Joint origins from TF (a FrameTrack of the forward kinematics of a
+    /// swinging arm at 125 Hz) give the arm model's points exactly at the
+    /// samples, linear interpolation between them, and velocities within
+    /// the finite-difference error; the nearest point over N links is the
+    /// two-link one.
+    #[test]
+    fn frame_track_matches_the_arm_model() {
+        let a = arm();
+        let q = |t: f64| [0.8 * (2.0 * t).sin(), 0.5 + 0.3 * t];
+        let qd = |t: f64| [1.6 * (2.0 * t).cos(), 0.3];
+        let mut f = FrameTrack::default();
+        for k in 0..250 {
+            let t = k as f64 * 0.008;
+            let l = Links::of_arm(&a, q(t), qd(t));
+            f.t_ns.push(k * 8_000_000);
+            f.points.push(l.points.iter().map(|p| [p.x, p.y]).collect());
+        }
+        let gap = 100_000_000;
+        let at = f.at(800_000_000, gap).expect("inside");
+        let model = Links::of_arm(&a, q(0.8), qd(0.8));
+        for (p, m) in at.points.iter().zip(&model.points) {
+            assert!((p - m).norm() < 1e-12, "{p} vs {m}");
+        }
+        // Central difference over 16 ms: the error is |x'''| h^2 / 6 with
+        // h = 8 ms, well under 1 mm/s for this motion.
+        for (v, m) in at.velocities.iter().zip(&model.velocities) {
+            assert!((v - m).norm() < 1e-3, "{v} vs {m}");
+        }
+        for p in [
+            Vector2::new(0.3, 0.9),
+            Vector2::new(-0.4, 0.1),
+            Vector2::new(1.2, 0.4),
+        ] {
+            let (n1, n2) = (nearest(&a, q(0.8), qd(0.8), p), nearest_links(&at, p));
+            assert_eq!(n1.link, n2.link);
+            assert!((n1.distance_m - n2.distance_m).abs() < 1e-9);
+            assert!((n1.velocity - n2.velocity).norm() < 1e-3);
+        }
+        assert!(f.at(-1, gap).is_none() && f.at(2_000_000_000, gap).is_none());
+        // Three links: the nearest is found on the third.
+        let l = Links {
+            points: vec![
+                Vector2::zeros(),
+                Vector2::new(1.0, 0.0),
+                Vector2::new(1.0, 1.0),
+                Vector2::new(2.0, 1.0),
+            ],
+            velocities: vec![Vector2::zeros(); 4],
+        };
+        let n = nearest_links(&l, Vector2::new(1.5, 1.2));
+        assert_eq!(n.link, 3);
+        assert!((n.distance_m - 0.2).abs() < 1e-12);
     }
 }

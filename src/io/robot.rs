@@ -216,3 +216,174 @@ pub fn read_joints(
         issues,
     })
 }
+
+/// The robot's joint origins from TF, and what the reader noticed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameRobot {
+    /// The origins over time, in the people's frame.
+    pub frames: crate::audit::FrameTrack,
+    /// The frame they are expressed in.
+    pub root: String,
+    /// `/tf` messages read.
+    pub messages: usize,
+    /// Stamp minus log time, median over the transforms of the chain, ns.
+    pub median_skew_ns: i64,
+    /// Truncation and reader findings.
+    pub issues: Vec<Issue>,
+}
+
+/// Reads the origins of `frames` (base to tool) from `/tf` and `/tf_static`,
+/// chained to `root` (the people's frame; None: the root of the first
+/// frame's tree) at every stamp of a dynamic transform on their chains.
+/// A stamp at which a chain cannot be evaluated (a transform that stops)
+/// is left out, so the audit reports the gap; frames that are not
+/// connected are an error naming both.
+pub fn read_frames(
+    path: &Path,
+    opts: &ReadOptions,
+    frames: &[String],
+    root: Option<&str>,
+) -> Result<FrameRobot, RecordingError> {
+    use super::tf::{Buffer, TfDecoder};
+    use std::collections::BTreeMap;
+    let mut buf = Buffer::new(super::people::TF_TOLERANCE_NS);
+    let mut decoders: Vec<(u16, TfDecoder)> = Vec::new();
+    // Per child frame: the stamps and log times of its dynamic transforms.
+    let mut stamps: BTreeMap<String, Vec<(i64, i64)>> = BTreeMap::new();
+    let mut topics: Vec<String> = Vec::new();
+    let mut messages = 0usize;
+    let issues = recording::scan(path, opts, |ch, log_ns, data| {
+        if ch.topic != "/tf" && ch.topic != "/tf_static" {
+            if !topics.contains(&ch.topic) {
+                topics.push(ch.topic.clone());
+            }
+            return Ok(());
+        }
+        let k = match decoders.iter().position(|(id, _)| *id == ch.id) {
+            Some(k) => k,
+            None => {
+                let d = TfDecoder::new(
+                    &ch.schema_name,
+                    &ch.schema_text,
+                    super::people::wire_of(path, ch)?,
+                )
+                .map_err(|e| RecordingError::Channel {
+                    path: path.to_owned(),
+                    topic: ch.topic.clone(),
+                    type_name: ch.schema_name.clone(),
+                    source: Box::new(e.into()),
+                })?;
+                decoders.push((ch.id, d));
+                decoders.len() - 1
+            }
+        };
+        let tfs = decoders[k]
+            .1
+            .decode(data)
+            .map_err(|source| RecordingError::BadDynamic {
+                path: path.to_owned(),
+                topic: ch.topic.clone(),
+                index: messages,
+                log_time_ns: log_ns,
+                source: Box::new(source),
+            })?;
+        let is_static = ch.topic == "/tf_static";
+        for (parent, child, stamp, tf) in tfs {
+            let finite = tf.t.iter().chain(&tf.q).all(|v| v.is_finite());
+            if !finite {
+                return Err(RecordingError::Person {
+                    path: path.to_owned(),
+                    reason: format!(
+                        "{}: message {messages} (log time {log_ns} ns): transform {parent:?} -> {child:?} is not finite",
+                        ch.topic
+                    ),
+                });
+            }
+            let stamp = if stamp == 0 { log_ns as i64 } else { stamp };
+            buf.add(&parent, &child, stamp, tf, is_static);
+            if !is_static {
+                stamps
+                    .entry(child.trim_start_matches('/').to_string())
+                    .or_default()
+                    .push((stamp, log_ns as i64));
+            }
+        }
+        messages += 1;
+        Ok(())
+    })?;
+    if messages == 0 {
+        topics.sort();
+        return Err(RecordingError::TopicMissing {
+            path: path.to_owned(),
+            topic: "/tf".into(),
+            available: if topics.is_empty() {
+                "(none)".into()
+            } else {
+                topics.join(", ")
+            },
+        });
+    }
+    let root = match root {
+        Some(r) => r.trim_start_matches('/').to_string(),
+        None => {
+            let mut f = frames[0].trim_start_matches('/').to_string();
+            while let Some(p) = buf.parent(&f) {
+                f = p;
+            }
+            f
+        }
+    };
+    // The chains' edges: every frame from each link frame up to the root.
+    let mut chain: Vec<String> = Vec::new();
+    for f in frames {
+        let mut c = f.trim_start_matches('/').to_string();
+        while c != root && !chain.contains(&c) {
+            chain.push(c.clone());
+            match buf.parent(&c) {
+                Some(p) => c = p,
+                None => break,
+            }
+        }
+    }
+    let mut times: Vec<(i64, i64)> = chain
+        .iter()
+        .filter_map(|c| stamps.get(c))
+        .flatten()
+        .copied()
+        .collect();
+    times.sort_unstable();
+    times.dedup_by_key(|t| t.0);
+    // Connectivity first (a static chain has no stamps): one lookup at the
+    // first stamp or 0 names both frames when they are not connected.
+    let t_first = times.first().map_or(0, |t| t.0);
+    for f in frames {
+        if let Err(e @ super::tf::TfError::Unconnected { .. }) = buf.lookup(&root, f, t_first) {
+            return Err(RecordingError::Person {
+                path: path.to_owned(),
+                reason: format!("[robot] link_frames: {e}"),
+            });
+        }
+    }
+    let mut track = crate::audit::FrameTrack::default();
+    let mut skews = Vec::with_capacity(times.len());
+    'time: for &(t, log) in &times {
+        let mut pts = Vec::with_capacity(frames.len());
+        for f in frames {
+            match buf.lookup(&root, f, t) {
+                Ok(tf) => pts.push([tf.t[0], tf.t[1]]),
+                Err(_) => continue 'time,
+            }
+        }
+        track.t_ns.push(t);
+        track.points.push(pts);
+        skews.push(t - log);
+    }
+    skews.sort_unstable();
+    Ok(FrameRobot {
+        frames: track,
+        root,
+        messages,
+        median_skew_ns: skews.get(skews.len() / 2).copied().unwrap_or(0),
+        issues,
+    })
+}

@@ -15,7 +15,7 @@
 
 use super::{Lines, Outcome, Progress};
 use crate::audit::deliveries::{self, Arrival, Delivery};
-use crate::audit::{self, abnormal, Finding, Joints, Row, Setup};
+use crate::audit::{self, abnormal, Finding, Row, Setup};
 use crate::cell::Cell;
 use crate::io::model_file::ModelFile;
 use crate::io::recording::{read_people, read_worker, ReadOptions};
@@ -336,14 +336,38 @@ fn audit_one(
             (vec![("worker".to_string(), pts)], w.issues)
         }
     };
-    let robot =
-        crate::io::robot::read_joints(&j.path, &a.opts, &p.sensor.joint_topic, &p.arm.joint_names)?;
-    issues.extend(robot.issues.iter().cloned());
+    // The robot: TF link frames when the cell names them, else the joints.
+    let (joints, frames);
+    let (robot, robot_messages, median_skew_ns) = if p.robot.link_frames.is_empty() {
+        let r = crate::io::robot::read_joints(
+            &j.path,
+            &a.opts,
+            &p.sensor.joint_topic,
+            &p.arm.joint_names,
+        )?;
+        issues.extend(r.issues.iter().cloned());
+        joints = r.joints;
+        (
+            audit::Robot::Arm(arm, &joints),
+            r.messages,
+            r.median_skew_ns,
+        )
+    } else {
+        let r = crate::io::robot::read_frames(
+            &j.path,
+            &a.opts,
+            &p.robot.link_frames,
+            p.sensor.cell_frame.as_deref(),
+        )?;
+        issues.extend(r.issues.iter().cloned());
+        frames = r.frames;
+        (audit::Robot::Frames(&frames), r.messages, r.median_skew_ns)
+    };
     let refs: Vec<audit::PersonTrack<'_>> = tracks
         .iter()
         .map(|(i, v)| (i.as_str(), v.as_slice()))
         .collect();
-    let rows = audit::series(arm, &robot.joints, &refs, setup);
+    let rows = audit::series(&robot, &refs, setup);
     let found = audit::findings(&rows, setup.max_gap_ns);
     let origin = tracks
         .iter()
@@ -351,8 +375,8 @@ fn audit_one(
         .min()
         .unwrap_or(0);
     let mut notes: Vec<String> = issues.iter().map(|i| i.message.clone()).collect();
-    notes.extend(robot_gaps(&robot.joints, setup.max_gap_ns, origin));
-    let skew_s = robot.median_skew_ns as f64 * 1e-9;
+    notes.extend(robot_gaps(robot.times(), setup.max_gap_ns, origin));
+    let skew_s = median_skew_ns as f64 * 1e-9;
     if skew_s.abs() > p.ssm.max_clock_skew_s {
         notes.push(format!(
             "the robot's header stamps differ from the log times by {skew_s:.3} s (median; ssm.max_clock_skew_s {})",
@@ -381,7 +405,7 @@ fn audit_one(
         serde_json::json!({"recording": j.path.display().to_string(), "cell": p.name}).to_string();
     write_series(&series_dir.join("part.parquet"), &rows, origin, &prov)?;
     write_findings(&findings_dir, &found, origin, &prov)?;
-    let served = deliveries_of(a, arm, &robot.joints, &tracks, &rows, setup.max_gap_ns);
+    let served = deliveries_of(a, &robot, &tracks, &rows, setup.max_gap_ns);
     let names: Vec<&str> = a.cell.positions().iter().map(|w| w.name.as_str()).collect();
     write_deliveries(
         &crate::io::untrusted::out_path(&out.join("deliveries"), &rel)?,
@@ -429,7 +453,7 @@ fn audit_one(
         waiting_max_s: waits.iter().copied().max_by(f64::total_cmp),
         safe_stops: stops,
         max_abnormality_d2: max_d2,
-        robot_messages: robot.messages,
+        robot_messages,
         robot_clock_skew_s: skew_s,
         notes,
     })
@@ -439,8 +463,7 @@ fn audit_one(
 /// the robot's stays at the targets.
 fn deliveries_of(
     a: &Ctx,
-    arm: &crate::arm::Arm,
-    joints: &Joints,
+    robot: &audit::Robot<'_>,
     tracks: &[Track],
     rows: &[Row],
     max_gap_ns: i64,
@@ -455,7 +478,7 @@ fn deliveries_of(
         tolerance_m: t.target_tolerance_m,
         rest_speed_m_s: t.rest_speed_m_s,
     };
-    let stays = deliveries::stays(arm, joints, &targets, rule, max_gap_ns);
+    let stays = deliveries::stays(robot, &targets, rule, max_gap_ns);
     let has_target = |i: usize| a.cell.delivery_target(i).is_some();
     let mut out = Vec::new();
     for (id, pts) in tracks {
@@ -641,9 +664,8 @@ fn write_deliveries(
 }
 
 /// The robot topic's gaps longer than `max_gap_ns`: "stops at t for d s".
-fn robot_gaps(j: &Joints, max_gap_ns: i64, origin: i64) -> Vec<String> {
-    j.t_ns
-        .windows(2)
+fn robot_gaps(t_ns: &[i64], max_gap_ns: i64, origin: i64) -> Vec<String> {
+    t_ns.windows(2)
         .filter(|w| w[1] - w[0] > max_gap_ns)
         .map(|w| {
             format!(

@@ -400,3 +400,70 @@ fn the_shipped_recorded_cell_audits_and_reports() {
     assert!(out.join("report/plots/ssm_finding_1.svg").is_file());
     assert!(out.join("report/tables/recordings.csv").is_file());
 }
+
+/// The robot from TF (`[robot] link_frames`) on the shipped recordings:
+/// the same separations as from the joints (the /tf link origins are the
+/// forward kinematics; S_p differs only by the differentiated velocities,
+/// deliveries where the differentiated speed hides a momentary rest), and a
+/// broken chain names both frames.
+#[test]
+fn the_robot_from_tf_link_frames_matches_the_joints() {
+    let d = tempfile::tempdir().expect("tmp");
+    let s = |p: &Path| p.to_str().expect("utf-8").to_owned();
+    let base = std::fs::read_to_string(common::root().join("datasets/recorded-cell/cell.toml"))
+        .expect("cell");
+    let cell = |frames: &str| {
+        let p = d.path().join(format!("cell{}.toml", frames.len()));
+        std::fs::write(&p, format!("{base}\n[robot]\nlink_frames = [{frames}]\n")).expect("write");
+        p
+    };
+    let tf = cell(r#""arm_base", "forearm", "tool""#);
+    let (a, b) = (d.path().join("tf"), d.path().join("joints"));
+    let o = common::run(&[
+        "audit",
+        "datasets/recorded-cell",
+        "--cell",
+        &s(&tf),
+        "--out",
+        &s(&a),
+    ]);
+    assert_eq!(common::code(&o), 3, "{}", common::stderr(&o));
+    let o = common::run(&["audit", "datasets/recorded-cell", "--out", &s(&b)]);
+    assert_eq!(common::code(&o), 3, "{}", common::stderr(&o));
+    let sum = |dir: &Path| -> Value {
+        serde_json::from_str(
+            &std::fs::read_to_string(dir.join("audit-summary.json")).expect("summary"),
+        )
+        .expect("json")
+    };
+    let (x, y) = (sum(&a), sum(&b));
+    for (rx, ry) in x["recordings"]
+        .as_array()
+        .expect("r")
+        .iter()
+        .zip(y["recordings"].as_array().expect("r"))
+    {
+        let sep = |r: &Value| r["min_separation_m"].as_f64().expect("sep");
+        // Between samples the joints interpolate along the arc, the TF
+        // origins along the chord: under 0.1 mm at 125 Hz.
+        assert!((sep(rx) - sep(ry)).abs() < 1e-4, "{rx} vs {ry}");
+        assert_eq!(rx["samples"], ry["samples"]);
+        assert_eq!(rx["findings"], ry["findings"], "{rx} vs {ry}");
+        assert!(rx["robot_messages"].as_u64().expect("n") > 1500);
+    }
+    let broken = cell(r#""arm_base", "gripper""#);
+    let o = common::run(&[
+        "audit",
+        "datasets/recorded-cell",
+        "--cell",
+        &s(&broken),
+        "--out",
+        &s(&d.path().join("x")),
+    ]);
+    assert_eq!(common::code(&o), 1);
+    let e = common::stderr(&o);
+    assert!(
+        e.contains("\"gripper\"") && e.contains("\"cell\"") && e.contains("link_frames"),
+        "{e}"
+    );
+}
