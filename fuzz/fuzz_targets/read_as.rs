@@ -1,6 +1,7 @@
 //! Shared by the reader targets: the input written as a file of one kind
 //! and read through `inspect`, `read_worker`, `read_people` with a
-//! message path (the dynamic decoder) and the audit's JointState reader.
+//! message path (the dynamic decoder) and the audit's JointState and TF
+//! link-frame readers.
 use coworker::io::msg::path::MessagePath;
 use coworker::io::msg::Selector;
 use coworker::io::people::Source;
@@ -35,5 +36,12 @@ pub fn read_as(ext: &str, data: &[u8]) {
     if let Ok(r) = coworker::io::robot::read_joints(&p, &opts, "/arm/joint_states", &names) {
         assert_eq!(r.joints.t_ns.len(), r.joints.q.len());
         assert!(r.joints.t_ns.windows(2).all(|w| w[0] < w[1]));
+    }
+    let frames = ["arm_base".to_string(), "forearm".to_string(), "tool".to_string()];
+    if let Ok(r) = coworker::io::robot::read_frames(&p, &opts, &frames, None) {
+        let f = &r.frames;
+        assert_eq!(f.t_ns.len(), f.points.len());
+        assert!(f.t_ns.windows(2).all(|w| w[0] < w[1]));
+        assert!(f.points.iter().all(|p| p.len() == 3 && p.iter().flatten().all(|v| v.is_finite())));
     }
 }
