@@ -4,7 +4,9 @@ independent implementation) and checks what Foxglove needs: the profile-less
 JSON channels /coworker/scene (foxglove.SceneUpdate, jsonschema) and
 /coworker/events (foxglove.Log), every message valid JSON, log times
 non-decreasing, one scene per sensor step with worker, prediction and arm
-entities whose timestamps equal the log time. Exit 1 on the first problem.
+entities whose timestamps equal the log time; an audit replay (`audit --viz`)
+with the robot's links and every sampled person (body disc, S_p circle) per
+scene. Exit 1 on the first problem.
 
 usage: viz_readback.py FILE.viz.mcap...
 """
@@ -36,12 +38,21 @@ def check(path):
             doc = json.loads(msg.data)
             if channel.topic == "/coworker/scene":
                 ids = [e["id"] for e in doc["entities"]]
-                assert ids[:3] == ["worker", "prediction", "arm"], f"{path}: entities {ids}"
                 for e in doc["entities"]:
                     t = e["timestamp"]["sec"] * 1_000_000_000 + e["timestamp"]["nsec"]
                     assert t == msg.log_time, f"{path}: entity time {t} != log time {msg.log_time}"
-                arm = doc["entities"][2]["lines"][0]["points"]
-                assert len(arm) == 3, f"{path}: arm has {len(arm)} points"
+                if ids[0] == "robot":
+                    # An audit replay: the recorded robot's links, then each
+                    # person sampled at this time (body disc and S_p circle).
+                    links = doc["entities"][0]["lines"][0]["points"]
+                    assert len(links) >= 2, f"{path}: robot has {len(links)} points"
+                    assert len(ids) >= 2 and all(i.startswith("person/") for i in ids[1:]), f"{path}: entities {ids}"
+                    for e in doc["entities"][1:]:
+                        assert len(e["spheres"]) == 2, f"{path}: {e['id']} has {len(e['spheres'])} spheres"
+                else:
+                    assert ids[:3] == ["worker", "prediction", "arm"], f"{path}: entities {ids}"
+                    arm = doc["entities"][2]["lines"][0]["points"]
+                    assert len(arm) == 3, f"{path}: arm has {len(arm)} points"
                 scenes += 1
             else:
                 assert doc["level"] in (2, 3) and doc["message"], f"{path}: bad log {doc}"

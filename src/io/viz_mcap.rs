@@ -34,6 +34,20 @@ pub fn write_viz(
     events: &[VizEvent],
     body_radius_m: f64,
 ) -> Result<(), VizError> {
+    let scenes: Vec<(f64, serde_json::Value)> = frames
+        .iter()
+        .map(|f| (f.t_s, scene_update(f, body_radius_m)))
+        .collect();
+    write_scenes(path, &scenes, events)
+}
+
+/// Writes `foxglove.SceneUpdate` messages ((time s, message), in time
+/// order) and the events to `path`.
+pub fn write_scenes(
+    path: &Path,
+    scenes: &[(f64, serde_json::Value)],
+    events: &[VizEvent],
+) -> Result<(), VizError> {
     let e = |m: String| VizError {
         path: path.to_owned(),
         message: m,
@@ -79,11 +93,11 @@ pub fn write_viz(
                 .map_err(|x| e(x.to_string()))
         };
         let mut ev = events.iter().peekable();
-        for f in frames {
-            while let Some(x) = ev.next_if(|x| x.t_s <= f.t_s) {
+        for (t_s, scene) in scenes {
+            while let Some(x) = ev.next_if(|x| x.t_s <= *t_s) {
                 put(c2, x.t_s, log(x))?;
             }
-            put(c1, f.t_s, scene_update(f, body_radius_m))?;
+            put(c1, *t_s, scene.clone())?;
         }
         for x in ev {
             put(c2, x.t_s, log(x))?;

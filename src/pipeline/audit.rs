@@ -51,6 +51,9 @@ pub struct Audit {
     /// (eq. 3; else the cell's), and the worker's abnormality score and the
     /// safe stops the rule would have made are audited.
     pub model: Option<PathBuf>,
+    /// Also write a Foxglove replay per recording
+    /// (`DIR/viz/<partition>/audit.viz.mcap`).
+    pub viz: bool,
     /// Read bag data files that lie outside the bag directory.
     pub allow_outside_paths: bool,
     /// Where the summary lines go.
@@ -248,7 +251,7 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
     let results: Vec<Result<RecordingAudit>> = jobs
         .par_iter()
         .map(|j| {
-            let r = audit_one(&ctx, &a.out, j, &arm, &setup)
+            let r = audit_one(&ctx, &a.out, j, &arm, &setup, a.viz)
                 .with_context(|| format!("auditing {}", j.path.display()));
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             bar.progress(n, jobs.len() as u64, &j.path.display().to_string());
@@ -303,6 +306,7 @@ fn audit_one(
     j: &Job,
     arm: &crate::arm::Arm,
     setup: &Setup,
+    viz: bool,
 ) -> Result<RecordingAudit> {
     let p = a.cell.params();
     // Every person the source names; the legacy worker topic is one track.
@@ -431,6 +435,11 @@ fn audit_one(
         }
         None => (Vec::new(), None),
     };
+    if viz {
+        let dir = crate::io::untrusted::out_path(&out.join("viz"), &rel)?;
+        let (scenes, events) = replay(a, &robot, &rows, &found, &served, &stops, origin, setup);
+        crate::io::viz_mcap::write_scenes(&dir.join("audit.viz.mcap"), &scenes, &events)?;
+    }
     let waits: Vec<f64> = served.iter().filter_map(|d| d.waiting_s).collect();
     Ok(RecordingAudit {
         path: j.path.display().to_string(),
@@ -488,6 +497,105 @@ fn deliveries_of(
     }
     out.sort_by_key(|d| d.worker_arrived_ns);
     out
+}
+
+/// The Foxglove replay of one audited recording: a scene at every person
+/// sample time (the robot's links, each person sampled then with the S_p
+/// circle), and the findings, deliveries and would-be safe stops as events.
+#[allow(clippy::too_many_arguments)]
+fn replay(
+    a: &Ctx,
+    robot: &audit::Robot<'_>,
+    rows: &[Row],
+    found: &[Finding],
+    served: &[Delivery],
+    stops: &[SafeStopRecord],
+    origin: i64,
+    setup: &Setup,
+) -> (
+    Vec<(f64, serde_json::Value)>,
+    Vec<crate::sim::viz::VizEvent>,
+) {
+    use crate::sim::viz::{audit_scene, AuditPerson, VizEvent};
+    let s = |ns: i64| (ns - origin) as f64 * 1e-9;
+    let mut by_t: std::collections::BTreeMap<i64, Vec<&Row>> = Default::default();
+    for r in rows {
+        by_t.entry(r.t_ns).or_default().push(r);
+    }
+    let mut scenes = Vec::with_capacity(by_t.len());
+    for (t, rs) in by_t {
+        let Some(l) = robot.at(t, setup.max_gap_ns) else {
+            continue;
+        };
+        let persons: Vec<AuditPerson> = rs
+            .iter()
+            .map(|r| AuditPerson {
+                id: r.person.clone(),
+                xy: nalgebra::Vector2::new(r.xy[0], r.xy[1]),
+                guard_m: r.s_p_m + setup.body_radius_m,
+                violation: r.margin_m() < 0.0,
+            })
+            .collect();
+        scenes.push((
+            s(t),
+            audit_scene(
+                s(t),
+                &l.points,
+                setup.tool_radius_m,
+                setup.body_radius_m,
+                &persons,
+            ),
+        ));
+    }
+    let names: Vec<&str> = a.cell.positions().iter().map(|w| w.name.as_str()).collect();
+    let mut events: Vec<VizEvent> = Vec::new();
+    for f in found {
+        events.push(VizEvent {
+            t_s: s(f.start_ns),
+            level: 3,
+            message: format!(
+                "SSM finding ({}): separation below S_p until {:.2} s, worst margin {:.3} m (separation {:.3} m, S_p {:.3} m, robot {:.2} m/s)",
+                f.person, s(f.end_ns), f.worst_margin_m, f.separation_m, f.s_p_m, f.robot_speed_m_s
+            ),
+        });
+    }
+    for d in served {
+        let (t, level, message) = match (d.waiting_s, d.robot_reached_ns) {
+            (Some(w), Some(r)) => (
+                s(r),
+                2,
+                format!(
+                    "delivery to {} ({}): waiting {w:.2} s",
+                    names[d.to], d.person
+                ),
+            ),
+            _ => (
+                s(d.worker_left_ns),
+                3,
+                format!(
+                    "delivery to {} missed: {} left before the robot arrived",
+                    names[d.to], d.person
+                ),
+            ),
+        };
+        events.push(VizEvent {
+            t_s: t,
+            level,
+            message,
+        });
+    }
+    for st in stops {
+        events.push(VizEvent {
+            t_s: st.start_s,
+            level: 3,
+            message: format!(
+                "the safe-stop rule would stop the robot ({}: D_M^2 up to {:.1})",
+                st.person, st.max_d2
+            ),
+        });
+    }
+    events.sort_by(|x, y| x.t_s.total_cmp(&y.t_s));
+    (scenes, events)
 }
 
 /// A person's abnormality scores: (person, [(s from the origin, D_M^2)]).

@@ -189,6 +189,64 @@ pub fn scene_update(f: &VizFrame, body_radius_m: f64) -> Value {
     json!({"deletions": deletions, "entities": entities})
 }
 
+/// One person in an audit replay frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AuditPerson {
+    /// Person id.
+    pub id: String,
+    /// Position, m.
+    pub xy: Vector2<f64>,
+    /// The protective distance S_p plus the body radius, m: the robot's
+    /// tool tube entering this circle is a violation.
+    pub guard_m: f64,
+    /// Separation below S_p at this sample.
+    pub violation: bool,
+}
+
+/// The scene of an audited recording at `t_s`: the recorded robot's links
+/// (a tube of the tool radius), and each person sampled at this time as a
+/// body disc with its S_p circle (red while violated).
+pub fn audit_scene(
+    t_s: f64,
+    links: &[Vector2<f64>],
+    tool_radius_m: f64,
+    body_radius_m: f64,
+    persons: &[AuditPerson],
+) -> Value {
+    let mut entities = vec![entity(
+        t_s,
+        "robot",
+        vec![],
+        vec![line(
+            links,
+            (2.0 * tool_radius_m).max(0.03),
+            color(0.15, 0.3, 0.8, 0.9),
+        )],
+        vec![json!({
+            "pose": pose(&(links[0] + Vector2::new(0.0, -0.25)), 0.0), "billboard": true, "font_size": 14.0,
+            "scale_invariant": true, "color": color(0.1, 0.1, 0.1, 1.0), "text": format!("{t_s:.2} s")
+        })],
+    )];
+    for p in persons {
+        let (r, g) = if p.violation { (0.85, 0.1) } else { (0.2, 0.6) };
+        let d = 2.0 * body_radius_m.max(0.02);
+        entities.push(entity(
+            t_s,
+            &format!("person/{}", p.id),
+            vec![
+                json!({"pose": pose(&p.xy, 0.0), "size": {"x": d, "y": d, "z": 0.02}, "color": color(0.2, 0.6, 0.2, 0.7)}),
+                json!({"pose": pose(&p.xy, 0.0), "size": {"x": 2.0 * p.guard_m, "y": 2.0 * p.guard_m, "z": 0.005}, "color": color(r, g, 0.1, 0.25)}),
+            ],
+            vec![],
+            vec![json!({
+                "pose": pose(&(p.xy + Vector2::new(0.0, 0.3)), 0.0), "billboard": true, "font_size": 12.0,
+                "scale_invariant": true, "color": color(0.1, 0.1, 0.1, 1.0), "text": p.id
+            })],
+        ));
+    }
+    json!({"deletions": [], "entities": entities})
+}
+
 /// A foxglove.Log message.
 pub fn log(e: &VizEvent) -> Value {
     json!({"timestamp": stamp(e.t_s), "level": e.level, "message": e.message, "name": "coworker", "file": "", "line": 0})

@@ -19,6 +19,9 @@ pub struct AuditArgs {
     /// A learned model snapshot (model_trial_NN.json): its working positions place the worker (eq. 3; default: the cell's), and the worker's abnormality score and the safe stops the paper's rule would have made are audited.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Also write a Foxglove replay per recording: viz/<partition>/audit.viz.mcap (people with their S_p circles, the robot's links, findings and deliveries as events).
+    #[arg(long)]
+    pub viz: bool,
     /// Replace an audit already there.
     #[arg(long)]
     pub force: bool,

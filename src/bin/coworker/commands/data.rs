@@ -95,6 +95,7 @@ pub fn audit(a: AuditArgs) -> Result<Outcome> {
         out: a.out,
         force: a.force,
         model: a.model,
+        viz: a.viz,
         worker: a.who.into(),
         allow_outside_paths: a.allow_outside_paths,
         lines: Default::default(),
