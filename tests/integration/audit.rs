@@ -363,7 +363,9 @@ fn the_shipped_recorded_cell_audits_and_reports() {
         "findings exist: {}",
         common::stderr(&o)
     );
-    assert!(out.join("viz/participant=A/trial=11/audit.viz.mcap").is_file());
+    assert!(out
+        .join("viz/participant=A/trial=11/audit.viz.mcap")
+        .is_file());
     let s: Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("audit-summary.json")).expect("summary"),
     )

@@ -399,8 +399,15 @@ fn trials_section(s: &AuditSummary) -> Option<Section> {
         x_integer: true,
         ..Chart::default()
     };
+    let mut by_score: Vec<(String, Points)> = Vec::new();
     for (p, mut v) in by {
         v.sort_by_key(|x| x.0);
+        by_score.push((
+            p.clone(),
+            v.iter()
+                .filter_map(|(t, r)| r.max_abnormality_d2.map(|y| (*t as f64, y)))
+                .collect(),
+        ));
         let pts = |g: fn(&RecordingAudit) -> Option<f64>| {
             v.iter()
                 .filter_map(|(t, r)| g(r).map(|y| (*t as f64, y)))
@@ -417,7 +424,31 @@ fn trials_section(s: &AuditSummary) -> Option<Section> {
             style: Style::LinePoints,
         });
     }
+    let mut score = Chart {
+        title: "Largest abnormality score per trial".into(),
+        x_label: "trial".into(),
+        y_label: "D_M^2 (one step ahead)".into(),
+        y_from_zero: true,
+        x_integer: true,
+        ..Chart::default()
+    };
+    if s.model.is_some() {
+        for (p, v) in &by_score {
+            score.series.push(Series {
+                name: p.clone(),
+                points: v.clone(),
+                style: Style::LinePoints,
+            });
+        }
+    }
     let mut sec = Section::new("trials", "Across trials");
+    if s.model.is_some() {
+        sec.push(Block::plot(
+            "audit_abnormality_per_trial",
+            score,
+            "With the model: the largest one-step abnormality score of the recorded worker in each trial (the safe-stop rule acts above a_th,2).",
+        ));
+    }
     sec.push(Block::Plots(vec![
         Plot {
             name: "audit_separation_per_trial".into(),
