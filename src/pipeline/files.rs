@@ -35,7 +35,7 @@ pub const CURVE_SCHEMA: u32 = 1;
 /// Format name of `metrics.json`.
 pub const METRICS_FORMAT: &str = "coworker.predict-metrics";
 /// Schema version of `metrics.json`.
-pub const METRICS_SCHEMA: u32 = 1;
+pub const METRICS_SCHEMA: u32 = 2;
 /// Format name of `simulate-summary.json`.
 pub const SUMMARY_FORMAT: &str = "coworker.simulate-summary";
 /// Schema version of `simulate-summary.json`. 2 added each run's
@@ -232,8 +232,27 @@ pub struct PredictMetrics {
     pub header: Header,
     /// The snapshot evaluated.
     pub model: InputRef,
+    /// The fair baselines as fitted on the model's learned trials (none for
+    /// a snapshot without any).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub baselines: Option<BaselineParams>,
     /// Per trial and method, then per method over all trials (`trial` = `all`).
     pub rows: Vec<MetricsRow>,
+}
+
+/// The fitted parameters of `predict`'s fair baselines.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BaselineParams {
+    /// `cv_window`: the least-squares window, samples.
+    pub cv_window_samples: usize,
+    /// The same in seconds.
+    pub cv_window_s: f64,
+    /// Where it extrapolates from.
+    pub cv_window_anchor: crate::predict::baselines::Anchor,
+    /// `kalman_cv`: white-noise acceleration spectral density, m^2/s^3.
+    pub kalman_q_m2_s3: f64,
+    /// Its measurement standard deviation, m.
+    pub kalman_r_m: f64,
 }
 
 /// One row of [`PredictMetrics`]. A per-trial row carries its label, the
@@ -246,7 +265,8 @@ pub struct MetricsRow {
     /// The trial's label (None on `all` rows).
     #[serde(default)]
     pub label: Option<Label>,
-    /// `gmr_<mode>`, `untrained` or `constant_velocity`.
+    /// `gmr_<mode>`, `untrained`, `constant_velocity` (two samples),
+    /// `cv_window` or `kalman_cv`.
     pub method: String,
     /// Accuracy and calibration.
     pub metrics: Metrics,

@@ -1,13 +1,17 @@
 //! `coworker predict`: the predictor run causally over held-out trials, a
 //! trajectory file per trial and accuracy/calibration metrics against the
-//! constant-velocity baseline.
+//! baselines: the two-sample constant velocity (`constant_velocity`), the
+//! least-squares window (`cv_window`) and the Kalman filter (`kalman_cv`),
+//! all fitted on the model's learned trials.
 
+use super::files::BaselineParams;
 use super::files::{
     write_json, Abnormality, Header, MetricsRow, PredictMetrics, METRICS_FORMAT, METRICS_SCHEMA,
 };
 use super::{Mode, ModelInputs, ModelRun, Outcome};
 use crate::io::manifest::InputRef;
 use crate::io::table::{write_csv, write_parquet};
+use crate::predict::baselines::{Anchor, KalmanCv, WindowCv};
 use crate::predict::model::{evaluate, Accuracy, ConstantVelocity, Metrics};
 use crate::predict::online;
 use crate::track::Resampled;
@@ -48,7 +52,29 @@ pub fn run(a: &Predict) -> Result<Outcome> {
         .iter()
         .map(|t| load(t).map(|x| x.0))
         .collect::<Result<_>>()?;
-    let mut cv = ConstantVelocity::fit(&training.iter().collect::<Vec<_>>(), t_p);
+    let refs: Vec<&Resampled> = training.iter().collect();
+    let mut cv = ConstantVelocity::fit(&refs, t_p);
+    // The fair baselines, fitted on the same trials: the least-squares
+    // window (window and anchor chosen by their causal error) and the
+    // constant-velocity Kalman filter (q, r by maximum likelihood).
+    let mut cv_window = WindowCv::fit(&refs, t_p);
+    let mut kalman = KalmanCv::fit(&refs, t_p, cell.dt_s());
+    let baselines = BaselineParams {
+        cv_window_samples: cv_window.window,
+        cv_window_s: cv_window.window as f64 * cell.dt_s(),
+        cv_window_anchor: cv_window.anchor,
+        kalman_q_m2_s3: kalman.params.q,
+        kalman_r_m: kalman.params.r.sqrt(),
+    };
+    a.run.lines.err(&format!(
+        "fair baselines on the {} learned trials: least-squares window {} samples ({:.2} s, from the {}), Kalman q = {:.3} m^2/s^3, measurement std {:.4} m",
+        refs.len(),
+        baselines.cv_window_samples,
+        baselines.cv_window_s,
+        match baselines.cv_window_anchor { Anchor::Last => "last observation", Anchor::Fitted => "fitted line" },
+        baselines.kalman_q_m2_s3,
+        baselines.kalman_r_m
+    ));
     // The chosen mode runs causally (trajectory file, detection,
     // abnormality); the other two are scored on the same anchors.
     let mode = a.mode;
@@ -138,6 +164,14 @@ pub fn run(a: &Predict) -> Result<Outcome> {
             "constant_velocity".to_string(),
             evaluate(&mut cv, &track, t_p, 1),
         ));
+        per.push((
+            "cv_window".to_string(),
+            evaluate(&mut cv_window, &track, t_p, 1),
+        ));
+        per.push((
+            "kalman_cv".to_string(),
+            evaluate(&mut kalman, &track, t_p, 1),
+        ));
         let abn_summary = Some((
             abn.iter().copied().fold(0.0, f64::max),
             abn.iter().sum::<f64>() / abn.len().max(1) as f64,
@@ -216,6 +250,7 @@ pub fn run(a: &Predict) -> Result<Outcome> {
         &PredictMetrics {
             header: Header::new(METRICS_FORMAT, METRICS_SCHEMA),
             model: InputRef::of(&a.run.model)?,
+            baselines: (!training.is_empty()).then_some(baselines),
             rows: json,
         },
     )?;

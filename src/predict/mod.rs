@@ -3,6 +3,7 @@
 //! the learned predictor with its causal evaluation.
 
 pub mod arrival;
+pub mod baselines;
 pub mod gmr;
 pub mod model;
 pub mod online;

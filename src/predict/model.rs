@@ -1017,6 +1017,21 @@ fn causal_rollouts(
     }
 }
 
+/// Every causal forecast of `f` over `track` (stride 1), each predicted
+/// step with its horizon (1-based) and the observed position.
+pub fn evaluate_with(
+    f: &mut dyn Forecaster,
+    track: &Resampled,
+    t_p: usize,
+    mut visit: impl FnMut(usize, &Step, &Vector2<f64>),
+) {
+    causal_rollouts(f, track, t_p, 1, |p, t, out| {
+        for (h, step) in (1..).zip(out) {
+            visit(h, step, &Vector2::from(p[t + h]));
+        }
+    });
+}
+
 /// Causal evaluation of a forecaster on a track (module header).
 pub fn evaluate(f: &mut dyn Forecaster, track: &Resampled, t_p: usize, stride: usize) -> Accuracy {
     let mut acc = Accuracy::new(t_p, track.dt_s).with_regions(f.regions());

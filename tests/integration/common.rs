@@ -149,7 +149,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
         ),
         (
             find_first(&out.join("predict/B"), "metrics.json"),
-            "predict-metrics-v1.json",
+            "predict-metrics-v2.json",
         ),
         (
             out.join("sim/B/test/simulate-summary.json"),

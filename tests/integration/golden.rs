@@ -51,6 +51,7 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("model-v4.json", "coworker.model", 4),
     ("learning-curve-v1.json", "coworker.learning-curve", 1),
     ("predict-metrics-v1.json", "coworker.predict-metrics", 1),
+    ("predict-metrics-v2.json", "coworker.predict-metrics", 2),
     ("simulate-summary-v1.json", "coworker.simulate-summary", 1),
     ("simulate-summary-v2.json", "coworker.simulate-summary", 2),
     ("simulate-summary-v3.json", "coworker.simulate-summary", 3),
@@ -274,9 +275,10 @@ fn regenerate() {
         out.join("models/B/learning_curve.json"),
         "learning-curve-v1.json",
     );
+    // predict-metrics-v1.json is frozen (before the fair baselines); the current one is v2.
     copy(
         find(&out.join("predict/B"), "metrics.json"),
-        "predict-metrics-v1.json",
+        "predict-metrics-v2.json",
     );
     // simulate-summary-v1.json and -v2.json are frozen; the current one is v3.
     copy(

@@ -320,6 +320,14 @@ pub fn headline(run: &Run) -> Headline {
         }))
     };
     let fin = |x: f64| x.is_finite().then_some(x);
+    // The best fair baseline at a horizon: the smaller of the least-squares
+    // window and the Kalman filter (each averaged over participants).
+    let best = |k: fn(&Metrics) -> f64| {
+        [method("cv_window", k), method("kalman_cv", k)]
+            .into_iter()
+            .flatten()
+            .min_by(f64::total_cmp)
+    };
     let stops = |irr: bool| {
         run.sims
             .iter()
@@ -389,8 +397,16 @@ pub fn headline(run: &Run) -> Headline {
                 method("gmr_MomentMatching", |m| m.ade_1s),
             ),
             (
-                "ADE 1 s, constant velocity (m)".into(),
-                method("constant_velocity", |m| m.ade_1s),
+                "ADE 1 s, best fair baseline (m)".into(),
+                best(|m| m.ade_1s),
+            ),
+            (
+                "ADE 2 s, GMR (m)".into(),
+                method("gmr_MomentMatching", |m| m.ade_2s),
+            ),
+            (
+                "ADE 2 s, best fair baseline (m)".into(),
+                best(|m| m.ade_2s),
             ),
             (
                 "95 % coverage at 1 s, GMR".into(),
