@@ -413,7 +413,7 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
         let noise = Normal::new(0.0, 0.01).expect("normal");
         let walk = |rng: &mut rand::rngs::StdRng, n: usize| {
-            let heading: f64 = rng.gen_range(0.0..6.28);
+            let heading: f64 = rng.gen_range(0.0..std::f64::consts::TAU);
             track(
                 (0..n)
                     .map(|k| {
