@@ -41,8 +41,8 @@ pub enum Anchor {
     Fitted,
 }
 
-/// Windows tried for [`WindowCv::fit`], samples (at 33 Hz: 0.03-0.9 s).
-pub const WINDOWS: [usize; 12] = [2, 3, 4, 5, 6, 8, 10, 13, 16, 20, 25, 30];
+/// Windows tried for [`WindowCv::fit`], samples (at 33 Hz: 0.03-2 s).
+pub const WINDOWS: [usize; 15] = [2, 3, 4, 5, 6, 8, 10, 13, 16, 20, 25, 30, 40, 50, 67];
 
 /// Continuity between calls: the run's points, most recent last.
 #[derive(Debug, Clone, Default)]

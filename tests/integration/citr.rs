@@ -9,6 +9,7 @@
 
 use coworker::cell::{ArmParams, Cell, CellParams, PredictorParams, WorkingPositionParams};
 use coworker::io::recording::{read_worker, ReadOptions};
+use coworker::predict::baselines::{KalmanCv, WindowCv};
 use coworker::predict::gmr::{GmrFrame, RolloutMode};
 use coworker::predict::model::{
     evaluate, learn_batch, learn_sequence, Accuracy, Calibrated, ConstantVelocity, Forecaster,
@@ -190,7 +191,14 @@ fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static
     )
     .expect("batch fit");
     let calibration = fit.calibration.expect("calibration");
-    let mut cv = ConstantVelocity::fit(&clips.learn.iter().collect::<Vec<_>>(), t_p);
+    let refs: Vec<&Resampled> = clips.learn.iter().collect();
+    let mut cv = ConstantVelocity::fit(&refs, t_p);
+    let mut cvw = WindowCv::fit(&refs, t_p);
+    let mut kf = KalmanCv::fit(&refs, t_p, cell.dt_s());
+    eprintln!(
+        "fair baselines on the learning clips: window {} samples ({:?}), Kalman q {:.3} m^2/s^3, r {:.4} m",
+        cvw.window, cvw.anchor, kf.params.q, kf.params.r.sqrt()
+    );
     let mut g = moment_matching(&fit.model);
     let mut cal = Calibrated::new(moment_matching(&fit.model), Some(&calibration));
     let title = format!(
@@ -205,6 +213,8 @@ fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static
             ("gmr_batch_moment_matching", &mut g),
             ("gmr_batch_calibrated", &mut cal),
             ("constant_velocity", &mut cv),
+            ("cv_window", &mut cvw),
+            ("kalman_cv", &mut kf),
         ],
     )
 }
@@ -282,4 +292,26 @@ fn citr_gmr_against_constant_velocity() {
         assert!((got - want).abs() <= 0.05, "{got} vs {want}: {vcal:?}");
     }
     assert!(vcal.cov95_2s >= 0.95, "{vcal:?}");
+    // The fair baselines (a least-squares window chosen on the learning
+    // clips, a Kalman filter fitted by maximum likelihood) beat the
+    // two-sample constant velocity at 1 s and 2 s on real walking.
+    let (cvw, kf) = (&batch6[3].1, &batch6[4].1);
+    for b in [cvw, kf] {
+        assert!(
+            b.ade_1s < cv.ade_1s && b.ade_2s < cv.ade_2s,
+            "{b:?} vs {cv:?}"
+        );
+    }
+    let best = |f: fn(&Metrics) -> f64| f(cvw).min(f(kf));
+    // Measured (docs/findings.md, Fair baselines): on these clips the best
+    // fair baseline beats the best GMR (batch, velocity frame) at 1 s and
+    // 2 s. A learner that closes the gap must change this assertion.
+    assert!(
+        best(|m| m.ade_1s) < vg.ade_1s && best(|m| m.ade_2s) < vg.ade_2s,
+        "{cvw:?} {kf:?} vs {vg:?}"
+    );
+    eprintln!(
+        "GMR (batch, velocity frame) against the best fair baseline: ADE 1 s {:.4} vs {:.4} m, ADE 2 s {:.4} vs {:.4} m",
+        vg.ade_1s, best(|m| m.ade_1s), vg.ade_2s, best(|m| m.ade_2s)
+    );
 }
