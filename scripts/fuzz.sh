@@ -22,6 +22,7 @@ seed() { # target files...
   for f in "$@"; do [ -f "$f" ] && cp -n "$f" "$d/seed_$(basename "$f")"; done
 }
 seed recording datasets/paper-cell/A/trial_01/*.mcap datasets/paper-cell/B/trial_11/*.mcap \
+  datasets/recorded-cell/A/trial_11.record/*.mcap \
   tests/fixtures/interop/*.mcap tests/fixtures/interop/rosbags_*/*.mcap
 seed model_file tests/fixtures/model-v1.json tests/fixtures/golden/model-v1.json
 seed parquet_table tests/fixtures/golden/*.parquet
