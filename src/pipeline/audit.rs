@@ -30,8 +30,10 @@ use std::path::{Path, PathBuf};
 
 /// Format of the audit's Parquet tables and summary.
 pub const AUDIT_FORMAT: &str = "coworker.audit";
-/// Their schema version.
-pub const AUDIT_SCHEMA: u32 = 1;
+/// Their schema version: 2 adds the deliveries (the `deliveries` table,
+/// the summary's delivery and model fields, the series' `end_distance_m`);
+/// version 1 files still read (the new summary fields empty).
+pub const AUDIT_SCHEMA: u32 = 2;
 
 /// `audit`'s parameters.
 #[derive(Debug, Clone)]
@@ -108,12 +110,16 @@ pub struct RecordingAudit {
     /// The most negative separation - S_p, m.
     pub worst_margin_m: Option<f64>,
     /// Deliveries (visits of a person to a position with a target).
+    #[serde(default)]
     pub deliveries: usize,
     /// Of them, missed (the person left before the robot arrived).
+    #[serde(default)]
     pub missed_deliveries: usize,
     /// Mean waiting time over the served deliveries, s.
+    #[serde(default)]
     pub waiting_mean_s: Option<f64>,
     /// Longest waiting time, s.
+    #[serde(default)]
     pub waiting_max_s: Option<f64>,
     /// With `--model`: the safe stops the rule would have made.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -142,6 +148,10 @@ pub struct SafeStopRecord {
     pub max_d2: f64,
 }
 
+fn default_max_waiting() -> f64 {
+    crate::cell::TaskParams::default().max_waiting_s
+}
+
 /// `audit-summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AuditSummary {
@@ -155,8 +165,13 @@ pub struct AuditSummary {
     pub body_radius_m: f64,
     /// `task.min_separation_m`.
     pub min_separation_m: f64,
-    /// `task.max_waiting_s`.
+    /// `task.max_waiting_s` (schema 2; a version 1 file reads the default).
+    #[serde(default = "default_max_waiting")]
     pub max_waiting_s: f64,
+    /// With a model: a_th,2(alpha), the score above which the safe-stop
+    /// rule counts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub abnormality_threshold_d2: Option<f64>,
     /// The model snapshot used (`--model`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
@@ -292,6 +307,10 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
         body_radius_m: p.task.body_radius_m,
         min_separation_m: p.task.min_separation_m,
         max_waiting_s: p.task.max_waiting_s,
+        abnormality_threshold_d2: match &ctx.model {
+            Some(_) => Some(crate::sim::SafeStopParams::from_cell(&ctx.cell)?.threshold_d2),
+            None => None,
+        },
         model: a.model.as_ref().map(|m| m.display().to_string()),
         recordings,
     };

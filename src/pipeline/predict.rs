@@ -66,7 +66,8 @@ pub fn run(a: &Predict) -> Result<Outcome> {
         kalman_q_m2_s3: kalman.params.q,
         kalman_r_m: kalman.params.r.sqrt(),
     };
-    a.run.lines.err(&format!(
+    if !training.is_empty() {
+        a.run.lines.err(&format!(
         "fair baselines on the {} learned trials: least-squares window {} samples ({:.2} s, from the {}), Kalman q = {:.3} m^2/s^3, measurement std {:.4} m",
         refs.len(),
         baselines.cv_window_samples,
@@ -75,6 +76,7 @@ pub fn run(a: &Predict) -> Result<Outcome> {
         baselines.kalman_q_m2_s3,
         baselines.kalman_r_m
     ));
+    }
     // The chosen mode runs causally (trajectory file, detection,
     // abnormality); the other two are scored on the same anchors.
     let mode = a.mode;
@@ -164,14 +166,19 @@ pub fn run(a: &Predict) -> Result<Outcome> {
             "constant_velocity".to_string(),
             evaluate(&mut cv, &track, t_p, 1),
         ));
-        per.push((
-            "cv_window".to_string(),
-            evaluate(&mut cv_window, &track, t_p, 1),
-        ));
-        per.push((
-            "kalman_cv".to_string(),
-            evaluate(&mut kalman, &track, t_p, 1),
-        ));
+        // The fair baselines are fitted on the learned trials; an untrained
+        // snapshot has none, so they are not scored (their defaults would
+        // repeat the two-sample row).
+        if !training.is_empty() {
+            per.push((
+                "cv_window".to_string(),
+                evaluate(&mut cv_window, &track, t_p, 1),
+            ));
+            per.push((
+                "kalman_cv".to_string(),
+                evaluate(&mut kalman, &track, t_p, 1),
+            ));
+        }
         let abn_summary = Some((
             abn.iter().copied().fold(0.0, f64::max),
             abn.iter().sum::<f64>() / abn.len().max(1) as f64,

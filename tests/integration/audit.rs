@@ -122,7 +122,7 @@ fn a_walk_at_a_still_arm_gives_the_finding_worked_by_hand() {
     let t = coworker::io::table::read_parquet(
         &out.join("series/recording=walk/part.parquet"),
         "coworker.audit",
-        1,
+        coworker::pipeline::audit::AUDIT_SCHEMA,
     )
     .expect("series");
     assert_eq!(t.height(), 26);
@@ -340,6 +340,25 @@ fn audit_of_a_simulated_recording_reproduces_simulate() {
     }
     assert!(served >= 4, "only {served} served deliveries compared");
     eprintln!("compared {served} served and {late} late deliveries");
+    // With the model, the report draws the abnormality of the recordings
+    // against the threshold the summary carries.
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("audit-summary.json")).expect("summary"),
+    )
+    .expect("json");
+    let th = summary["abnormality_threshold_d2"]
+        .as_f64()
+        .expect("a_th,2");
+    assert!(th > 0.0 && th.is_finite(), "{th}");
+    let o = common::run(&["report", &s(&out)]);
+    assert_eq!(common::code(&o), 0, "{}", common::stderr(&o));
+    let md = std::fs::read_to_string(out.join("report/report.md")).expect("report.md");
+    assert!(md.contains("](plots/audit_abnormality_1.svg)"), "{md}");
+    let html = std::fs::read_to_string(out.join("report/index.html")).expect("index.html");
+    assert!(html.contains("Abnormality (with the model)"));
+    let svg = std::fs::read_to_string(out.join("report/plots/audit_abnormality_1.svg"))
+        .expect("abnormality plot");
+    assert!(svg.contains("a_th,2"), "threshold line missing");
 }
 
 /// The shipped audited example: two recordings of the paper cell written by

@@ -195,6 +195,9 @@ pub fn render(dir: &Path, out: &Path, lines: &Lines) -> Result<ReportSummary> {
     if let Some(sec) = trials_section(&s) {
         page.sections.push(sec);
     }
+    if let Some(sec) = abnormality_section(dir, &s)? {
+        page.sections.push(sec);
+    }
     let r = page.render()?;
     for t in &r.tables {
         super::write_table(&out.join("tables"), t)?;
@@ -462,4 +465,132 @@ fn trials_section(s: &AuditSummary) -> Option<Section> {
         },
     ]));
     Some(sec)
+}
+
+/// Recordings whose abnormality series is drawn (the highest scores first).
+const SCORED: usize = 6;
+
+/// With a model: the abnormality score over time of the recordings that
+/// scored highest, against the safe-stop threshold, with the would-be stops.
+fn abnormality_section(dir: &Path, s: &AuditSummary) -> Result<Option<Section>> {
+    if s.model.is_none() {
+        return Ok(None);
+    }
+    let mut recs: Vec<&RecordingAudit> = s
+        .recordings
+        .iter()
+        .filter(|r| r.max_abnormality_d2.is_some())
+        .collect();
+    recs.sort_by(|a, b| b.max_abnormality_d2.total_cmp_opt(&a.max_abnormality_d2));
+    let mut plots = Vec::new();
+    for (k, r) in recs.iter().take(SCORED).enumerate() {
+        let path = dir
+            .join("abnormality")
+            .join(&r.partition)
+            .join("part.parquet");
+        let df = read_parquet(&path, AUDIT_FORMAT, AUDIT_SCHEMA)?;
+        let (t, d2) = (
+            f64_column(&df, "t_s", &path)?,
+            f64_column(&df, "d2", &path)?,
+        );
+        let person = df
+            .column("person")
+            .with_context(|| format!("{}: no column person", path.display()))?
+            .str()?
+            .clone();
+        let mut by: std::collections::BTreeMap<String, Points> = Default::default();
+        for i in 0..t.len() {
+            by.entry(person.get(i).unwrap_or("").to_string())
+                .or_default()
+                .push((t[i], d2[i]));
+        }
+        let stops: Vec<String> = r
+            .safe_stops
+            .iter()
+            .map(|st| match st.end_s {
+                Some(e) => format!("{:.2}-{e:.2} s", st.start_s),
+                None => format!("{:.2} s to the end", st.start_s),
+            })
+            .collect();
+        plots.push(Plot {
+            name: format!("audit_abnormality_{}", k + 1),
+            chart: Chart {
+                title: format!("{} abnormality", r.partition),
+                x_label: "time (s)".into(),
+                y_label: "D_M^2 (one step ahead)".into(),
+                series: by
+                    .into_iter()
+                    .map(|(name, points)| Series {
+                        name,
+                        points,
+                        style: Style::Line,
+                    })
+                    .collect(),
+                references: s
+                    .abnormality_threshold_d2
+                    .map(|th| vec![Reference::Horizontal(th, format!("a_th,2 = {th:.2}"))])
+                    .unwrap_or_default(),
+                y_from_zero: true,
+                x_integer: false,
+            },
+            caption: format!(
+                "{}: largest score {}; the safe-stop rule would have stopped the robot {}.",
+                r.partition,
+                fmt_opt(r.max_abnormality_d2, 1),
+                if stops.is_empty() {
+                    "never".to_string()
+                } else {
+                    stops.join(", ")
+                }
+            ),
+        });
+    }
+    if plots.is_empty() {
+        return Ok(None);
+    }
+    let mut sec = Section::new("abnormality", "Abnormality (with the model)");
+    for pair in plots.chunks(2) {
+        sec.push(Block::Plots(pair.to_vec()));
+    }
+    Ok(Some(sec))
+}
+
+/// Descending order of optional scores (None last).
+trait CmpOpt {
+    fn total_cmp_opt(&self, other: &Self) -> std::cmp::Ordering;
+}
+
+impl CmpOpt for Option<f64> {
+    fn total_cmp_opt(&self, other: &Self) -> std::cmp::Ordering {
+        match (self, other) {
+            (Some(a), Some(b)) => a.total_cmp(b),
+            (Some(_), None) => std::cmp::Ordering::Greater,
+            (None, Some(_)) => std::cmp::Ordering::Less,
+            (None, None) => std::cmp::Ordering::Equal,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A version 1 summary (before the deliveries) still reads.
+    #[test]
+    fn a_version_1_summary_reads() {
+        let v1 = r#"{"format": "coworker.audit-summary", "schema_version": 1,
+            "ssm": {}, "body_radius_m": 0.2, "min_separation_m": 0.3,
+            "recordings": [{"path": "a.mcap", "partition": "recording=a", "samples": 10,
+              "samples_without_robot": 0, "persons": 1, "min_separation_m": 0.5,
+              "min_separation_person": "worker", "min_separation_t_s": 1.0,
+              "time_below_min_separation_s": 0.0, "findings": 0, "worst_margin_m": null,
+              "robot_messages": 40, "robot_clock_skew_s": 0.0, "notes": []}]}"#;
+        let s: AuditSummary = serde_json::from_str(v1).expect("v1 reads");
+        assert_eq!(s.recordings[0].deliveries, 0);
+        assert_eq!(
+            s.max_waiting_s,
+            crate::cell::TaskParams::default().max_waiting_s
+        );
+        assert!(s.abnormality_threshold_d2.is_none() && s.recordings[0].safe_stops.is_empty());
+    }
 }
