@@ -75,6 +75,20 @@ pub fn scan_file(
     payloads: Payloads,
     limit: usize,
     lib: &Library,
+    visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<(ScanSummary, Vec<String>), RecordingError> {
+    scan_file_with(file, name, payloads, limit, lib, true, visit)
+}
+
+/// [`scan_file`], with coworker's own page reader (`pages`) or SQLite's
+/// query alone.
+fn scan_file_with(
+    file: &Path,
+    name: &Path,
+    payloads: Payloads,
+    limit: usize,
+    lib: &Library,
+    pages: bool,
     mut visit: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
 ) -> Result<(ScanSummary, Vec<String>), RecordingError> {
     let bad = |place: &str, reason: String| RecordingError::CorruptDb {
@@ -172,6 +186,14 @@ pub fn scan_file(
         bytes: len,
         end: ScanEnd::Complete,
     };
+    if pages
+        && !truncated
+        && scan_pages(
+            &conn, file, name, payloads, limit, &channels, &by_id, &mut visit,
+        )?
+    {
+        return Ok((summary, warnings));
+    }
     let sql = if truncated {
         "SELECT id, topic_id, timestamp, data FROM messages ORDER BY id"
     } else {
@@ -266,6 +288,152 @@ pub fn scan_file(
         }
     }
     Ok((summary, warnings))
+}
+
+/// A message visitor: (channel, log time ns, payload).
+type Visit<'a> = dyn FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError> + 'a;
+
+/// The fast path: the `messages` table's own b-tree leaves, in rowid order,
+/// read by [`sqlite_pages`](super::sqlite_pages) instead of SQLite's
+/// virtual machine (about 5x fewer instructions a message). It applies when
+/// the table has rosbag2's exact columns (`id INTEGER PRIMARY KEY`, so the
+/// rowid, then `topic_id`, `timestamp`, `data`), the file holds every page
+/// (no write-ahead log beside it, not truncated), and a first pass finds
+/// every row well formed, on a known topic, with its timestamp no earlier
+/// than the previous row's: rowid order is then exactly `ORDER BY
+/// timestamp, id`. Anything else returns Ok(false) before a message is
+/// visited, and SQLite reads the file as before (its errors, its sorter).
+#[allow(clippy::too_many_arguments)]
+fn scan_pages(
+    conn: &Connection,
+    file: &Path,
+    name: &Path,
+    payloads: Payloads,
+    limit: usize,
+    channels: &[ChannelInfo],
+    by_id: &HashMap<usize, usize>,
+    visit: &mut Visit<'_>,
+) -> Result<bool, RecordingError> {
+    use super::sqlite_pages::{record, Db, Stop, Value};
+    let wal = {
+        let mut w = file.as_os_str().to_owned();
+        w.push("-wal");
+        std::fs::metadata(&w).is_ok_and(|m| m.len() > 0)
+    };
+    if wal && Db::wal_mode(file) {
+        return Ok(false);
+    }
+    // rosbag2's columns, in its order, the id the rowid.
+    let cols: rusqlite::Result<Vec<(i64, String, String, i64)>> = conn
+        .prepare("SELECT cid, name, type, pk FROM pragma_table_info('messages')")
+        .and_then(|mut st| {
+            st.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))?
+                .collect()
+        });
+    let want = [
+        ("id", "INTEGER", 1),
+        ("topic_id", "INTEGER", 0),
+        ("timestamp", "INTEGER", 0),
+        ("data", "BLOB", 0),
+    ];
+    let shape_ok = cols.is_ok_and(|c| {
+        c.len() == 4
+            && c.iter().zip(want).enumerate().all(|(i, (c, w))| {
+                c.0 == i as i64 && c.1 == w.0 && c.2.eq_ignore_ascii_case(w.1) && c.3 == w.2
+            })
+    });
+    let root: Option<u32> = conn
+        .query_row(
+            "SELECT rootpage, sql FROM sqlite_master WHERE type = 'table' AND name = 'messages'",
+            [],
+            |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)),
+        )
+        .ok()
+        .filter(|(_, sql)| !sql.to_ascii_uppercase().contains("WITHOUT ROWID"))
+        .and_then(|(r, _)| u32::try_from(r).ok());
+    let (Some(root), true) = (root, shape_ok) else {
+        return Ok(false);
+    };
+    let Ok(db) = Db::open(file) else {
+        return Ok(false);
+    };
+    // A row as (channel index, timestamp, payload), or why not.
+    let row = |rowid: i64, rec: &[u8]| -> Result<(usize, u64, std::ops::Range<usize>), String> {
+        let mut v = [Value::Null; 4];
+        if record(rec, &mut v) != Some(4) {
+            return Err(format!("row id {rowid}: a malformed record"));
+        }
+        let (topic, ts, data) = match v {
+            [Value::Null | Value::Int(_), Value::Int(t), Value::Int(s), Value::Blob(b)] => {
+                (t, s, b)
+            }
+            _ => return Err(format!("row id {rowid}: columns of the wrong types")),
+        };
+        let ch = usize::try_from(topic)
+            .ok()
+            .and_then(|t| by_id.get(&t))
+            .ok_or_else(|| {
+                format!("row id {rowid}: topic_id {topic} is not in the topics table")
+            })?;
+        let ts =
+            u64::try_from(ts).map_err(|_| format!("row id {rowid}: negative timestamp {ts}"))?;
+        let start = data.as_ptr() as usize - rec.as_ptr() as usize;
+        Ok((*ch, ts, start..start + data.len()))
+    };
+    // Pass 1: is every row readable, and are the rows in timestamp order?
+    let mut last = 0u64;
+    let first = db.scan_table(root, limit, |rowid, rec| {
+        let (_, ts, _) = row(rowid, rec)?;
+        if ts < last {
+            return Err(format!("row id {rowid} is out of timestamp order"));
+        }
+        last = ts;
+        Ok(())
+    });
+    if first.is_err() {
+        return Ok(false);
+    }
+    // Pass 2: the messages.
+    let bad = |place: String, reason: String| RecordingError::CorruptDb {
+        path: name.to_owned(),
+        place,
+        reason,
+    };
+    let mut dec = zstd::bulk::Decompressor::new().map_err(|source| RecordingError::Io {
+        path: name.to_owned(),
+        source,
+    })?;
+    let mut buf = Vec::new();
+    let second = db.scan_table(root, limit, |rowid, rec| {
+        let (ch, ts, data) = row(rowid, rec).map_err(|why| {
+            bad(
+                "messages".into(),
+                format!("{why} (the file changed while read)"),
+            )
+        })?;
+        let ch = &channels[ch];
+        let data = &rec[data];
+        match payloads {
+            Payloads::Plain => visit(ch, ts, data),
+            Payloads::Zstd => {
+                super::rosbag2::unzstd(&mut dec, &mut buf, data, limit).map_err(|e| {
+                    bad(
+                        format!("messages row id {rowid}"),
+                        format!("zstd payload on {:?}: {e}", ch.topic),
+                    )
+                })?;
+                visit(ch, ts, &buf)
+            }
+        }
+    });
+    match second {
+        Ok(()) => Ok(true),
+        Err(Stop::Visit(e)) => Err(e),
+        Err(Stop::Page(p)) => Err(bad(
+            format!("messages, page {}", p.page),
+            format!("{} (the file changed while read)", p.reason),
+        )),
+    }
 }
 
 /// A read error of a truncated file ends the scan there (Ok); of a whole
@@ -545,6 +713,110 @@ mod tests {
             std::fs::write(&p, &b).expect("w");
             let e = read(&p).expect_err("page size").to_string();
             assert!(e.contains("not an SQLite 3 database"), "{ps}: {e}");
+        }
+    }
+
+    /// The page reader gives exactly SQLite's rows (in order, spilled
+    /// payloads joined, zstd payloads decompressed); it steps aside for rows
+    /// out of timestamp order and for a topic the table lacks, before
+    /// visiting anything.
+    #[test]
+    fn the_page_reader_matches_sqlite_and_steps_aside() {
+        let d = tempfile::tempdir().expect("tmp");
+        let lib = Library::shipped();
+        let scan = |p: &Path, pages: bool, z: Payloads| {
+            let mut got = Vec::new();
+            let r = scan_file_with(p, p, z, 1 << 20, &lib, pages, |ch, t, d| {
+                got.push((ch.topic.clone(), t, d.to_vec()));
+                Ok(())
+            });
+            r.map(|_| got)
+        };
+        for (i, z) in [Payloads::Plain, Payloads::Zstd].into_iter().enumerate() {
+            let p = d.path().join(format!("big{i}.db3"));
+            let c = Connection::open(&p).expect("create");
+            c.execute_batch(
+                "CREATE TABLE topics (id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL, serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL);
+                 CREATE TABLE messages (id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL, timestamp INTEGER NOT NULL, data BLOB NOT NULL);
+                 CREATE INDEX timestamp_idx ON messages (timestamp ASC);
+                 INSERT INTO topics VALUES (1, '/a', 'std_msgs/msg/Int32', 'cdr', '');
+                 INSERT INTO topics VALUES (2, '/b', 'std_msgs/msg/String', 'cdr', '');",
+            )
+            .expect("schema");
+            for id in 1..=2000i64 {
+                let len = if id % 97 == 0 {
+                    9000
+                } else {
+                    8 + (id as usize * 7) % 60
+                };
+                let raw: Vec<u8> = (0..len).map(|k| (k as i64 * 31 + id) as u8).collect();
+                let blob = match z {
+                    Payloads::Plain => raw,
+                    Payloads::Zstd => zstd::bulk::compress(&raw, 3).expect("zstd"),
+                };
+                c.execute(
+                    "INSERT INTO messages VALUES (?1, ?2, ?3, ?4)",
+                    rusqlite::params![id, 1 + id % 2, 1_000 + id / 3, blob],
+                )
+                .expect("insert");
+            }
+            drop(c);
+            let fast = scan(&p, true, z).expect("pages");
+            assert_eq!(fast.len(), 2000);
+            assert_eq!(fast, scan(&p, false, z).expect("sqlite"));
+            let conn = open(&p).expect("open");
+            let (channels, by_id, _) = topics(&conn, &p, &lib).expect("topics");
+            let mut n = 0;
+            let took = scan_pages(
+                &conn,
+                &p,
+                &p,
+                z,
+                1 << 20,
+                &channels,
+                &by_id,
+                &mut |_, _, _| {
+                    n += 1;
+                    Ok(())
+                },
+            )
+            .expect("scan");
+            assert!(took && n == 2000, "{took} {n}");
+            // One row out of order, or on an unknown topic: SQLite reads it.
+            for (k, sql) in [
+                "UPDATE messages SET timestamp = 5 WHERE id = 1500",
+                "UPDATE messages SET topic_id = 9 WHERE id = 7",
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                let q = d.path().join(format!("edit{i}{k}.db3"));
+                std::fs::copy(&p, &q).expect("copy");
+                Connection::open(&q)
+                    .expect("edit")
+                    .execute_batch(sql)
+                    .expect("edit");
+                let conn = open(&q).expect("open");
+                let mut n = 0;
+                let took = scan_pages(
+                    &conn,
+                    &q,
+                    &q,
+                    z,
+                    1 << 20,
+                    &channels,
+                    &by_id,
+                    &mut |_, _, _| {
+                        n += 1;
+                        Ok(())
+                    },
+                )
+                .expect("scan");
+                assert!(!took && n == 0, "{sql}: {took} {n}");
+                let slow = scan(&q, false, z);
+                let both = scan(&q, true, z);
+                assert_eq!(format!("{slow:?}"), format!("{both:?}"), "{sql}");
+            }
         }
     }
 }

@@ -16,6 +16,7 @@ pub mod recording;
 pub mod robot;
 pub mod rosbag1;
 pub mod rosbag2;
+pub mod sqlite_pages;
 pub mod table;
 pub mod tf;
 pub mod thrift_check;

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 /// The model file's `format`.
 pub const FORMAT: &str = "coworker.model";
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: u32 = 4;
+pub const SCHEMA_VERSION: u32 = 5;
 
 /// The oldest schema this build reads. Migrations on read:
 /// - v1 -> v2: v2 added `calibration` (per-horizon covariance scales fitted
@@ -29,6 +29,9 @@ pub const SCHEMA_VERSION: u32 = 4;
 ///   per horizon, split-conformal); older files load without them and their
 ///   calibrated regions are the chi-square ellipses of the scaled
 ///   covariance, as before.
+/// - v4 -> v5: v5 added `learn.learner`, `learn.robust` and `robust_state`
+///   (the robust online learner and what it carries between trials); older
+///   files were learned by Alg. 2 and load as `paper`.
 pub const OLDEST_SCHEMA_VERSION: u32 = 1;
 
 /// Why a model file could not be used.
@@ -145,6 +148,10 @@ pub struct ModelFile {
     /// absent in schema-1 files and before the second learned trial).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<Calibration>,
+    /// The robust learner's effective sample count and outlier buffer
+    /// (schema 5; absent for Alg. 2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust_state: Option<crate::predict::robust::RobustState>,
 }
 
 #[derive(Deserialize)]
@@ -197,6 +204,7 @@ impl ModelFile {
             working_updates: p.working.updates(),
             gmr: p.gmr.clone(),
             calibration,
+            robust_state: p.robust.clone(),
         }
     }
 
@@ -222,6 +230,7 @@ impl ModelFile {
             working,
             gmr: self.gmr.clone(),
             k: self.k,
+            robust: self.robust_state.clone(),
         })
     }
 
@@ -264,6 +273,37 @@ impl ModelFile {
                 return Err(ModelFileError::Parse {
                     path: path.to_owned(),
                     message: "calibration.scale must be positive finite numbers".into(),
+                });
+            }
+        }
+        if m.learn.learner == crate::predict::model::Learner::Robust {
+            m.learn
+                .robust
+                .check()
+                .map_err(|why| ModelFileError::Parse {
+                    path: path.to_owned(),
+                    message: format!("learn.robust: {why}"),
+                })?;
+        }
+        if let Some(st) = &m.robust_state {
+            let j = m.gmr.dim();
+            if !(st.n_eff.is_finite() && st.n_eff >= 0.0) {
+                return Err(ModelFileError::Parse {
+                    path: path.to_owned(),
+                    message: format!("robust_state.n_eff = {} is not a finite count", st.n_eff),
+                });
+            }
+            if let Some(i) = st
+                .buffer
+                .iter()
+                .position(|z| z.len() != j || z.iter().any(|v| !v.is_finite()))
+            {
+                return Err(ModelFileError::Parse {
+                    path: path.to_owned(),
+                    message: format!(
+                        "robust_state.buffer[{i}] is not {j} finite values (2d for d = {})",
+                        m.gmr.d
+                    ),
                 });
             }
         }

@@ -29,6 +29,8 @@ pub struct Learn {
     pub seed: u64,
     /// Units of the first trial's mixture.
     pub init_components: usize,
+    /// The online learner after the first trial.
+    pub learner: crate::predict::model::Learner,
     /// One batch-EM model of all the selected trials instead of trial by trial.
     pub batch: bool,
     /// Replace existing snapshots.
@@ -62,6 +64,7 @@ pub fn run(a: &Learn, bar: Progress) -> Result<Outcome> {
     let settings = LearnSettings {
         seed: a.seed,
         init_components: a.init_components,
+        learner: a.learner,
         ..LearnSettings::default()
     };
     let participants = match &a.participant {

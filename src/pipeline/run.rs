@@ -119,6 +119,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             cell: Some(cell_path.clone()),
             seed: a.seed,
             init_components: 12,
+            learner: Default::default(),
             batch: false,
             force: true,
             allow_outside_paths: a.allow_outside_paths,

@@ -106,7 +106,7 @@ impl Component {
     fn cov_m(&self, j: usize) -> DMatrix<f64> {
         DMatrix::from_row_slice(j, j, &self.cov)
     }
-    fn from_parts(pi: f64, mean: &DVector<f64>, cov: &DMatrix<f64>) -> Self {
+    pub(crate) fn from_parts(pi: f64, mean: &DVector<f64>, cov: &DMatrix<f64>) -> Self {
         let j = mean.len();
         let sym = (cov + cov.transpose()) * 0.5;
         let mut v = Vec::with_capacity(j * j);
@@ -322,7 +322,7 @@ impl Gmr {
     }
 
     /// ln(pi_m N(z_l | m)) into `out[l * M + m]`.
-    fn log_joint(&self, data: &DMatrix<f64>, out: &mut [f64]) -> Result<(), GmrError> {
+    pub(crate) fn log_joint(&self, data: &DMatrix<f64>, out: &mut [f64]) -> Result<(), GmrError> {
         let (n, m, j) = (data.ncols(), self.components.len(), self.dim());
         let mut col = vec![0.0; n];
         for (k, c) in self.components.iter().enumerate() {

@@ -7,6 +7,7 @@ pub mod baselines;
 pub mod gmr;
 pub mod model;
 pub mod online;
+pub mod robust;
 pub mod working;
 
 pub use gmr::{Compiled, Gmr, RolloutMode, Step};

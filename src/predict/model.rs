@@ -24,6 +24,7 @@
 use super::gmr::{
     joint_samples, Compiled, EmParams, Gmr, GmrError, GmrFrame, OnlineParams, RolloutMode, Step,
 };
+use super::robust::{RobustParams, RobustState};
 use super::working::{WorkingError, WorkingPositionModel};
 use crate::cell::Cell;
 use crate::track::Resampled;
@@ -59,6 +60,25 @@ pub struct LearnSettings {
     pub seed: u64,
     /// Batch-EM settings for the first trial.
     pub em: EmParams,
+    /// The online learner after the first trial (absent in model schema
+    /// 1-4: those were learned by Alg. 2, `paper`).
+    #[serde(default)]
+    pub learner: Learner,
+    /// The robust learner's settings (its alpha and ridge are the cell's).
+    #[serde(default)]
+    pub robust: RobustParams,
+}
+
+/// Which online learner updates the trajectory GMR after the first trial.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Learner {
+    /// The paper's Alg. 2 ([`Gmr::online_update`]).
+    #[default]
+    Paper,
+    /// Stepwise EM on sufficient statistics with buffered births, merging
+    /// and a unit budget ([`super::robust`]).
+    Robust,
 }
 
 impl Default for LearnSettings {
@@ -71,6 +91,8 @@ impl Default for LearnSettings {
                 max_iter: 100,
                 tol: 1e-4,
             },
+            learner: Learner::default(),
+            robust: RobustParams::default(),
         }
     }
 }
@@ -84,6 +106,8 @@ pub struct Predictor {
     pub gmr: Gmr,
     /// Online updates of the GMR so far (k).
     pub k: u64,
+    /// The robust learner's state between trials (None for Alg. 2).
+    pub robust: Option<RobustState>,
 }
 
 /// What learning one trial did (all zero: nothing learned yet).
@@ -95,9 +119,9 @@ pub struct LearnStats {
     pub stationary_samples: usize,
     /// GMR units after the trial.
     pub components: usize,
-    /// Units added.
+    /// Units added (the robust learner: born).
     pub added: usize,
-    /// Units deleted.
+    /// Units deleted (the robust learner: pruned or merged away).
     pub deleted: usize,
     /// eta applied (1 for the first trial's batch fit).
     pub eta: f64,
@@ -142,6 +166,7 @@ impl Predictor {
                 components: Vec::new(),
             },
             k: 0,
+            robust: None,
         })
     }
 
@@ -196,9 +221,48 @@ impl Predictor {
                     deleted: 0,
                     eta: 1.0,
                 };
-                Ok((Predictor { working, gmr, k: 1 }, stats))
+                let robust = (s.learner == Learner::Robust).then(|| RobustState {
+                    n_eff: data.ncols() as f64,
+                    buffer: Vec::new(),
+                });
+                Ok((
+                    Predictor {
+                        working,
+                        gmr,
+                        k: 1,
+                        robust,
+                    },
+                    stats,
+                ))
+            }
+            Some(mut m) if s.learner == Learner::Robust => {
+                let params = RobustParams {
+                    alpha: p.alpha,
+                    ridge: p.ridge_m2,
+                    ..s.robust
+                };
+                // A model learned by Alg. 2 so far: its k trials taken as
+                // this one's size (the effective count it never kept).
+                let mut state = m.robust.take().unwrap_or_else(|| RobustState {
+                    n_eff: (m.k as f64) * data.ncols() as f64,
+                    buffer: Vec::new(),
+                });
+                let o = super::robust::update(&mut m.gmr, &mut state, &data, &params)?;
+                m.robust = Some(state);
+                m.working.update(&still)?;
+                m.k += 1;
+                let stats = LearnStats {
+                    joint_samples: data.ncols(),
+                    stationary_samples: still.len(),
+                    components: o.components,
+                    added: o.born,
+                    deleted: o.pruned + o.merged,
+                    eta: o.step,
+                };
+                Ok((m, stats))
             }
             Some(mut m) => {
+                m.robust = None;
                 let o = m.gmr.online_update(&data, m.k, &online)?;
                 m.working.update(&still)?;
                 m.k += 1;

@@ -13,7 +13,7 @@ use coworker::predict::baselines::{KalmanCv, WindowCv};
 use coworker::predict::gmr::{GmrFrame, RolloutMode};
 use coworker::predict::model::{
     evaluate, learn_batch, learn_sequence, Accuracy, Calibrated, ConstantVelocity, Forecaster,
-    GmrForecaster, LearnSettings, Metrics, Predictor, BATCH_FOLDS,
+    GmrForecaster, LearnSettings, Learner, Metrics, Predictor, BATCH_FOLDS,
 };
 use coworker::track::{prepare, Resampled};
 use std::path::Path;
@@ -219,6 +219,58 @@ fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static
     )
 }
 
+/// The robust online learner, clip by clip in order (all persons): the
+/// model after the last learning clip on the test clips, its units, and
+/// the prequential ADE at 1 s of the first and last thirds of the clips.
+fn run_robust(clips: &Clips, frame: GmrFrame) -> (Vec<(&'static str, Metrics)>, usize, f64, f64) {
+    let cell = citr_cell(clips.ends.0, clips.ends.1, false, frame);
+    let steps = learn_sequence(
+        &clips.learn,
+        &cell,
+        &LearnSettings {
+            init_components: 6,
+            learner: Learner::Robust,
+            ..LearnSettings::default()
+        },
+        RolloutMode::MomentMatching,
+        5,
+        &coworker::Quiet,
+    )
+    .expect("learn");
+    let last = steps.last().expect("learned");
+    let mdl = &last.model;
+    let units = mdl.gmr.components.len();
+    let pre: Vec<f64> = steps
+        .iter()
+        .filter_map(|s| s.prequential.map(|p| p.ade_1s))
+        .collect();
+    let third = pre.len() / 3;
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let (early, late) = (mean(&pre[..third]), mean(&pre[pre.len() - third..]));
+    eprintln!(
+        "robust learner, {frame:?} frame: units per clip {:?}; prequential ADE@1s first third {early:.3}, last third {late:.3}",
+        steps.iter().map(|s| s.stats.components).collect::<Vec<_>>()
+    );
+    let calibration = last.calibration.as_ref().expect("calibrated");
+    let mut mm = moment_matching(mdl);
+    let mut cal = Calibrated::new(moment_matching(mdl), Some(calibration));
+    let title = format!(
+        "CITR, robust online learner, {frame:?} frame: {units} GMR units after {} learning tracks; 8 test tracks",
+        clips.learn.len()
+    );
+    (
+        score(
+            &title,
+            clips,
+            &cell,
+            &mut [("gmr_robust", &mut mm), ("gmr_robust_calibrated", &mut cal)],
+        ),
+        units,
+        early,
+        late,
+    )
+}
+
 #[test]
 fn citr_gmr_against_constant_velocity() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/citr-p2p-uni");
@@ -232,6 +284,13 @@ fn citr_gmr_against_constant_velocity() {
     let batch6 = run_batch(&clips, 6, GmrFrame::Absolute);
     let batch12 = run_batch(&clips, 12, GmrFrame::Absolute);
     let vel6 = run_batch(&clips, 6, GmrFrame::Velocity);
+    let (robust_abs, units_abs, _, _) = run_robust(&clips, GmrFrame::Absolute);
+    let (robust_vel, units_vel, early, late) = run_robust(&clips, GmrFrame::Velocity);
+    eprintln!(
+        "robust against batch EM (6 units): absolute ADE 1 s {:.4} vs {:.4}, 2 s {:.4} vs {:.4} ({units_abs} units); velocity 1 s {:.4} vs {:.4}, 2 s {:.4} vs {:.4} ({units_vel} units); prequential first/last third {early:.4}/{late:.4}",
+        robust_abs[0].1.ade_1s, batch6[0].1.ade_1s, robust_abs[0].1.ade_2s, batch6[0].1.ade_2s,
+        robust_vel[0].1.ade_1s, vel6[0].1.ade_1s, robust_vel[0].1.ade_2s, vel6[0].1.ade_2s,
+    );
     // Measured facts this test keeps (see the closing note): with the paper's
     // deletion the +y walks of clip 02 are forgotten while learning clip 03, so
     // clip 04 (+y) is predicted far worse than without deletion.

@@ -142,7 +142,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
             out.join("report/tables/waiting_time.parquet"),
             "report-waiting_time-v1.parquet",
         ),
-        (out.join("models/B/model_trial_02.json"), "model-v4.json"),
+        (out.join("models/B/model_trial_02.json"), "model-v5.json"),
         (
             out.join("models/B/learning_curve.json"),
             "learning-curve-v1.json",

@@ -49,6 +49,8 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("model-v2.json", "coworker.model", 2),
     ("model-v3.json", "coworker.model", 3),
     ("model-v4.json", "coworker.model", 4),
+    ("model-v5.json", "coworker.model", 5),
+    ("model-v5-robust.json", "coworker.model", 5),
     ("learning-curve-v1.json", "coworker.learning-curve", 1),
     ("predict-metrics-v1.json", "coworker.predict-metrics", 1),
     ("predict-metrics-v2.json", "coworker.predict-metrics", 2),
@@ -112,14 +114,21 @@ fn every_json_golden_keeps_loading_with_its_format_and_version() {
         ("model-v2.json", true),
         ("model-v3.json", true),
         ("model-v4.json", true),
+        ("model-v5.json", true),
+        ("model-v5-robust.json", true),
     ] {
         let p = golden().join(file);
         let m = ModelFile::read(&p).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(m.calibration.is_some(), calibrated, "{file}");
         // Region radii from v4 on; older calibrations load without them.
         if let Some(c) = &m.calibration {
-            assert_eq!(c.regions.is_empty(), file != "model-v4.json", "{file}");
+            assert_eq!(c.regions.is_empty(), file < "model-v4.json", "{file}");
         }
+        // v5 adds the learner; older files were learned by Alg. 2. The
+        // robust golden was learned by the robust learner and carries its state.
+        let robust = m.learn.learner == coworker::predict::model::Learner::Robust;
+        assert_eq!(robust, file == "model-v5-robust.json", "{file}");
+        assert_eq!(m.robust_state.is_some(), robust, "{file}");
         let text = serde_json::to_string_pretty(&m).expect("ser");
         assert_eq!(ModelFile::parse(&text, &p).expect("again"), m);
         let cell = CellParams::default().check().expect("cell");
@@ -269,8 +278,24 @@ fn regenerate() {
         }
         std::fs::copy(&src, g.join(name)).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
     };
-    // model-v1.json to model-v3.json are frozen; the current one is v4.
-    copy(out.join("models/B/model_trial_02.json"), "model-v4.json");
+    // model-v1.json to model-v4.json are frozen; the current one is v5, by
+    // Alg. 2 as the main job learns, and by the robust learner (its state
+    // in the file).
+    copy(out.join("models/B/model_trial_02.json"), "model-v5.json");
+    let robust = d.path().join("robust");
+    run(&[
+        "learn",
+        dss,
+        "--participant",
+        "B",
+        "--trials",
+        "1-3",
+        "--learner",
+        "robust",
+        "--out",
+        robust.to_str().expect("utf8"),
+    ]);
+    copy(robust.join("B/model_trial_03.json"), "model-v5-robust.json");
     copy(
         out.join("models/B/learning_curve.json"),
         "learning-curve-v1.json",

@@ -34,6 +34,12 @@ pub struct LearnArgs {
     /// people, where Alg. 2 trial by trial does poorly.
     #[arg(long)]
     pub batch: bool,
+    /// The online learner after the first trial: `paper` (Alg. 2: a unit
+    /// per far sample, the forgetting blend, deletion) or `robust` (stepwise
+    /// EM on sufficient statistics, units born from a buffer of outliers
+    /// with a minimum support, merging, a unit budget; docs/model.md).
+    #[arg(long, value_enum, default_value = "paper")]
+    pub learner: LearnerArg,
     /// Replace existing snapshots.
     #[arg(long)]
     pub force: bool,
@@ -86,4 +92,22 @@ pub struct PredictArgs {
     /// Write every N-th anchor's rollout to the trajectory file (metrics use every anchor).
     #[arg(long, default_value_t = 1)]
     pub table_stride: usize,
+}
+
+/// `--learner`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum LearnerArg {
+    /// The paper's Alg. 2.
+    Paper,
+    /// The robust online learner.
+    Robust,
+}
+
+impl From<LearnerArg> for coworker::predict::model::Learner {
+    fn from(a: LearnerArg) -> Self {
+        match a {
+            LearnerArg::Paper => Self::Paper,
+            LearnerArg::Robust => Self::Robust,
+        }
+    }
 }

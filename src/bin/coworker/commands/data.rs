@@ -51,6 +51,7 @@ pub fn learn(a: LearnArgs) -> Result<Outcome> {
         cell: a.cell,
         seed: a.seed,
         init_components: a.init_components,
+        learner: a.learner.into(),
         batch: a.batch,
         force: a.force,
         allow_outside_paths: a.allow_outside_paths,
