@@ -117,15 +117,19 @@ impl Tally {
     }
 }
 
-/// Median of a non-empty slice (sorts a copy).
+/// Median of a non-empty slice (selects in a copy: linear time, the same
+/// value a sort gives).
 fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
     let n = s.len();
+    let (lower, mid, _) = s.select_nth_unstable_by(n / 2, f64::total_cmp);
+    let mid = *mid;
     if n % 2 == 1 {
-        s[n / 2]
+        mid
     } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
+        // The largest of the lower half is the other middle value.
+        let below = lower.iter().copied().max_by(f64::total_cmp).unwrap_or(mid);
+        0.5 * (below + mid)
     }
 }
 
@@ -139,7 +143,10 @@ pub const MAX_INTERVAL_S: f64 = 10.0;
 pub const SPIKE_SPEED_M_S: f64 = 15.0;
 
 fn speed(a: &Sample, b: &Sample) -> f64 {
-    ((b.x - a.x).hypot(b.y - a.y)) / (b.t_s - a.t_s).abs().max(1e-9)
+    // sqrt of the sum of squares, not hypot: positions are metres, far
+    // from overflow, and hypot's care costs several times more.
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    (dx * dx + dy * dy).sqrt() / (b.t_s - a.t_s).abs().max(1e-9)
 }
 
 /// Indices of isolated spikes in finite, strictly increasing samples.
@@ -381,6 +388,19 @@ pub fn prepare_with_losses(
     dt_s: f64,
     max_gap_periods: f64,
 ) -> (Resampled, Vec<Issue>) {
+    let c = checked(raw, losses, dt_s, max_gap_periods);
+    let r = resample(&c, dt_s);
+    (r, c.issues)
+}
+
+/// The findings [`prepare`] reports, without building the resampled track
+/// (what `inspect` needs).
+pub fn quality(raw: &[Sample], dt_s: f64, max_gap_periods: f64) -> Vec<Issue> {
+    checked(raw, &[], dt_s, max_gap_periods).issues
+}
+
+/// Cleaning and the checks on the cleaned samples.
+fn checked(raw: &[Sample], losses: &[f64], dt_s: f64, max_gap_periods: f64) -> Cleaned {
     let mut c = clean_with_losses(raw, max_gap_periods, losses);
     if let Some(p) = c.median_period_s {
         if (p - dt_s).abs() > 0.02 * dt_s {
@@ -403,8 +423,7 @@ pub fn prepare_with_losses(
             message: format!("only {} usable sample(s)", c.samples.len()),
         });
     }
-    let r = resample(&c, dt_s);
-    (r, c.issues)
+    c
 }
 
 #[cfg(test)]

@@ -314,7 +314,7 @@ fn scan_pages(
     by_id: &HashMap<usize, usize>,
     visit: &mut Visit<'_>,
 ) -> Result<bool, RecordingError> {
-    use super::sqlite_pages::{record, Db, Stop, Value};
+    use super::sqlite_pages::{int_int, int_int_int_blob, Db, Stop};
     let wal = {
         let mut w = file.as_os_str().to_owned();
         w.push("-wal");
@@ -357,43 +357,74 @@ fn scan_pages(
     let Ok(db) = Db::open(file) else {
         return Ok(false);
     };
+    // Topic ids to channels: a table for the small ids recorders use.
+    let max_id = by_id.keys().copied().max().unwrap_or(0);
+    let table: Vec<Option<usize>> = if max_id < 1 << 16 {
+        let mut t = vec![None; max_id + 1];
+        for (&id, &ix) in by_id {
+            t[id] = Some(ix);
+        }
+        t
+    } else {
+        Vec::new()
+    };
+    let channel = |topic: i64| -> Option<usize> {
+        let t = usize::try_from(topic).ok()?;
+        if table.is_empty() {
+            by_id.get(&t).copied()
+        } else {
+            table.get(t).copied().flatten()
+        }
+    };
     // A row as (channel index, timestamp, payload), or why not.
     let row = |rowid: i64, rec: &[u8]| -> Result<(usize, u64, std::ops::Range<usize>), String> {
-        let mut v = [Value::Null; 4];
-        if record(rec, &mut v) != Some(4) {
-            return Err(format!("row id {rowid}: a malformed record"));
-        }
-        let (topic, ts, data) = match v {
-            [Value::Null | Value::Int(_), Value::Int(t), Value::Int(s), Value::Blob(b)] => {
-                (t, s, b)
-            }
-            _ => return Err(format!("row id {rowid}: columns of the wrong types")),
-        };
-        let ch = usize::try_from(topic)
-            .ok()
-            .and_then(|t| by_id.get(&t))
-            .ok_or_else(|| {
-                format!("row id {rowid}: topic_id {topic} is not in the topics table")
-            })?;
+        let (topic, ts, data) = int_int_int_blob(rec).ok_or_else(|| {
+            format!("row id {rowid}: not rosbag2's id, topic_id, timestamp, data")
+        })?;
+        let ch = channel(topic).ok_or_else(|| {
+            format!("row id {rowid}: topic_id {topic} is not in the topics table")
+        })?;
         let ts =
             u64::try_from(ts).map_err(|_| format!("row id {rowid}: negative timestamp {ts}"))?;
-        let start = data.as_ptr() as usize - rec.as_ptr() as usize;
-        Ok((*ch, ts, start..start + data.len()))
+        Ok((ch, ts, data))
     };
-    // Pass 1: is every row readable, and are the rows in timestamp order?
-    let mut last = 0u64;
-    let first = db.scan_table(root, limit, |rowid, rec| {
-        let (_, ts, _) = row(rowid, rec)?;
-        if ts < last {
-            return Err(format!("row id {rowid} is out of timestamp order"));
+    // Pass 1: are the rows in timestamp order? Through the recorder's
+    // `timestamp` index where there is one (a fifth of the table's bytes):
+    // its rowids must rise; else through the table itself, every row
+    // checked. Either way nothing is visited yet, and any doubt leaves the
+    // file to SQLite.
+    let index = timestamp_index(conn);
+    let mut entries: Option<u64> = None;
+    if let Some(iroot) = index {
+        let (mut n, mut last_id, mut last_ts) = (0u64, i64::MIN, i64::MIN);
+        let walk = db.scan_index(iroot, |rec| match int_int(rec) {
+            Some((ts, id)) if id > last_id && ts >= last_ts => {
+                (n, last_id, last_ts) = (n + 1, id, ts);
+                Ok(())
+            }
+            _ => Err(()),
+        });
+        if walk.is_err() {
+            return Ok(false);
         }
-        last = ts;
-        Ok(())
-    });
-    if first.is_err() {
-        return Ok(false);
+        entries = Some(n);
+    } else {
+        let mut last = 0u64;
+        let first = db.scan_table(root, limit, |rowid, rec| {
+            let (_, ts, _) = row(rowid, rec)?;
+            if ts < last {
+                return Err(format!("row id {rowid} is out of timestamp order"));
+            }
+            last = ts;
+            Ok(())
+        });
+        if first.is_err() {
+            return Ok(false);
+        }
     }
-    // Pass 2: the messages.
+    // Pass 2: the messages, each checked again (after an index walk this
+    // is the first look at the rows: a malformed row, an unknown topic or a
+    // row out of order is corruption, the index disagreeing with its table).
     let bad = |place: String, reason: String| RecordingError::CorruptDb {
         path: name.to_owned(),
         place,
@@ -404,36 +435,81 @@ fn scan_pages(
         source,
     })?;
     let mut buf = Vec::new();
+    let (mut rows, mut last) = (0u64, 0u64);
     let second = db.scan_table(root, limit, |rowid, rec| {
-        let (ch, ts, data) = row(rowid, rec).map_err(|why| {
-            bad(
-                "messages".into(),
-                format!("{why} (the file changed while read)"),
-            )
-        })?;
+        let place = || format!("messages row id {rowid}");
+        let (ch, ts, data) = row(rowid, rec).map_err(|why| bad(place(), why))?;
+        if ts < last {
+            return Err(bad(
+                place(),
+                format!("timestamp {ts} is earlier than the row before ({last}), against the timestamp index"),
+            ));
+        }
+        (rows, last) = (rows + 1, ts);
         let ch = &channels[ch];
         let data = &rec[data];
         match payloads {
             Payloads::Plain => visit(ch, ts, data),
             Payloads::Zstd => {
                 super::rosbag2::unzstd(&mut dec, &mut buf, data, limit).map_err(|e| {
-                    bad(
-                        format!("messages row id {rowid}"),
-                        format!("zstd payload on {:?}: {e}", ch.topic),
-                    )
+                    bad(place(), format!("zstd payload on {:?}: {e}", ch.topic))
                 })?;
                 visit(ch, ts, &buf)
             }
         }
     });
     match second {
-        Ok(()) => Ok(true),
+        Ok(()) => match entries {
+            Some(n) if n != rows => Err(bad(
+                "messages".into(),
+                format!("{rows} rows, but the timestamp index holds {n} entries"),
+            )),
+            _ => Ok(true),
+        },
         Err(Stop::Visit(e)) => Err(e),
-        Err(Stop::Page(p)) => Err(bad(
-            format!("messages, page {}", p.page),
-            format!("{} (the file changed while read)", p.reason),
-        )),
+        Err(Stop::Page(p)) => Err(bad(format!("messages, page {}", p.page), p.reason)),
     }
+}
+
+/// The root page of an index on `messages(timestamp)` ascending, alone and
+/// not partial (rosbag2's `timestamp_idx`): its entries are (timestamp,
+/// rowid) in that order.
+fn timestamp_index(conn: &Connection) -> Option<u32> {
+    let list: Vec<(String, i64)> = conn
+        .prepare("SELECT name, partial FROM pragma_index_list('messages')")
+        .ok()?
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .ok()?
+        .collect::<Result<_, _>>()
+        .ok()?;
+    for (name, partial) in list {
+        if partial != 0 {
+            continue;
+        }
+        let cols: Vec<(String, i64, String, i64)> = conn
+            .prepare("SELECT coalesce(name, ''), desc, coalesce(coll, ''), key FROM pragma_index_xinfo(?1)")
+            .ok()?
+            .query_map([&name], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
+            .ok()?
+            .collect::<Result<_, _>>()
+            .ok()?;
+        let keys: Vec<_> = cols.iter().filter(|c| c.3 == 1).collect();
+        // The key, then the rowid (the one auxiliary column).
+        let shape =
+            keys.len() == 1 && keys[0].0 == "timestamp" && keys[0].1 == 0 && cols.len() == 2;
+        if !shape {
+            continue;
+        }
+        let root: i64 = conn
+            .query_row(
+                "SELECT rootpage FROM sqlite_master WHERE type = 'index' AND name = ?1",
+                [&name],
+                |r| r.get(0),
+            )
+            .ok()?;
+        return u32::try_from(root).ok().filter(|&r| r > 0);
+    }
+    None
 }
 
 /// A read error of a truncated file ends the scan there (Ok); of a whole
@@ -782,21 +858,31 @@ mod tests {
             )
             .expect("scan");
             assert!(took && n == 2000, "{took} {n}");
-            // One row out of order, or on an unknown topic: SQLite reads it.
-            for (k, sql) in [
-                "UPDATE messages SET timestamp = 5 WHERE id = 1500",
-                "UPDATE messages SET topic_id = 9 WHERE id = 7",
+            // Edited copies, with the timestamp index and without it (the
+            // first walk then reads the table): a row out of order always
+            // leaves the file to SQLite before anything is visited; a row
+            // on an unknown topic does so without the index, and with it is
+            // found by the streaming walk, an error naming the row, as
+            // SQLite's own read reports it.
+            for (k, (sql, index)) in [
+                ("UPDATE messages SET timestamp = 5 WHERE id = 1500", true),
+                ("UPDATE messages SET timestamp = 5 WHERE id = 1500", false),
+                ("UPDATE messages SET topic_id = 9 WHERE id = 7", false),
+                ("UPDATE messages SET topic_id = 9 WHERE id = 7", true),
             ]
             .into_iter()
             .enumerate()
             {
                 let q = d.path().join(format!("edit{i}{k}.db3"));
                 std::fs::copy(&p, &q).expect("copy");
-                Connection::open(&q)
-                    .expect("edit")
-                    .execute_batch(sql)
-                    .expect("edit");
+                let c = Connection::open(&q).expect("edit");
+                c.execute_batch(sql).expect("edit");
+                if !index {
+                    c.execute_batch("DROP INDEX timestamp_idx").expect("drop");
+                }
+                drop(c);
                 let conn = open(&q).expect("open");
+                assert_eq!(timestamp_index(&conn).is_some(), index);
                 let mut n = 0;
                 let took = scan_pages(
                     &conn,
@@ -810,12 +896,21 @@ mod tests {
                         n += 1;
                         Ok(())
                     },
-                )
-                .expect("scan");
-                assert!(!took && n == 0, "{sql}: {took} {n}");
+                );
                 let slow = scan(&q, false, z);
                 let both = scan(&q, true, z);
-                assert_eq!(format!("{slow:?}"), format!("{both:?}"), "{sql}");
+                if sql.contains("topic_id") && index {
+                    let e = took.expect_err("unknown topic").to_string();
+                    assert!(e.contains("topic_id 9") && e.contains("row id 7"), "{e}");
+                    assert!(n == 6, "the rows before it were visited: {n}");
+                    for r in [slow, both] {
+                        let e = r.expect_err("unknown topic").to_string();
+                        assert!(e.contains("topic_id 9") && e.contains("row id 7"), "{e}");
+                    }
+                } else {
+                    assert!(!took.expect("scan") && n == 0, "{sql}: {n}");
+                    assert_eq!(format!("{slow:?}"), format!("{both:?}"), "{sql}");
+                }
             }
         }
     }

@@ -736,7 +736,7 @@ pub fn inspect(
     let kind = kind_of(path)?;
     if kind == Kind::Csv {
         let w = read_worker(path, opts)?;
-        let (_, issues) = track::prepare(&w.samples, dt_s, max_gap_periods);
+        let issues = track::quality(&w.samples, dt_s, max_gap_periods);
         let n = w.samples.len();
         let dur = match (w.samples.first(), w.samples.last()) {
             (Some(a), Some(b)) => b.t_s - a.t_s,
@@ -838,8 +838,7 @@ pub fn inspect(
     }
     let mut issues = end_issues(&scans, warnings);
     if !worker.is_empty() {
-        let (_, q) = track::prepare(&worker, dt_s, max_gap_periods);
-        issues.extend(q);
+        issues.extend(track::quality(&worker, dt_s, max_gap_periods));
     }
     // The worker by message path: its person, losses and quality.
     let mut path_samples = 0;

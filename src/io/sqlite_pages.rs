@@ -56,7 +56,14 @@ pub struct Db {
     usable: usize,
     /// Whole pages in the file.
     pages: u32,
+    /// Read-ahead: (first page, the bytes of the pages from it). Leaves of
+    /// a table written in order lie in file order, so reading 64 KiB at a
+    /// time costs a sixteenth of the system calls of a page at a time.
+    ahead: std::cell::RefCell<(u32, Vec<u8>)>,
 }
+
+/// Bytes read ahead at once.
+const READ_AHEAD: usize = 64 << 10;
 
 impl Db {
     /// Opens `path` and reads its header. The file's length decides the
@@ -98,6 +105,7 @@ impl Db {
             page_size,
             usable,
             pages,
+            ahead: std::cell::RefCell::new((0, Vec::new())),
         })
     }
 
@@ -118,13 +126,28 @@ impl Db {
                 format!("a page number outside the file's {} pages", self.pages),
             );
         }
-        buf.resize(self.page_size, 0);
-        self.file
-            .read_exact_at(buf, (page as u64 - 1) * self.page_size as u64)
-            .map_err(|e| PageError {
-                page,
-                reason: e.to_string(),
-            })
+        let ps = self.page_size;
+        let mut ahead = self.ahead.borrow_mut();
+        let (first, bytes) = &mut *ahead;
+        let held = (bytes.len() / ps) as u32;
+        if *first == 0 || page < *first || page >= *first + held {
+            // The pages from this one on, as many as fit and the file has.
+            let n = (READ_AHEAD / ps)
+                .max(1)
+                .min((self.pages - page + 1) as usize);
+            bytes.resize(n * ps, 0);
+            self.file
+                .read_exact_at(bytes, (page as u64 - 1) * ps as u64)
+                .map_err(|e| PageError {
+                    page,
+                    reason: e.to_string(),
+                })?;
+            *first = page;
+        }
+        let at = (page - *first) as usize * ps;
+        buf.clear();
+        buf.extend_from_slice(&bytes[at..at + ps]);
+        Ok(())
     }
 
     /// Every row of the rowid table rooted at `root`, in rowid order:
@@ -263,6 +286,118 @@ impl Db {
         }
         Ok(())
     }
+
+    /// Every entry of the index b-tree rooted at `root`, in index order:
+    /// `visit(record)` with each entry's record (an entry that spills to
+    /// overflow pages is refused: the small integer keys this is for never
+    /// do). Interior pages hold entries too, between their children.
+    pub fn scan_index<E>(
+        &self,
+        root: u32,
+        mut visit: impl FnMut(&[u8]) -> Result<(), E>,
+    ) -> Result<(), Stop<E>> {
+        struct Level {
+            page: u32,
+            buf: Vec<u8>,
+            /// Next step: 2i visits child i, 2i + 1 the entry of cell i.
+            next: usize,
+            cells: usize,
+            ptrs: usize,
+            right: Option<u32>,
+        }
+        let u = self.usable;
+        // Index pages keep at most X = (U - 12) * 64 / 255 - 23 payload bytes.
+        let x = (u - 12) * 64 / 255 - 23;
+        let mut visited = 0u64;
+        let mut stack: Vec<Level> = Vec::new();
+        let mut spare: Vec<Vec<u8>> = Vec::new();
+        let mut open = |page: u32, stack: &mut Vec<Level>, spare: &mut Vec<Vec<u8>>| {
+            visited += 1;
+            if visited > self.pages as u64 {
+                return err(page, "more pages visited than the file holds (a cycle)");
+            }
+            if stack.len() >= MAX_DEPTH {
+                return err(page, format!("a tree deeper than {MAX_DEPTH} levels"));
+            }
+            let mut buf = spare.pop().unwrap_or_default();
+            self.read(page, &mut buf)?;
+            let h = if page == 1 { 100 } else { 0 };
+            let (interior, hsize) = match buf[h] {
+                2 => (true, 12),
+                10 => (false, 8),
+                k => return err(page, format!("page type {k}, not an index b-tree page")),
+            };
+            let cells = u16::from_be_bytes([buf[h + 3], buf[h + 4]]) as usize;
+            let ptrs = h + hsize;
+            if ptrs + 2 * cells > u {
+                return err(page, format!("{cells} cells do not fit"));
+            }
+            let right = interior.then(|| be32(&buf[h + 8..h + 12]));
+            stack.push(Level {
+                page,
+                buf,
+                next: 0,
+                cells,
+                ptrs,
+                right,
+            });
+            Ok(())
+        };
+        open(root, &mut stack, &mut spare)?;
+        while let Some(top) = stack.last_mut() {
+            let page = top.page;
+            let interior = top.right.is_some();
+            let step = top.next;
+            top.next += 1;
+            // A leaf visits its cells in order; an interior page alternates
+            // child i and cell i's entry, then the right-most child.
+            let (child, cell) = if interior {
+                if step == 2 * top.cells {
+                    (top.right, None)
+                } else if step > 2 * top.cells {
+                    let done = stack.pop().expect("top");
+                    spare.push(done.buf);
+                    continue;
+                } else if step % 2 == 0 {
+                    let off = cell_ptr(&top.buf, top.ptrs, top.cells, step / 2, u, page)?;
+                    if off + 4 > u {
+                        return Err(Stop::Page(bad_cell(page, off)));
+                    }
+                    (Some(be32(&top.buf[off..off + 4])), None)
+                } else {
+                    (None, Some(step / 2))
+                }
+            } else if step < top.cells {
+                (None, Some(step))
+            } else {
+                let done = stack.pop().expect("top");
+                spare.push(done.buf);
+                continue;
+            };
+            if let Some(c) = child {
+                open(c, &mut stack, &mut spare)?;
+                continue;
+            }
+            let Some(i) = cell else { continue };
+            let off = cell_ptr(&top.buf, top.ptrs, top.cells, i, u, page)?;
+            let at = if interior { off + 4 } else { off };
+            let b = &top.buf[..u];
+            let (p, n) = varint(b, at).ok_or_else(|| bad_cell(page, off))?;
+            let start = at + n;
+            if p > x as u64 {
+                return Err(Stop::Page(PageError {
+                    page,
+                    reason: format!("an index entry of {p} bytes spills to overflow pages"),
+                }));
+            }
+            let end = start + p as usize;
+            if end > u {
+                return Err(Stop::Page(bad_cell(page, off)));
+            }
+            visit(&b[start..end]).map_err(Stop::Visit)?;
+        }
+        Ok(())
+    }
 }
 
 /// Why a scan stopped.
@@ -330,7 +465,17 @@ pub fn local_size(p: usize, u: usize) -> usize {
 
 /// SQLite's varint at `at`: (value, bytes), at most 9 bytes (the ninth
 /// contributes all 8 bits); None past the end.
+#[inline]
 pub fn varint(b: &[u8], at: usize) -> Option<(u64, usize)> {
+    // One byte (values below 128) is the common case.
+    let c = *b.get(at)?;
+    if c & 0x80 == 0 {
+        return Some((c as u64, 1));
+    }
+    varint_long(b, at)
+}
+
+fn varint_long(b: &[u8], at: usize) -> Option<(u64, usize)> {
     let mut v: u64 = 0;
     for i in 0..9 {
         let c = *b.get(at + i)?;
@@ -396,6 +541,104 @@ pub fn record<'a>(rec: &'a [u8], out: &mut [Value<'a>]) -> Option<usize> {
         k += 1;
     }
     Some(k)
+}
+
+/// A record of two integers (an index entry on one integer column: the
+/// key and the rowid); None for any other record.
+#[inline]
+pub fn int_int(rec: &[u8]) -> Option<(i64, i64)> {
+    // Header: its size (3) and the two serial types, each one byte.
+    let (&hs, rest) = rec.split_first()?;
+    let (&s1, rest) = rest.split_first()?;
+    let (&s2, body) = rest.split_first()?;
+    if hs != 3 {
+        return None;
+    }
+    let int = |st: u8, at: &[u8]| -> Option<(i64, usize)> {
+        let len = match st {
+            1..=4 => st as usize,
+            5 => 6,
+            6 => 8,
+            8 => return Some((0, 0)),
+            9 => return Some((1, 0)),
+            _ => return None,
+        };
+        let v = at.get(..len)?;
+        let mut x: i64 = if v[0] & 0x80 != 0 { -1 } else { 0 };
+        for &c in v {
+            x = (x << 8) | c as i64;
+        }
+        Some((x, len))
+    };
+    let (a, n) = int(s1, body)?;
+    let (b, _) = int(s2, &body[n..])?;
+    Some((a, b))
+}
+
+/// A row of integer, integer, integer and blob columns after a NULL or
+/// integer first column (rosbag2's `messages`: id as the rowid, topic_id,
+/// timestamp, data): (second, third, the blob's range in `rec`); None for
+/// any other record. The same answer as [`record`], in fewer instructions.
+#[inline]
+pub fn int_int_int_blob(rec: &[u8]) -> Option<(i64, i64, std::ops::Range<usize>)> {
+    let (hs, mut h) = varint(rec, 0)?;
+    let hs = usize::try_from(hs).ok()?;
+    if hs > rec.len() || hs < h {
+        return None;
+    }
+    let head = &rec[..hs];
+    let mut body = hs;
+    let int_len = |st: u64| -> Option<usize> {
+        match st {
+            0..=4 => Some(st as usize),
+            5 => Some(6),
+            6 => Some(8),
+            8 | 9 => Some(0),
+            _ => None,
+        }
+    };
+    let int_at = |st: u64, at: usize| -> Option<i64> {
+        Some(match st {
+            8 => 0,
+            9 => 1,
+            _ => {
+                let v = rec.get(at..at + int_len(st)?)?;
+                let mut x: i64 = if v.first()? & 0x80 != 0 { -1 } else { 0 };
+                for &c in v {
+                    x = (x << 8) | c as i64;
+                }
+                x
+            }
+        })
+    };
+    // The first column: NULL (the rowid alias) or an integer, skipped.
+    let (st, m) = varint(head, h)?;
+    h += m;
+    body += int_len(st)?;
+    let (st1, m) = varint(head, h)?;
+    h += m;
+    if st1 == 0 {
+        return None;
+    }
+    let a = int_at(st1, body)?;
+    body += int_len(st1)?;
+    let (st2, m) = varint(head, h)?;
+    h += m;
+    if st2 == 0 {
+        return None;
+    }
+    let b = int_at(st2, body)?;
+    body += int_len(st2)?;
+    let (st3, _) = varint(head, h)?;
+    if st3 < 12 || st3 % 2 != 0 {
+        return None;
+    }
+    let len = usize::try_from((st3 - 12) / 2).ok()?;
+    let end = body.checked_add(len)?;
+    if end > rec.len() {
+        return None;
+    }
+    Some((a, b, body..end))
 }
 
 #[cfg(test)]
@@ -472,7 +715,23 @@ mod tests {
             let mut got = Vec::new();
             db.scan_table(root, 1 << 20, |rowid, rec| {
                 let mut v = [Value::Null; 4];
-                if record(rec, &mut v) != Some(4) {
+                let n = record(rec, &mut v);
+                // The specialised parser agrees with the general one.
+                let fast = int_int_int_blob(rec);
+                let general = match (n, v) {
+                    (
+                        Some(4),
+                        [Value::Null | Value::Int(_), Value::Int(t), Value::Int(s), Value::Blob(b)],
+                    ) => {
+                        let at = b.as_ptr() as usize - rec.as_ptr() as usize;
+                        Some((t, s, at..at + b.len()))
+                    }
+                    _ => None,
+                };
+                if fast != general {
+                    return Err(format!("row {rowid}: {fast:?} vs {general:?}"));
+                }
+                if n != Some(4) {
                     return Err(format!("row {rowid}: not 4 columns"));
                 }
                 match v {
