@@ -15,6 +15,7 @@ use coworker::predict::model::{
     evaluate, learn_batch, learn_sequence, Accuracy, Calibrated, ConstantVelocity, Forecaster,
     GmrForecaster, LearnSettings, Learner, Metrics, Predictor, BATCH_FOLDS,
 };
+use coworker::predict::robust::RobustParams;
 use coworker::track::{prepare, Resampled};
 use std::path::Path;
 
@@ -223,6 +224,14 @@ fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static
 /// model after the last learning clip on the test clips, its units, and
 /// the prequential ADE at 1 s of the first and last thirds of the clips.
 fn run_robust(clips: &Clips, frame: GmrFrame) -> (Vec<(&'static str, Metrics)>, usize, f64, f64) {
+    run_robust_with(clips, frame, RobustParams::default())
+}
+
+fn run_robust_with(
+    clips: &Clips,
+    frame: GmrFrame,
+    robust: RobustParams,
+) -> (Vec<(&'static str, Metrics)>, usize, f64, f64) {
     let cell = citr_cell(clips.ends.0, clips.ends.1, false, frame);
     let steps = learn_sequence(
         &clips.learn,
@@ -230,6 +239,7 @@ fn run_robust(clips: &Clips, frame: GmrFrame) -> (Vec<(&'static str, Metrics)>, 
         &LearnSettings {
             init_components: 6,
             learner: Learner::Robust,
+            robust,
             ..LearnSettings::default()
         },
         RolloutMode::MomentMatching,
@@ -369,8 +379,63 @@ fn citr_gmr_against_constant_velocity() {
         best(|m| m.ade_1s) < vg.ade_1s && best(|m| m.ade_2s) < vg.ade_2s,
         "{cvw:?} {kf:?} vs {vg:?}"
     );
+    // The robust online learner, clip by clip (measured, docs/findings.md,
+    // The robust online learner): in the velocity frame it comes to the
+    // batch fit (within 10 % at 1 s and 2 s) with at most 3 times its
+    // units; in the absolute frame it is far better than Alg. 2 (which
+    // churns) but not the batch fit, and uses its whole budget.
+    let (rv, ra) = (&robust_vel[0].1, &robust_abs[0].1);
+    assert!(
+        rv.ade_1s <= 1.1 * vg.ade_1s && rv.ade_2s <= 1.1 * vg.ade_2s,
+        "{rv:?} vs {vg:?}"
+    );
+    assert!(units_vel <= 3 * 6, "{units_vel}");
+    assert!(
+        ra.ade_1s < 0.5 * without[0].1.ade_1s && ra.ade_1s < 0.5 * with[0].1.ade_1s,
+        "{ra:?}"
+    );
+    assert!(units_abs <= RobustParams::default().max_units);
     eprintln!(
         "GMR (batch, velocity frame) against the best fair baseline: ADE 1 s {:.4} vs {:.4} m, ADE 2 s {:.4} vs {:.4} m",
         vg.ade_1s, best(|m| m.ade_1s), vg.ade_2s, best(|m| m.ade_2s)
     );
+}
+
+/// The robust learner's settings on CITR (ignored: a measurement, printed;
+/// `cargo test --release --test integration citr_robust_sweep -- --ignored
+/// --nocapture`).
+#[test]
+#[ignore = "a parameter sweep for the notes"]
+fn citr_robust_sweep() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/citr-p2p-uni");
+    if !root.is_dir() {
+        return;
+    }
+    let clips = load_clips(&root);
+    for frame in [GmrFrame::Absolute, GmrFrame::Velocity] {
+        for (max_units, merge_nats, rho, min_support) in [
+            (24, 0.05, 1.0, 40),
+            (12, 0.05, 1.0, 40),
+            (6, 0.05, 1.0, 40),
+            (24, 0.01, 1.0, 40),
+            (24, 0.2, 1.0, 40),
+            (24, 0.05, 0.9, 40),
+            (24, 0.05, 1.0, 20),
+            (24, 0.05, 1.0, 80),
+        ] {
+            let p = RobustParams {
+                max_units,
+                merge_nats,
+                rho,
+                min_support,
+                buffer_cap: 10 * min_support,
+                ..RobustParams::default()
+            };
+            let (m, units, early, late) = run_robust_with(&clips, frame, p);
+            eprintln!(
+                "SWEEP {frame:?} max_units {max_units} merge {merge_nats} rho {rho} support {min_support}: ADE 1 s {:.4} 2 s {:.4} units {units} prequential {early:.4}/{late:.4} cov50/90/95 calibrated {:.2}/{:.2}/{:.2}",
+                m[0].1.ade_1s, m[0].1.ade_2s, m[1].1.cov50_1s, m[1].1.cov90_1s, m[1].1.cov95_1s
+            );
+        }
+    }
 }
