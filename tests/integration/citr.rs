@@ -22,6 +22,10 @@ use std::path::Path;
 /// A cell for the lab floor: Start and Goal areas from the first clip; the arm
 /// is irrelevant here (placed so that its reach check passes).
 fn citr_cell(a: [f64; 2], b: [f64; 2], deletion: bool, frame: GmrFrame) -> Cell {
+    citr_cell_d(a, b, deletion, frame, PredictorParams::default().d)
+}
+
+fn citr_cell_d(a: [f64; 2], b: [f64; 2], deletion: bool, frame: GmrFrame, d: usize) -> Cell {
     CellParams {
         working_position: vec![
             WorkingPositionParams {
@@ -45,6 +49,7 @@ fn citr_cell(a: [f64; 2], b: [f64; 2], deletion: bool, frame: GmrFrame) -> Cell 
         predictor: PredictorParams {
             gmr_unit_deletion: deletion,
             gmr_frame: frame,
+            d,
             ..PredictorParams::default()
         },
         ..CellParams::default()
@@ -435,6 +440,47 @@ fn citr_robust_sweep() {
             eprintln!(
                 "SWEEP {frame:?} max_units {max_units} merge {merge_nats} rho {rho} support {min_support}: ADE 1 s {:.4} 2 s {:.4} units {units} prequential {early:.4}/{late:.4} cov50/90/95 calibrated {:.2}/{:.2}/{:.2}",
                 m[0].1.ade_1s, m[0].1.ade_2s, m[1].1.cov50_1s, m[1].1.cov90_1s, m[1].1.cov95_1s
+            );
+        }
+    }
+}
+
+/// The autoregression order on CITR (ignored: a measurement, printed).
+#[test]
+#[ignore = "an order sweep for the notes"]
+fn citr_order_sweep() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/citr-p2p-uni");
+    if !root.is_dir() {
+        return;
+    }
+    let clips = load_clips(&root);
+    for d in [2, 3, 4, 5, 6] {
+        let cell = citr_cell_d(clips.ends.0, clips.ends.1, false, GmrFrame::Velocity, d);
+        let t_p = cell.params().predictor.t_p_steps;
+        for learner in [Learner::Robust] {
+            let steps = learn_sequence(
+                &clips.learn,
+                &cell,
+                &LearnSettings {
+                    init_components: 6,
+                    learner,
+                    ..LearnSettings::default()
+                },
+                RolloutMode::MomentMatching,
+                5,
+                &coworker::Quiet,
+            )
+            .expect("learn");
+            let mdl = &steps.last().expect("learned").model;
+            let mut g = moment_matching(mdl);
+            let mut acc = Accuracy::new(t_p, cell.dt_s());
+            for test in &clips.tests {
+                acc.merge(&evaluate(&mut g, test, t_p, 1));
+            }
+            let m = acc.metrics();
+            eprintln!(
+                "ORDER d {d} {learner:?}: units {} ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2}",
+                mdl.gmr.components.len(), m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s
             );
         }
     }
