@@ -30,8 +30,9 @@ pub const RUN_FORMAT: &str = "coworker.run";
 pub const RUN_SCHEMA: u32 = 3;
 /// Format name of `learning_curve.json`.
 pub const CURVE_FORMAT: &str = "coworker.learning-curve";
-/// Schema version of `learning_curve.json`.
-pub const CURVE_SCHEMA: u32 = 1;
+/// Schema version of `learning_curve.json` (2: `learner`; a version 1 file
+/// was learned by Alg. 2 and reads as `paper`).
+pub const CURVE_SCHEMA: u32 = 2;
 /// Format name of `metrics.json`.
 pub const METRICS_FORMAT: &str = "coworker.predict-metrics";
 /// Schema version of `metrics.json`.
@@ -191,6 +192,9 @@ pub struct LearningCurve {
     pub header: Header,
     /// The participant.
     pub participant: String,
+    /// The online learner that made the models (schema 2).
+    #[serde(default)]
+    pub learner: crate::predict::model::Learner,
     /// One row per learning trial.
     pub rows: Vec<CurveRow>,
 }

@@ -216,6 +216,7 @@ pub fn run(a: &Learn, bar: Progress) -> Result<Outcome> {
             &LearningCurve {
                 header: Header::new(CURVE_FORMAT, CURVE_SCHEMA),
                 participant: p.clone(),
+                learner: settings.learner,
                 rows: curve_json,
             },
         )?;

@@ -432,6 +432,12 @@ fn check_run_report(out: &Path) {
     ] {
         assert!(rep.join(f).is_file(), "report lacks {f}");
     }
+    // The report says which learner made the models (the main job: Alg. 2).
+    let md = std::fs::read_to_string(rep.join("report.md")).expect("report.md");
+    assert!(
+        md.contains("Models learned: A, B, C, D, E by the paper's Alg. 2."),
+        "no learner line in the report"
+    );
     // The waiting-time table holds exactly the run's numbers: participant B's
     // regular test trial as written by simulate.
     let seg = std::fs::read_to_string(out.join("sim/B/test/segments.csv")).expect("segments");

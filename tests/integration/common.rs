@@ -145,7 +145,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
         (out.join("models/B/model_trial_02.json"), "model-v5.json"),
         (
             out.join("models/B/learning_curve.json"),
-            "learning-curve-v1.json",
+            "learning-curve-v2.json",
         ),
         (
             find_first(&out.join("predict/B"), "metrics.json"),

@@ -52,6 +52,7 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("model-v5.json", "coworker.model", 5),
     ("model-v5-robust.json", "coworker.model", 5),
     ("learning-curve-v1.json", "coworker.learning-curve", 1),
+    ("learning-curve-v2.json", "coworker.learning-curve", 2),
     ("predict-metrics-v1.json", "coworker.predict-metrics", 1),
     ("predict-metrics-v2.json", "coworker.predict-metrics", 2),
     ("simulate-summary-v1.json", "coworker.simulate-summary", 1),
@@ -296,9 +297,10 @@ fn regenerate() {
         robust.to_str().expect("utf8"),
     ]);
     copy(robust.join("B/model_trial_03.json"), "model-v5-robust.json");
+    // learning-curve-v1.json is frozen (before the learner); the current one is v2.
     copy(
         out.join("models/B/learning_curve.json"),
-        "learning-curve-v1.json",
+        "learning-curve-v2.json",
     );
     // predict-metrics-v1.json is frozen (before the fair baselines); the current one is v2.
     copy(

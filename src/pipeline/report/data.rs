@@ -163,6 +163,8 @@ pub struct Run {
     pub doc: RunDoc,
     pub cell: Cell,
     pub curves: BTreeMap<String, Vec<CurveRow>>,
+    /// The learner that made each participant's models.
+    pub learners: BTreeMap<String, crate::predict::model::Learner>,
     pub metrics: BTreeMap<String, Vec<MetricsRow>>,
     pub sims: Vec<SimRow>,
 }
@@ -194,6 +196,7 @@ pub fn load(dir: &Path) -> Result<Run> {
         })?;
     let cell = crate::pipeline::load_cell(Some(&dir.join("cell.toml")))?;
     let mut curves = BTreeMap::new();
+    let mut learners = BTreeMap::new();
     let mut metrics = BTreeMap::new();
     for p in &doc.participants {
         let c: LearningCurve = read_json(
@@ -202,6 +205,7 @@ pub fn load(dir: &Path) -> Result<Run> {
             CURVE_SCHEMA,
         )?;
         curves.insert(p.clone(), c.rows);
+        learners.insert(p.clone(), c.learner);
         let m: PredictMetrics = read_json(
             &dir.join(format!("predict/{p}/metrics.json")),
             METRICS_FORMAT,
@@ -238,6 +242,7 @@ pub fn load(dir: &Path) -> Result<Run> {
         doc,
         cell,
         curves,
+        learners,
         metrics,
         sims,
     })

@@ -424,7 +424,29 @@ fn prediction(run: &Run, facts: &Facts, o: &mut Buf) -> Result<()> {
             style: Style::LinePoints,
         });
     }
-    o.table("learning_curve", "Learning curves (prequential)", &lc, "Before each update, the next learning trial predicted by the current model: ADE at 1 and 2 s, 95 % ellipse coverage at 1 s, median NLL.")?;
+    let mut by: std::collections::BTreeMap<&str, Vec<&str>> = Default::default();
+    for (p, l) in &run.learners {
+        by.entry(match l {
+            crate::predict::model::Learner::Paper => "the paper's Alg. 2",
+            crate::predict::model::Learner::Robust => "the robust online learner",
+        })
+        .or_default()
+        .push(p);
+    }
+    let learned: Vec<String> = by
+        .iter()
+        .map(|(l, ps)| format!("{} by {l}", ps.join(", ")))
+        .collect();
+    let note = format!(
+        "Before each update, the next learning trial predicted by the current model: ADE at 1 and 2 s, 95 % ellipse coverage at 1 s, median NLL. Models learned: {}.",
+        learned.join("; ")
+    );
+    o.table(
+        "learning_curve",
+        "Learning curves (prequential)",
+        &lc,
+        &note,
+    )?;
     o.plot(
         "learning_curve",
         &lchart,
