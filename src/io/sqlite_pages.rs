@@ -187,19 +187,7 @@ impl Db {
             }
             let mut buf = spare.pop().unwrap_or_default();
             self.read(page, &mut buf)?;
-            let h = if page == 1 { 100 } else { 0 };
-            let kind = buf[h];
-            let (interior, hsize) = match kind {
-                5 => (true, 12),
-                13 => (false, 8),
-                k => return err(page, format!("page type {k}, not a table b-tree page")),
-            };
-            let cells = u16::from_be_bytes([buf[h + 3], buf[h + 4]]) as usize;
-            let ptrs = h + hsize;
-            if ptrs + 2 * cells > u {
-                return err(page, format!("{cells} cells do not fit"));
-            }
-            let right = interior.then(|| be32(&buf[h + 8..h + 12]));
+            let (cells, ptrs, right) = page_header(page, &buf, u, (5, 13), "a table")?;
             stack.push(Level {
                 page,
                 buf,
@@ -321,18 +309,7 @@ impl Db {
             }
             let mut buf = spare.pop().unwrap_or_default();
             self.read(page, &mut buf)?;
-            let h = if page == 1 { 100 } else { 0 };
-            let (interior, hsize) = match buf[h] {
-                2 => (true, 12),
-                10 => (false, 8),
-                k => return err(page, format!("page type {k}, not an index b-tree page")),
-            };
-            let cells = u16::from_be_bytes([buf[h + 3], buf[h + 4]]) as usize;
-            let ptrs = h + hsize;
-            if ptrs + 2 * cells > u {
-                return err(page, format!("{cells} cells do not fit"));
-            }
-            let right = interior.then(|| be32(&buf[h + 8..h + 12]));
+            let (cells, ptrs, right) = page_header(page, &buf, u, (2, 10), "an index")?;
             stack.push(Level {
                 page,
                 buf,
@@ -413,6 +390,31 @@ impl<E> From<PageError> for Stop<E> {
     fn from(p: PageError) -> Self {
         Stop::Page(p)
     }
+}
+
+/// A b-tree page's header: (cells, start of the cell pointer array, the
+/// right-most child of an interior page). `kinds` are the (interior, leaf)
+/// page types expected; `what` names the tree in errors.
+fn page_header(
+    page: u32,
+    buf: &[u8],
+    usable: usize,
+    kinds: (u8, u8),
+    what: &str,
+) -> Result<(usize, usize, Option<u32>), PageError> {
+    // Page 1 holds the file header first.
+    let h = if page == 1 { 100 } else { 0 };
+    let (interior, hsize) = match buf[h] {
+        k if k == kinds.0 => (true, 12),
+        k if k == kinds.1 => (false, 8),
+        k => return err(page, format!("page type {k}, not {what} b-tree page")),
+    };
+    let cells = u16::from_be_bytes([buf[h + 3], buf[h + 4]]) as usize;
+    let ptrs = h + hsize;
+    if ptrs + 2 * cells > usable {
+        return err(page, format!("{cells} cells do not fit"));
+    }
+    Ok((cells, ptrs, interior.then(|| be32(&buf[h + 8..h + 12]))))
 }
 
 fn bad_cell(page: u32, off: usize) -> PageError {
