@@ -160,46 +160,12 @@ impl Db {
         limit: usize,
         mut visit: impl FnMut(i64, &[u8]) -> Result<(), E>,
     ) -> Result<(), Stop<E>> {
-        struct Level {
-            page: u32,
-            buf: Vec<u8>,
-            /// Next child (interior) or cell (leaf) to take.
-            next: usize,
-            cells: usize,
-            /// Start of the cell pointer array.
-            ptrs: usize,
-            /// The right-most child of an interior page.
-            right: Option<u32>,
-        }
-        let mut stack: Vec<Level> = Vec::new();
-        let mut spare: Vec<Vec<u8>> = Vec::new();
+        let mut walk = Walk::default();
         let mut payload: Vec<u8> = Vec::new();
         let mut ovfl = Vec::new();
-        let visited = std::cell::Cell::new(0u64);
         let u = self.usable;
-        let open = |page: u32, stack: &mut Vec<Level>, spare: &mut Vec<Vec<u8>>| {
-            visited.set(visited.get() + 1);
-            if visited.get() > self.pages as u64 {
-                return err(page, "more pages visited than the file holds (a cycle)");
-            }
-            if stack.len() >= MAX_DEPTH {
-                return err(page, format!("a tree deeper than {MAX_DEPTH} levels"));
-            }
-            let mut buf = spare.pop().unwrap_or_default();
-            self.read(page, &mut buf)?;
-            let (cells, ptrs, right) = page_header(page, &buf, u, (5, 13), "a table")?;
-            stack.push(Level {
-                page,
-                buf,
-                next: 0,
-                cells,
-                ptrs,
-                right,
-            });
-            Ok(())
-        };
-        open(root, &mut stack, &mut spare).map_err(Stop::Page)?;
-        while let Some(top) = stack.last_mut() {
+        walk.open(self, root, (5, 13), "a table")?;
+        while let Some(top) = walk.stack.last_mut() {
             let page = top.page;
             if let Some(right) = top.right {
                 // Interior: children left to right, then the right-most.
@@ -216,17 +182,15 @@ impl Db {
                 } else if top.next == top.cells {
                     right
                 } else {
-                    let done = stack.pop().expect("top");
-                    spare.push(done.buf);
+                    walk.close();
                     continue;
                 };
                 top.next += 1;
-                open(child, &mut stack, &mut spare).map_err(Stop::Page)?;
+                walk.open(self, child, (5, 13), "a table")?;
                 continue;
             }
             if top.next == top.cells {
-                let done = stack.pop().expect("top");
-                spare.push(done.buf);
+                walk.close();
                 continue;
             }
             let off =
@@ -258,8 +222,8 @@ impl Db {
             payload.extend_from_slice(&b[start..end]);
             let mut next = be32(&b[end..end + 4]);
             while payload.len() < p {
-                visited.set(visited.get() + 1);
-                if visited.get() > self.pages as u64 {
+                walk.visited += 1;
+                if walk.visited > self.pages as u64 {
                     return Err(Stop::Page(PageError {
                         page: next,
                         reason: "more pages visited than the file holds (a cycle)".into(),
@@ -284,44 +248,12 @@ impl Db {
         root: u32,
         mut visit: impl FnMut(&[u8]) -> Result<(), E>,
     ) -> Result<(), Stop<E>> {
-        struct Level {
-            page: u32,
-            buf: Vec<u8>,
-            /// Next step: 2i visits child i, 2i + 1 the entry of cell i.
-            next: usize,
-            cells: usize,
-            ptrs: usize,
-            right: Option<u32>,
-        }
         let u = self.usable;
         // Index pages keep at most X = (U - 12) * 64 / 255 - 23 payload bytes.
         let x = (u - 12) * 64 / 255 - 23;
-        let mut visited = 0u64;
-        let mut stack: Vec<Level> = Vec::new();
-        let mut spare: Vec<Vec<u8>> = Vec::new();
-        let mut open = |page: u32, stack: &mut Vec<Level>, spare: &mut Vec<Vec<u8>>| {
-            visited += 1;
-            if visited > self.pages as u64 {
-                return err(page, "more pages visited than the file holds (a cycle)");
-            }
-            if stack.len() >= MAX_DEPTH {
-                return err(page, format!("a tree deeper than {MAX_DEPTH} levels"));
-            }
-            let mut buf = spare.pop().unwrap_or_default();
-            self.read(page, &mut buf)?;
-            let (cells, ptrs, right) = page_header(page, &buf, u, (2, 10), "an index")?;
-            stack.push(Level {
-                page,
-                buf,
-                next: 0,
-                cells,
-                ptrs,
-                right,
-            });
-            Ok(())
-        };
-        open(root, &mut stack, &mut spare)?;
-        while let Some(top) = stack.last_mut() {
+        let mut walk = Walk::default();
+        walk.open(self, root, (2, 10), "an index")?;
+        while let Some(top) = walk.stack.last_mut() {
             let page = top.page;
             let interior = top.right.is_some();
             let step = top.next;
@@ -332,8 +264,7 @@ impl Db {
                 if step == 2 * top.cells {
                     (top.right, None)
                 } else if step > 2 * top.cells {
-                    let done = stack.pop().expect("top");
-                    spare.push(done.buf);
+                    walk.close();
                     continue;
                 } else if step % 2 == 0 {
                     let off = cell_ptr(&top.buf, top.ptrs, top.cells, step / 2, u, page)?;
@@ -347,12 +278,11 @@ impl Db {
             } else if step < top.cells {
                 (None, Some(step))
             } else {
-                let done = stack.pop().expect("top");
-                spare.push(done.buf);
+                walk.close();
                 continue;
             };
             if let Some(c) = child {
-                open(c, &mut stack, &mut spare)?;
+                walk.open(self, c, (2, 10), "an index")?;
                 continue;
             }
             let Some(i) = cell else { continue };
@@ -374,6 +304,63 @@ impl Db {
             visit(&b[start..end]).map_err(Stop::Visit)?;
         }
         Ok(())
+    }
+}
+
+/// A page of a walk down a b-tree, and where the walk is on it.
+struct Level {
+    page: u32,
+    buf: Vec<u8>,
+    /// The next step (a table: child or cell i; an index: 2i visits child
+    /// i, 2i + 1 the entry of cell i).
+    next: usize,
+    cells: usize,
+    /// Start of the cell pointer array.
+    ptrs: usize,
+    /// The right-most child of an interior page.
+    right: Option<u32>,
+}
+
+/// The pages from a b-tree's root to where a walk is, with the buffers of
+/// closed pages kept for reuse and the pages visited counted (capped at the
+/// file's page count: a cycle cannot loop).
+#[derive(Default)]
+struct Walk {
+    stack: Vec<Level>,
+    spare: Vec<Vec<u8>>,
+    visited: u64,
+}
+
+impl Walk {
+    /// Reads `page` and descends into it; `kinds` (interior, leaf) are the
+    /// page types the tree has, `what` names it in errors.
+    fn open(&mut self, db: &Db, page: u32, kinds: (u8, u8), what: &str) -> Result<(), PageError> {
+        self.visited += 1;
+        if self.visited > db.pages as u64 {
+            return err(page, "more pages visited than the file holds (a cycle)");
+        }
+        if self.stack.len() >= MAX_DEPTH {
+            return err(page, format!("a tree deeper than {MAX_DEPTH} levels"));
+        }
+        let mut buf = self.spare.pop().unwrap_or_default();
+        db.read(page, &mut buf)?;
+        let (cells, ptrs, right) = page_header(page, &buf, db.usable, kinds, what)?;
+        self.stack.push(Level {
+            page,
+            buf,
+            next: 0,
+            cells,
+            ptrs,
+            right,
+        });
+        Ok(())
+    }
+
+    /// Leaves the deepest page.
+    fn close(&mut self) {
+        if let Some(done) = self.stack.pop() {
+            self.spare.push(done.buf);
+        }
     }
 }
 
