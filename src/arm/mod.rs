@@ -537,6 +537,99 @@ impl Arm {
     pub fn within_limits(&self, th: &Vector2<f64>) -> bool {
         (0..2).all(|i| th[i] >= self.joint_min[i] && th[i] <= self.joint_max[i])
     }
+
+    /// Every joint vector within the joint limits that puts the end point at
+    /// `p`: both elbow signs, each joint angle also shifted by whole turns
+    /// (a joint whose range spans more than one turn, or an angle just past
+    /// +pi that is reachable at -pi + epsilon, has more than one). At most
+    /// [`MAX_IK`] solutions, elbow sign +1 first.
+    pub fn ik_within_limits(&self, p: &Vector2<f64>) -> Vec<Vector2<f64>> {
+        let mut out = Vec::new();
+        let tau = std::f64::consts::TAU;
+        for s in [1.0, -1.0] {
+            let Some(th) = self.inverse_kinematics(p, s) else {
+                continue;
+            };
+            for k1 in -1..=1 {
+                for k2 in -1..=1 {
+                    let c = Vector2::new(th[0] + k1 as f64 * tau, th[1] + k2 as f64 * tau);
+                    let dup = out.iter().any(|o: &Vector2<f64>| (o - c).norm() < 1e-9);
+                    if self.within_limits(&c) && !dup && out.len() < MAX_IK {
+                        out.push(c);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The shortest time, s, in which the arm can move from the state `q` to
+    /// rest at the joint vector `goal`, each joint on its own time-optimal
+    /// profile under |speed| <= `vmax` and |acceleration| <= `amax` (the
+    /// planner's Table II limits), the slower joint setting the time. A lower
+    /// bound of any real movement: it ignores the coupling of the dynamics,
+    /// the torque limits and the worker.
+    pub fn min_motion_time(
+        &self,
+        q: &State,
+        goal: &Vector2<f64>,
+        vmax: [f64; 2],
+        amax: [f64; 2],
+    ) -> f64 {
+        (0..2)
+            .map(|j| joint_min_time(goal[j] - q[j], q[2 + j], vmax[j], amax[j]))
+            .fold(0.0, f64::max)
+    }
+
+    /// [`Self::min_motion_time`] to the nearest (in that time) of the
+    /// inverse-kinematics solutions of `p` within the joint limits, with the
+    /// solution; None when `p` has none.
+    pub fn min_motion_to(
+        &self,
+        q: &State,
+        p: &Vector2<f64>,
+        vmax: [f64; 2],
+        amax: [f64; 2],
+    ) -> Option<(f64, Vector2<f64>)> {
+        self.ik_within_limits(p)
+            .into_iter()
+            .map(|g| (self.min_motion_time(q, &g, vmax, amax), g))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+    }
+}
+
+/// Most inverse-kinematics solutions [`Arm::ik_within_limits`] returns.
+pub const MAX_IK: usize = 8;
+
+/// The time-optimal rest-to-rest (from speed `v0`) move of one joint by
+/// `delta`, s, with |v| <= `vmax`, |a| <= `amax`: bang-bang, with a cruise at
+/// `vmax` when the peak would exceed it; moving the wrong way (or too fast to
+/// stop in time) first brakes to rest.
+fn joint_min_time(delta: f64, v0: f64, vmax: f64, amax: f64) -> f64 {
+    if !(vmax > 0.0 && amax > 0.0 && delta.is_finite() && v0.is_finite()) {
+        return f64::INFINITY;
+    }
+    // Work in the frame where the move is forwards.
+    let (d, v) = if delta >= 0.0 {
+        (delta, v0)
+    } else {
+        (-delta, -v0)
+    };
+    let v = v.clamp(-vmax, vmax);
+    let stop = v * v.abs() / (2.0 * amax);
+    if v > 0.0 && stop > d {
+        // Too fast to stop at the goal: brake to rest past it, come back.
+        return v / amax + joint_min_time(stop - d, 0.0, vmax, amax);
+    }
+    // Accelerate from v to the peak, decelerate to rest:
+    // (vp^2 - v^2) / 2a + vp^2 / 2a = d.
+    let vp = (amax * d + 0.5 * v * v).sqrt();
+    if vp <= vmax {
+        (vp - v) / amax + vp / amax
+    } else {
+        let ramp = (vmax * vmax - v * v) / (2.0 * amax) + vmax * vmax / (2.0 * amax);
+        (vmax - v) / amax + vmax / amax + (d - ramp) / vmax
+    }
 }
 
 #[cfg(test)]
@@ -630,6 +723,77 @@ mod tests {
             assert_eq!(th[1].signum(), s);
         }
         assert!(a.inverse_kinematics(&Vector2::new(1.2, 0.0), 1.0).is_none());
+    }
+
+    #[test]
+    fn ik_within_limits_finds_the_solution_past_pi_at_minus_pi() {
+        let a = arm();
+        // Task 2's delivery target: the elbow-down solution's theta1 is
+        // 3.208 rad > pi, reachable as 3.208 - 2 pi = -3.075 within [-pi, pi].
+        let p = Vector2::new(-0.7, 0.45);
+        let raw = a.inverse_kinematics(&p, -1.0).expect("reachable");
+        assert!(raw[0] > PI && !a.within_limits(&raw));
+        let sols = a.ik_within_limits(&p);
+        assert_eq!(sols.len(), 2, "{sols:?}");
+        assert!(sols
+            .iter()
+            .any(|s| (s[0] - (raw[0] - 2.0 * PI)).abs() < 1e-12));
+        for s in &sols {
+            assert!(a.within_limits(s));
+            assert!((a.end_point(s) - p).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn min_motion_time_by_hand() {
+        let (v, acc) = ([PI; 2], [PI; 2]);
+        // From rest by 1 rad at pi rad/s^2: peak sqrt(pi) < pi, t = 2 sqrt(1/pi).
+        assert!((joint_min_time(1.0, 0.0, PI, PI) - 2.0 / PI.sqrt()).abs() < 1e-12);
+        // By 4 rad: accelerate 1 s to pi (pi/2 rad), cruise, brake 1 s (pi/2 rad).
+        let cruise = (4.0 - PI) / PI;
+        assert!((joint_min_time(-4.0, 0.0, PI, PI) - (2.0 + cruise)).abs() < 1e-12);
+        // Moving at 1 rad/s towards a goal 0.1 rad away: stopping takes
+        // 1/(2 pi) = 0.159 rad, so brake (1/pi s) and come back 0.059 rad.
+        let back = 1.0 / (2.0 * PI) - 0.1;
+        let want = 1.0 / PI + 2.0 * (back / PI).sqrt();
+        assert!((joint_min_time(0.1, 1.0, PI, PI) - want).abs() < 1e-12);
+        // Moving away at 1 rad/s from a goal 1 rad behind: the same formula
+        // with v = -1 (brake through zero, then on).
+        let vp = (PI * 1.0 + 0.5f64).sqrt();
+        assert!((joint_min_time(1.0, -1.0, PI, PI) - ((vp + 1.0) / PI + vp / PI)).abs() < 1e-12);
+        // The slower joint sets the time; the nearer solution is chosen.
+        let a = arm();
+        let q = State::new(-1.0, 0.5, 0.0, 0.0);
+        let g = Vector2::new(0.0, 0.0);
+        assert!((a.min_motion_time(&q, &g, v, acc) - 2.0 / PI.sqrt()).abs() < 1e-12);
+        let p = a.end_point(&Vector2::new(-0.9, 0.6));
+        let (t, sol) = a.min_motion_to(&q, &p, v, acc).expect("reachable");
+        assert!((sol - Vector2::new(-0.9, 0.6)).norm() < 1e-9, "{sol:?}");
+        assert!((t - 2.0 * (0.1 / PI).sqrt()).abs() < 1e-9);
+    }
+
+    proptest! {
+        #[test]
+        fn min_motion_time_is_a_lower_bound_of_a_bang_bang_rollout(
+            delta in -5.0f64..5.0, v0 in -3.0f64..3.0,
+        ) {
+            // Integrate the profile's own rule (accelerate while the stop
+            // distance is short of the goal, then brake) at 1 ms: it arrives
+            // no sooner than the closed form.
+            let (vmax, amax, h) = (PI, PI, 1e-4);
+            let t_star = joint_min_time(delta, v0, vmax, amax);
+            let (mut x, mut v, mut t) = (0.0f64, v0, 0.0);
+            while ((delta - x).abs() > 1e-3 || v.abs() > 1e-2) && t < 20.0 {
+                let e = delta - x;
+                let stop = v * v.abs() / (2.0 * amax);
+                let a = if (e - stop).abs() < 1e-6 { -v.signum() * amax } else if e > stop { amax } else { -amax };
+                v = (v + a * h).clamp(-vmax, vmax);
+                x += v * h;
+                t += h;
+            }
+            prop_assert!(t >= t_star - 0.02, "rollout {t} s < bound {t_star} s");
+            prop_assert!(t <= t_star + 0.2, "rollout {t} s far above {t_star} s");
+        }
     }
 
     #[test]

@@ -44,8 +44,11 @@ pub const SUMMARY_FORMAT: &str = "coworker.simulate-summary";
 /// `option` or `matched`); schema-1 files lack both and read as the cell's
 /// Sigma_const. 3 added each segment's `min_distance_end_walking_m` (the end
 /// point's minimum distance before the worker's arrival; null when there was
-/// no walk phase); older files lack it and read as None.
-pub const SUMMARY_SCHEMA: u32 = 3;
+/// no walk phase); older files lack it and read as None. 4 added each
+/// segment's `cause` (why it did not finish, `sim::cause`; null when it
+/// did) and `min_motion_s` (the time-optimal movement from the delivery's
+/// start); older files lack both and read as None.
+pub const SUMMARY_SCHEMA: u32 = 4;
 /// Format name of `plan-summary.json`.
 pub const PLAN_SUMMARY_FORMAT: &str = "coworker.plan-summary";
 /// Schema version of `plan-summary.json`.
@@ -427,6 +430,14 @@ pub struct SegmentRecord {
     pub contacts: u32,
     /// The worker reached a later position first.
     pub missed: bool,
+    /// Why the delivery did not finish (schema 4; None when it finished or
+    /// in older files).
+    #[serde(default)]
+    pub cause: Option<String>,
+    /// The time-optimal movement from the arm's state at the start, s
+    /// (schema 4; None in older files).
+    #[serde(default)]
+    pub min_motion_s: Option<f64>,
 }
 
 /// One safe stop of a [`SimRunRecord`].
@@ -507,7 +518,7 @@ mod tests {
                 .unwrap_or_else(|e| panic!("run v{v}: {e:#}"));
             assert_eq!(r.participants.len(), r.models.len());
         }
-        for v in [1, 2, 3] {
+        for v in [1, 2, 3, 4] {
             let p = golden(&format!("simulate-summary-v{v}.json"));
             let s: SimulateSummary = read_json(&p, SUMMARY_FORMAT, SUMMARY_SCHEMA)
                 .unwrap_or_else(|e| panic!("summary v{v}: {e:#}"));
@@ -518,8 +529,14 @@ mod tests {
                 .flat_map(|r| &r.segments)
                 .filter(|g| g.min_distance_end_walking_m.is_some())
                 .count();
-            assert_eq!(walks > 0, v == 3, "v{v}: {walks} walk minima");
-            if v == 3 {
+            assert_eq!(walks > 0, v >= 3, "v{v}: {walks} walk minima");
+            // Schema 4: every unfinished delivery has a cause, no finished one.
+            for g in s.runs.iter().flat_map(|r| &r.segments) {
+                assert_eq!(g.min_motion_s.is_some(), v >= 4, "v{v}");
+                let want = v >= 4 && g.waiting_s.is_none();
+                assert_eq!(g.cause.is_some(), want, "v{v}: {:?}", g.cause);
+            }
+            if v == 4 {
                 let d = tempfile::tempdir().expect("tmp");
                 let out = d.path().join("s.json");
                 write_json(&out, &s).expect("write");

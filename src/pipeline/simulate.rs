@@ -322,6 +322,8 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
                 s.contacts.to_string(),
                 s.missed.to_string(),
                 f6(walking),
+                s.cause.map(|c| c.name().to_string()).unwrap_or_default(),
+                format!("{:.3}", s.min_motion_s),
             ]);
             seg_json.push(SegmentRecord {
                 from: names[s.from].clone(),
@@ -337,6 +339,8 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
                 time_below_separation_s: s.time_below_separation_s,
                 contacts: s.contacts,
                 missed: s.missed,
+                cause: s.cause.map(|c| c.name().to_string()),
+                min_motion_s: Some(s.min_motion_s),
             });
         }
         let min_d = r
@@ -418,6 +422,8 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
         "contacts",
         "missed",
         "min_distance_end_walking_m",
+        "cause",
+        "min_motion_s",
     ];
     write_csv(&a.out.join("segments.csv"), &header, &rows)?;
     if settings.record_every > 0 {

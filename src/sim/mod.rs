@@ -53,6 +53,7 @@
 //!   position during the delivery movement; time spent below
 //!   `task.min_separation_m`; contacts (entries below `task.body_radius_m`).
 
+pub mod cause;
 pub mod record;
 pub mod viz;
 
@@ -60,11 +61,12 @@ use crate::arm::{Arm, State};
 use crate::cell::{Cell, TaskParams};
 use crate::plan::receding::Planner;
 use crate::plan::solver::Unlimited;
-use crate::plan::PlanError;
+use crate::plan::{CostParts, PlanError};
 use crate::predict::arrival::{delivery_target, optimisation_length};
 use crate::predict::model::{Forecaster, Predictor};
 use crate::predict::online::OnlinePredictor;
 use crate::track::{Resampled, Segment};
+use cause::{Cause, DeliveryDiag, Ending};
 use nalgebra::{Vector2, Vector4};
 
 /// What the robot is doing.
@@ -279,6 +281,13 @@ pub struct SegmentMetrics {
     /// The worker left (or went past) the position before the delivery was
     /// complete: no waiting time.
     pub missed: bool,
+    /// Why the delivery did not finish (None when it did).
+    pub cause: Option<Cause>,
+    /// The time-optimal movement from the arm's state when the delivery
+    /// started to rest at the target, under the planner's joint speed and
+    /// acceleration limits ([`Arm::min_motion_to`]), s: a lower bound of the
+    /// delivery movement.
+    pub min_motion_s: f64,
 }
 
 /// Solver statistics over a run.
@@ -376,6 +385,8 @@ struct Live {
     worker_since: Option<f64>,
     in_contact: bool,
     moving: bool,
+    /// What [`cause::classify`] needs if the delivery does not finish.
+    diag: DeliveryDiag,
 }
 
 /// Runs the closed loop over `track`.
@@ -758,8 +769,12 @@ impl<'a> Loop<'a> {
             if per.task == Some(position) {
                 let since = *l.worker_since.get_or_insert(per.t_s);
                 l.m.worker_arrived_s.get_or_insert(since);
+                l.diag.worker_left_s = None;
             } else {
                 l.worker_since = None;
+                if l.m.worker_arrived_s.is_some() {
+                    l.diag.worker_left_s.get_or_insert(per.t_s);
+                }
             }
         }
     }
@@ -773,6 +788,15 @@ impl<'a> Loop<'a> {
         if self.op.cycle_index() > cycle_index {
             let mut m = l.m;
             m.missed = true;
+            m.cause = Some(cause::classify(
+                &l.diag,
+                &Ending {
+                    started_s: m.started_s,
+                    worker_arrived_s: m.worker_arrived_s,
+                    closed_s: t_s,
+                    recording_ended: false,
+                },
+            ));
             if self.settings.viz {
                 self.run.events.push(viz::VizEvent {
                     t_s,
@@ -836,6 +860,11 @@ impl<'a> Loop<'a> {
         }
         let target =
             delivery_target(&self.predictor.working, self.cell, n).unwrap_or(self.home_end);
+        let c_p = self.planner.cost_params();
+        let min_motion_s = self
+            .arm
+            .min_motion_to(&self.q, &target, c_p.max_velocity, c_p.max_acceleration)
+            .map_or(0.0, |(t, _)| t);
         self.live = Some(Live {
             m: SegmentMetrics {
                 from: self.op.cycle_position(c - 1).unwrap_or(self.last_position),
@@ -845,12 +874,17 @@ impl<'a> Loop<'a> {
                 min_distance_end_walking_m: f64::INFINITY,
                 min_distance_elbow_m: f64::INFINITY,
                 min_distance_links_m: f64::INFINITY,
+                min_motion_s,
                 ..SegmentMetrics::default()
             },
             target,
             worker_since: None,
             in_contact: false,
             moving: true,
+            diag: DeliveryDiag {
+                min_motion_s,
+                ..DeliveryDiag::default()
+            },
         });
     }
 
@@ -861,6 +895,11 @@ impl<'a> Loop<'a> {
     /// towards home with T_o = T_p.
     fn plan(&mut self, per: &Period) -> Result<(State, State), PlanError> {
         let q = self.q;
+        if let (RobotState::Delivering { .. }, Some(l), true) =
+            (self.state, self.live.as_mut(), per.braking)
+        {
+            l.diag.braked_s += self.dt;
+        }
         Ok(match (self.state, per.have && !per.braking) {
             (RobotState::Idle, _) | (_, false) => (q, State::new(q[0], q[1], 0.0, 0.0)),
             (RobotState::Delivering { position, .. }, true) => {
@@ -872,25 +911,31 @@ impl<'a> Loop<'a> {
                 let arrival = if at { None } else { self.op.arrival() };
                 let t_o = optimisation_length(arrival, at, self.floor, self.t_p);
                 let rollout = self.op.rollout();
-                solve(
+                let (x0, x1, cost) = solve(
                     self.planner,
                     &q,
                     &target,
                     t_o,
                     rollout,
                     &mut self.run.solver,
-                )?
+                )?;
+                if let Some(l) = self.live.as_mut() {
+                    let after = l.m.worker_arrived_s.map(|_| (cost.potential, cost.total()));
+                    l.diag.solve(cost.joint_limit > 0.0, after);
+                }
+                (x0, x1)
             }
             (RobotState::Returning, true) => {
                 let rollout = self.op.rollout();
-                solve(
+                let (x0, x1, _) = solve(
                     self.planner,
                     &q,
                     &self.home_end,
                     self.t_p,
                     rollout,
                     &mut self.run.solver,
-                )?
+                )?;
+                (x0, x1)
             }
         })
     }
@@ -962,7 +1007,7 @@ impl<'a> Loop<'a> {
             let des: Vector4<f64> = *x0 + (*x1 - *x0) * frac;
             let tau = self.servo_torque(&des, &a_ff, per.braking);
             self.q = arm.rk4_step(&self.q, &tau, self.h);
-            self.hold_joint_limits();
+            let held = self.hold_joint_limits();
             let q = self.q;
             let ts = per.t_s + (i + 1) as f64 * self.h;
             if let Some(ev) = self.stopped.as_mut().filter(|e| e.at_rest_s.is_none()) {
@@ -974,7 +1019,7 @@ impl<'a> Loop<'a> {
             let end = arm.end_point_at(&q);
             let elbow = arm.elbow(&Vector2::new(q[0], q[1]));
             let (de, dl) = ((end - worker).norm(), (elbow - worker).norm());
-            self.delivery_metrics(ts, [end, elbow, worker], (de, dl));
+            self.delivery_metrics(ts, [end, elbow, worker], (de, dl), held);
             self.step_count += 1;
             self.record_arm(ts, &tau);
             if self
@@ -1043,7 +1088,7 @@ impl<'a> Loop<'a> {
 
     /// The joint limits as hard stops: a joint past one is held there with
     /// its outward speed zeroed (the step is counted).
-    fn hold_joint_limits(&mut self) {
+    fn hold_joint_limits(&mut self) -> bool {
         let mut held = false;
         for j in 0..2 {
             if self.q[j] < self.jmin[j] {
@@ -1057,13 +1102,20 @@ impl<'a> Loop<'a> {
             }
         }
         self.run.joint_limit_steps += u64::from(held);
+        held
     }
 
     /// The open delivery's metrics after the control step ending at `ts`,
     /// from [end point, elbow, worker] and their (end, elbow) distances:
     /// minimum distances, time below the separation, contacts, and the end
     /// of the delivery movement (at the target, at rest).
-    fn delivery_metrics(&mut self, ts: f64, points: [Vector2<f64>; 3], dist: (f64, f64)) {
+    fn delivery_metrics(
+        &mut self,
+        ts: f64,
+        points: [Vector2<f64>; 3],
+        dist: (f64, f64),
+        held: bool,
+    ) {
         let ([end, elbow, worker], (de, dl)) = (points, dist);
         let (arm, q, task_p) = (self.arm, self.q, self.task_p);
         let (RobotState::Delivering { .. }, Some(l)) = (self.state, self.live.as_mut()) else {
@@ -1091,9 +1143,12 @@ impl<'a> Loop<'a> {
             l.m.contacts += 1;
         }
         l.in_contact = inside;
-        if (end - l.target).norm() < task_p.target_tolerance_m
-            && end_speed(&arm, &q) < task_p.rest_speed_m_s
-        {
+        let (near, rest) = (
+            (end - l.target).norm() < task_p.target_tolerance_m,
+            end_speed(&arm, &q) < task_p.rest_speed_m_s,
+        );
+        l.diag.control_step(ts, self.h, held, rest && !near);
+        if near && rest {
             l.moving = false;
             l.m.robot_reached_s = Some(ts);
         }
@@ -1155,7 +1210,17 @@ impl<'a> Loop<'a> {
             self.run.safe_stops.push(ev);
         }
         if let Some(l) = self.live {
-            self.run.segments.push(l.m);
+            let mut m = l.m;
+            m.cause = Some(cause::classify(
+                &l.diag,
+                &Ending {
+                    started_s: m.started_s,
+                    worker_arrived_s: m.worker_arrived_s,
+                    closed_s: self.prev_end.unwrap_or(m.started_s),
+                    recording_ended: true,
+                },
+            ));
+            self.run.segments.push(m);
         }
         self.run
     }
@@ -1175,7 +1240,7 @@ fn brake_acc(q: &State, kv: f64, amax: &[f64; 2]) -> Vector2<f64> {
     )
 }
 
-/// One planner step; returns the plan's first two states.
+/// One planner step; returns the plan's first two states and its cost.
 fn solve(
     planner: &mut Planner,
     q: &State,
@@ -1183,7 +1248,7 @@ fn solve(
     t_o: usize,
     rollout: &[crate::predict::gmr::Step],
     s: &mut SolverSummary,
-) -> Result<(State, State), PlanError> {
+) -> Result<(State, State, CostParts), PlanError> {
     let t0 = std::time::Instant::now();
     let rep = planner.step(q, target, t_o, rollout, &Unlimited)?;
     let el = t0.elapsed().as_secs_f64();
@@ -1195,7 +1260,7 @@ fn solve(
     s.max_iterations = s.max_iterations.max(rep.stats.iterations as u32);
     s.cold_won += u64::from(rep.cold_won);
     let xs = planner.states();
-    Ok((xs[0], xs[1]))
+    Ok((xs[0], xs[1], rep.stats.cost))
 }
 
 #[cfg(test)]

@@ -153,7 +153,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
         ),
         (
             out.join("sim/B/test/simulate-summary.json"),
-            "simulate-summary-v3.json",
+            "simulate-summary-v4.json",
         ),
         (out.join("run.json"), "run-v3.json"),
     ] {

@@ -58,6 +58,7 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("simulate-summary-v1.json", "coworker.simulate-summary", 1),
     ("simulate-summary-v2.json", "coworker.simulate-summary", 2),
     ("simulate-summary-v3.json", "coworker.simulate-summary", 3),
+    ("simulate-summary-v4.json", "coworker.simulate-summary", 4),
     ("plan-summary-v1.json", "coworker.plan-summary", 1),
     ("run-v1.json", "coworker.run", 1),
     ("run-v2.json", "coworker.run", 2),
@@ -307,10 +308,10 @@ fn regenerate() {
         find(&out.join("predict/B"), "metrics.json"),
         "predict-metrics-v2.json",
     );
-    // simulate-summary-v1.json and -v2.json are frozen; the current one is v3.
+    // simulate-summary-v1.json to -v3.json are frozen; the current one is v4.
     copy(
         out.join("sim/B/test/simulate-summary.json"),
-        "simulate-summary-v3.json",
+        "simulate-summary-v4.json",
     );
     copy(find(&plan, "plan-summary.json"), "plan-summary-v1.json");
     // run-v1.json and -v2.json are frozen; the current one is v3.

@@ -37,6 +37,9 @@ pub struct Seg {
     /// Minimum end-point distance before the worker's arrival (the walk
     /// phase, summary schema 3); None without a walk phase or in older files.
     pub min_end_walking: Option<f64>,
+    /// Why it did not finish (summary schema 4); None when it finished or
+    /// in older files.
+    pub cause: Option<String>,
 }
 
 /// (reason, start_s, at_rest_s, end_s, max_score) of a safe stop.
@@ -91,6 +94,7 @@ impl SimRow {
                 started_s: g.started_s,
                 arrived_s: g.worker_arrived_s,
                 min_end_walking: g.min_distance_end_walking_m,
+                cause: g.cause,
             })
             .collect();
         // Safe-stop and constraint runs are their own modes, apart from the paper's.
@@ -733,6 +737,7 @@ mod tests {
             started_s,
             arrived_s,
             min_end_walking: None,
+            cause: None,
         }
     }
 

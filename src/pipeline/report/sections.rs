@@ -335,6 +335,7 @@ fn waiting(run: &Run, facts: &Facts, o: &mut Buf) -> Result<()> {
             ]);
         }
     }
+    causes(run, o)?;
     o.table("waiting_time", "Waiting time per participant, trial and segment (Figs. 12-14)", &wt, "Waiting time: from the worker's arrival at the working position (eq. 3 on the observed position) to the end of the robot's delivery movement (end point within task.target_tolerance_m of the target and at rest); 0 when the robot is there first; empty when the delivery was missed (the worker reached a later position first) or unfinished. Regular trials, each simulated with the model learned from the trials before it (trial 1 with the untrained system: the cell's working positions and no trajectory model, the worker forecast to stand still), predicted variance at the cell's w.")?;
     let segs: Vec<String> = {
         let mut v: Vec<String> = regular
@@ -586,6 +587,51 @@ fn fig18(run: &Run, facts: &Facts, o: &mut Buf) -> Result<()> {
     o.plot("min_distance_irregular", &fig18("Minimum distance, irregular trials (Fig. 18)", &|p| (Some(p.predicted), Some(p.constant), p.matched.map(|m| m.0))), "Each point an irregular trial against a constant-variance baseline (the cell's Sigma_const, and Sigma_const matched to the predictor); above the diagonal the predicted variance kept the worker farther away.")?;
     o.plot("min_distance_irregular_walk", &fig18("Minimum distance on the irregular walk, before the arrival (Fig. 18)", &|p| p.walk), "As the plot before, over the trial's first delivery (Start -> Task 1, where the irregular patterns are performed) before the worker's arrival at the task: the irregular walk without the handover that follows it.")?;
     Ok(())
+}
+
+/// Unfinished deliveries by cause, per simulated group, mode and w.
+fn causes(run: &Run, o: &mut Buf) -> Result<()> {
+    use crate::sim::cause::Cause;
+    use std::collections::BTreeMap;
+    let mut head = vec!["group", "avoidance", "w", "deliveries", "unfinished"];
+    head.extend(Cause::ALL.iter().map(|c| c.name()));
+    head.push("unclassified");
+    let mut t = Table::new(&head);
+    // (group, avoidance, w as bits for ordering) -> (deliveries, unfinished,
+    // per-cause counts with the unclassified last).
+    type Counts = (usize, usize, [usize; 9]);
+    let mut by: BTreeMap<(String, String, u64), Counts> = BTreeMap::new();
+    for r in &run.sims {
+        let e = by
+            .entry((r.group.clone(), r.avoidance.clone(), r.w.to_bits()))
+            .or_insert((0, 0, [0; 9]));
+        for g in &r.segments {
+            e.0 += 1;
+            if g.waiting_s.is_some() {
+                continue;
+            }
+            e.1 += 1;
+            let i = g
+                .cause
+                .as_deref()
+                .and_then(Cause::from_name)
+                .and_then(|c| Cause::ALL.iter().position(|x| *x == c))
+                .unwrap_or(8);
+            e.2[i] += 1;
+        }
+    }
+    for ((group, av, w), (n, un, counts)) in by {
+        let mut row = vec![
+            group,
+            av,
+            format!("{}", f64::from_bits(w)),
+            n.to_string(),
+            un.to_string(),
+        ];
+        row.extend(counts.iter().map(|c| c.to_string()));
+        t.push(row);
+    }
+    o.table("unfinished_causes", "Unfinished deliveries by cause", &t, "Every simulated group (learning trials, test trials, the w sweep, ...), avoidance mode and w: deliveries, those missed or unfinished, and why, from the closed loop's solver and state records, the first class that holds in this order: safe_stop (the arm braked for a safe stop), late_start (the delivery started after the worker had arrived), worker_left_early (the worker's stay ended before even a time-optimal movement under the joint speed and acceleration limits, from the arm's state at the start, could have finished; segments.csv min_motion_s), joint_limit (held at a joint's hard stop, or plans on the joint-limit hinge, for 10 % or more of the delivery), potential (over the last ten solves after the arrival, 0.3 s, the Mahalanobis potential was half or more of the optimised cost: it held the arm back from the target), stalled (at rest away from the target for 0.3 s or more), slow (still on its way when the worker left), recording_ended. unclassified: files written before causes were recorded.")
 }
 
 /// The w trade-off (Fig. 10).
