@@ -13,6 +13,7 @@ pub mod plan;
 pub mod predict;
 pub mod report;
 pub mod run;
+pub mod settle;
 pub mod simulate;
 pub mod synth;
 pub mod tune;

@@ -55,6 +55,7 @@
 
 pub mod cause;
 pub mod record;
+pub mod settle;
 pub mod viz;
 
 use crate::arm::{Arm, State};

@@ -641,3 +641,55 @@ fn run_is_byte_identical_across_thread_counts() {
         );
     }
 }
+
+/// `coworker settle` (the Fig. 10 setting): one row per sigma x offset x w,
+/// the arm on its target without the potential, farther from the worker
+/// with a larger w, and bad input refused naming the flag.
+#[test]
+fn settle_sweeps_the_fig_10_setting() {
+    let d = tempfile::tempdir().expect("tmp");
+    let out = d.path().join("settle.csv");
+    let o = out.to_str().expect("utf8");
+    let r = run(&[
+        "settle",
+        "--cell",
+        "datasets/paper-cell/cell.toml",
+        "--offsets",
+        "0.15,0.45",
+        "--w",
+        "0,100",
+        "--out",
+        o,
+    ]);
+    assert_eq!(code(&r), 0, "{}", stderr(&r));
+    let text = std::fs::read_to_string(&out).expect("csv");
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).expect(n);
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    // Two sigmas (the ridge's and Sigma_const) x two offsets x two w.
+    assert_eq!(rows.len(), 8, "{text}");
+    let num = |r: &Vec<String>, n: &str| r[col(n)].parse::<f64>().expect(n);
+    for r in &rows {
+        let (w, offset) = (num(r, "w"), num(r, "offset_m"));
+        let settled = num(r, "settled_end_worker_m");
+        if w == 0.0 {
+            assert!(num(r, "settled_end_target_m") < 0.01, "{r:?}");
+            assert!(!r[col("delivered_s")].is_empty(), "{r:?}");
+        } else {
+            assert!(settled > offset + 0.02, "w = {w} holds the arm off: {r:?}");
+        }
+    }
+    let again = run(&["settle", "--out", o]);
+    assert_eq!(code(&again), 1, "an existing --out is refused");
+    assert!(stderr(&again).contains("--force"), "{}", stderr(&again));
+    let bad = run(&["settle", "--position", "Nowhere", "--out", o, "--force"]);
+    assert_eq!(code(&bad), 1);
+    assert!(
+        stderr(&bad).contains("Nowhere") && stderr(&bad).contains("Task 1"),
+        "{}",
+        stderr(&bad)
+    );
+}

@@ -14,7 +14,7 @@ pub use export::ExportArgs;
 pub use learn::{LearnArgs, ModelRunArgs, PredictArgs};
 pub use plan::{PlanArgs, SolverArg};
 pub use recording::{CsvArgs, InspectArgs, SynthArgs};
-pub use run::{ReportArgs, RunArgs, TuneArgs};
+pub use run::{ReportArgs, RunArgs, SettleArgs, TuneArgs};
 pub use simulate::SimulateArgs;
 pub use worker::WorkerArgs;
 
@@ -58,6 +58,9 @@ pub enum Command {
     Run(RunArgs),
     /// The smallest w whose irregular trials keep a required separation.
     Tune(TuneArgs),
+    /// The paper's Fig. 10 setting: where the arm settles beside a standing
+    /// worker, per target offset, w and worker standard deviation.
+    Settle(SettleArgs),
     /// Print shell completions.
     Completions {
         /// Shell to generate completions for.

@@ -65,3 +65,33 @@ pub struct TuneArgs {
     #[arg(long)]
     pub force: bool,
 }
+
+/// `coworker settle`.
+#[derive(Debug, clap::Args)]
+pub struct SettleArgs {
+    /// Cell file (default: the built-in cell).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
+    /// Working position the worker stands at (default: the first one delivered to).
+    #[arg(long)]
+    pub position: Option<String>,
+    /// Target distances from the worker, m, along the cell's delivery direction.
+    #[arg(long, value_delimiter = ',', default_value = "0.15,0.3,0.45,0.6")]
+    pub offsets: Vec<f64>,
+    /// Weights of the potential.
+    #[arg(long, value_delimiter = ',', default_value = "0,10,50,100,200")]
+    pub w: Vec<f64>,
+    /// Worker standard deviations, m (default: the ridge's, as a standing
+    /// worker is predicted, and the cell's Sigma_const).
+    #[arg(long, value_delimiter = ',')]
+    pub sigma: Option<Vec<f64>>,
+    /// Simulated time per case, s.
+    #[arg(long, default_value_t = 4.0)]
+    pub duration_s: f64,
+    /// CSV to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace an existing --out.
+    #[arg(long)]
+    pub force: bool,
+}

@@ -25,6 +25,7 @@ pub fn run(cli: Cli) -> Result<Outcome> {
         Command::Report(a) => run::report(a),
         Command::Run(a) => run::run(a),
         Command::Tune(a) => run::tune(a),
+        Command::Settle(a) => run::settle(a),
         Command::Completions { shell } => {
             clap_complete::generate(
                 shell,

@@ -1,6 +1,6 @@
 //! `run`, `report` and `tune`: a run directory's chain, page and tuning.
 
-use crate::cli::{ReportArgs, RunArgs, TuneArgs};
+use crate::cli::{ReportArgs, RunArgs, SettleArgs, TuneArgs};
 use crate::progress::Bar;
 use anyhow::Result;
 use coworker::pipeline::report::{Report, ReportSummary};
@@ -44,6 +44,20 @@ pub fn tune(a: TuneArgs) -> Result<Outcome> {
     coworker::pipeline::tune::run(&Tune {
         run_dir: a.run_dir,
         require_min_distance: a.require_min_distance,
+        out: a.out,
+        force: a.force,
+        lines: Default::default(),
+    })
+}
+
+pub fn settle(a: SettleArgs) -> Result<Outcome> {
+    coworker::pipeline::settle::run(&coworker::pipeline::settle::Settle {
+        cell: a.cell,
+        position: a.position,
+        offsets_m: a.offsets,
+        ws: a.w,
+        sigmas_m: a.sigma,
+        duration_s: a.duration_s,
         out: a.out,
         force: a.force,
         lines: Default::default(),
