@@ -3,7 +3,7 @@
 //! target offset, w and worker standard deviation; a CSV and a short table.
 
 use super::{load_cell, Lines, Outcome};
-use crate::sim::settle::sweep;
+use crate::sim::settle::{sweep, SweepAxes};
 use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
 
@@ -15,6 +15,8 @@ pub struct Settle {
     /// Working position the worker stands at, by name (None: the cell's
     /// first position with a delivery offset).
     pub position: Option<String>,
+    /// Walk-in lengths, m (0: standing from the start).
+    pub walks_m: Vec<f64>,
     /// Target distances from the worker, m.
     pub offsets_m: Vec<f64>,
     /// Weights of the potential.
@@ -63,16 +65,23 @@ pub fn run(a: &Settle) -> Result<Outcome> {
         .sigmas_m
         .clone()
         .unwrap_or_else(|| vec![p.predictor.ridge_m2.sqrt(), p.planner.sigma_const_m]);
-    if a.offsets_m.is_empty() || a.ws.is_empty() || sigmas.is_empty() {
-        bail!("--offsets, --w and --sigma each need at least one value");
+    if a.offsets_m.is_empty() || a.ws.is_empty() || sigmas.is_empty() || a.walks_m.is_empty() {
+        bail!("--walk, --offsets, --w and --sigma each need at least one value");
     }
-    let rows = sweep(&cell, position, &a.offsets_m, &a.ws, &sigmas, a.duration_s)?;
+    let axes = SweepAxes {
+        walks_m: a.walks_m.clone(),
+        sigmas_m: sigmas,
+        offsets_m: a.offsets_m.clone(),
+        ws: a.ws.clone(),
+    };
+    let rows = sweep(&cell, position, &axes, a.duration_s)?;
     let f = |v: f64| format!("{v:.4}");
     let csv: Vec<Vec<String>> = rows
         .iter()
         .map(|s| {
             vec![
                 positions[position].name.clone(),
+                f(s.case.walk_m),
                 f(s.case.sigma_m),
                 f(s.case.offset_m),
                 format!("{}", s.case.w),
@@ -81,6 +90,8 @@ pub fn run(a: &Settle) -> Result<Outcome> {
                 f(s.end_speed_m_s),
                 s.delivered_s.map(|t| format!("{t:.3}")).unwrap_or_default(),
                 f(s.min_end_worker_m),
+                format!("{:.3}", s.arrived_s),
+                s.waiting_s.map(|t| format!("{t:.3}")).unwrap_or_default(),
             ]
         })
         .collect();
@@ -88,6 +99,7 @@ pub fn run(a: &Settle) -> Result<Outcome> {
         &a.out,
         &[
             "position",
+            "walk_m",
             "sigma_m",
             "offset_m",
             "w",
@@ -96,24 +108,29 @@ pub fn run(a: &Settle) -> Result<Outcome> {
             "end_speed_m_s",
             "delivered_s",
             "min_end_worker_m",
+            "arrived_s",
+            "waiting_s",
         ],
         &csv,
     )?;
     a.lines.out(&format!(
-        "worker standing at {}; arm from home; T_o at its floor ({} steps); {} s per case; tolerance {} m",
+        "worker at {} (walking in at 1 m/s, then standing); arm from home; T_o the remaining walk, then its floor ({} steps); {} s after the arrival per case; tolerance {} m",
         positions[position].name, p.planner.t_o_floor_steps, a.duration_s, p.task.target_tolerance_m
     ));
-    a.lines
-        .out("sigma_m  offset_m  w  settled_end_worker_m  settled_end_target_m  delivered_s");
+    a.lines.out(
+        "walk_m  sigma_m  offset_m  w  settled_end_worker_m  settled_end_target_m  waiting_s  min_end_worker_m",
+    );
     for s in &rows {
         a.lines.out(&format!(
-            "{:.3}  {:.2}  {}  {:.3}  {:.3}  {}",
+            "{:.2}  {:.3}  {:.2}  {}  {:.3}  {:.3}  {}  {:.3}",
+            s.case.walk_m,
             s.case.sigma_m,
             s.case.offset_m,
             s.case.w,
             s.end_worker_m,
             s.end_target_m,
-            s.delivered_s.map_or("-".into(), |t| format!("{t:.2}"))
+            s.waiting_s.map_or("-".into(), |t| format!("{t:.2}")),
+            s.min_end_worker_m
         ));
     }
     a.lines.out(&format!("written: {}", a.out.display()));

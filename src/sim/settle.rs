@@ -13,6 +13,16 @@
 //! arm follows each plan's next state exactly (perfect tracking: the 1 kHz
 //! servo's lag is left out on purpose). After `duration_s` the end point's
 //! distances to the worker and to the target are where the arm settled.
+//!
+//! With `walk_m` > 0 the worker first walks in: from `walk_m` before the
+//! position on the line from the previous working position, at
+//! [`WALK_SPEED_M_S`], then stands. The arm starts when the walk does (the
+//! closed loop's delivery starts when the worker leaves the previous
+//! position); the forecast is the worker's true future positions with the
+//! case's standard deviation (a perfect mean), and T_o is the true remaining
+//! walk (eq. 42's T_a with a perfect forecast, never below the floor), then
+//! the floor. That is the regular case of Fig. 10: the waiting time after the
+//! arrival and the minimum distance on the way.
 
 use crate::arm::State;
 use crate::cell::Cell;
@@ -21,6 +31,9 @@ use crate::plan::solver::{SolveOptions, Unlimited};
 use crate::plan::{Avoidance, PlanError};
 use crate::predict::gmr::Step;
 use nalgebra::{Matrix2, Vector2};
+
+/// Walking speed of the walk-in, m/s.
+pub const WALK_SPEED_M_S: f64 = 1.0;
 
 /// One case of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,6 +46,9 @@ pub struct SettleCase {
     pub w: f64,
     /// Standard deviation of the worker Gaussian per axis, m.
     pub sigma_m: f64,
+    /// Length of the walk-in before the worker stands, m (0: standing
+    /// from the start).
+    pub walk_m: f64,
 }
 
 /// Where the arm settled in one case.
@@ -51,6 +67,10 @@ pub struct Settled {
     pub delivered_s: Option<f64>,
     /// Smallest end point to worker distance on the way, m.
     pub min_end_worker_m: f64,
+    /// When the worker arrived (the end of the walk-in), s.
+    pub arrived_s: f64,
+    /// Waiting: from the arrival to `delivered_s`, 0 if the arm was first, s.
+    pub waiting_s: Option<f64>,
 }
 
 /// Why a scenario cannot run.
@@ -97,25 +117,40 @@ pub fn settle(cell: &Cell, case: &SettleCase, duration_s: f64) -> Result<Settled
     if !(duration_s.is_finite() && duration_s > 0.0) {
         return Err(bad("the duration", duration_s));
     }
+    if !(case.walk_m.is_finite() && case.walk_m >= 0.0) {
+        return Err(bad("the walk-in", case.walk_m));
+    }
     let p = cell.params();
     let worker = pos.position;
     let target = worker + dir * case.offset_m;
+    let dt = cell.dt_s();
+    // The walk-in, along the line from the previous working position.
+    let from = case
+        .position
+        .checked_sub(1)
+        .and_then(|i| cell.positions().get(i))
+        .map(|q| q.position)
+        .filter(|q| (q - worker).norm() > 0.0)
+        .unwrap_or(worker - dir);
+    let u = (worker - from).normalize();
+    let n_walk = (case.walk_m / (WALK_SPEED_M_S * dt)).ceil() as usize;
+    let worker_at = |k: usize| {
+        if k >= n_walk {
+            worker
+        } else {
+            worker - u * (case.walk_m - WALK_SPEED_M_S * dt * k as f64)
+        }
+    };
     let mut planner = Planner::new(cell, Avoidance::Predicted, SolveOptions::closed_loop(), 0);
     planner.set_w(case.w);
     let arm = *planner.arm();
     let t_p = p.predictor.t_p_steps;
     let floor = p.planner.t_o_floor_steps.clamp(1, t_p);
-    let prediction = vec![
-        Step {
-            mean: worker,
-            cov: Matrix2::identity() * (case.sigma_m * case.sigma_m),
-        };
-        t_p
-    ];
+    let cov = Matrix2::identity() * (case.sigma_m * case.sigma_m);
+    let mut prediction = vec![Step { mean: worker, cov }; t_p];
     let home = arm.home();
     let mut q = State::new(home.x, home.y, 0.0, 0.0);
-    let dt = cell.dt_s();
-    let steps = (duration_s / dt).ceil() as usize;
+    let steps = n_walk + (duration_s / dt).ceil() as usize;
     let (tol, rest) = (p.task.target_tolerance_m, p.task.rest_speed_m_s);
     let speed = |q: &State| {
         let j = arm.jacobian(&Vector2::new(q[0], q[1]));
@@ -124,15 +159,21 @@ pub fn settle(cell: &Cell, case: &SettleCase, duration_s: f64) -> Result<Settled
     let mut delivered_s = None;
     let mut min_end_worker_m = f64::INFINITY;
     for k in 1..=steps {
-        planner.step(&q, &target, floor, &prediction, &Unlimited)?;
+        // Step k plans from the state at k - 1 with the worker seen there.
+        for (j, s) in prediction.iter_mut().enumerate() {
+            s.mean = worker_at(k + j);
+        }
+        let t_o = n_walk.saturating_sub(k - 1).clamp(floor, t_p);
+        planner.step(&q, &target, t_o, &prediction, &Unlimited)?;
         q = planner.states()[1];
         let end = arm.end_point_at(&q);
-        min_end_worker_m = min_end_worker_m.min((end - worker).norm());
+        min_end_worker_m = min_end_worker_m.min((end - worker_at(k)).norm());
         if delivered_s.is_none() && (end - target).norm() < tol && speed(&q) < rest {
             delivered_s = Some(k as f64 * dt);
         }
     }
     let end = arm.end_point_at(&q);
+    let arrived_s = n_walk as f64 * dt;
     Ok(Settled {
         case: *case,
         end_worker_m: (end - worker).norm(),
@@ -140,33 +181,46 @@ pub fn settle(cell: &Cell, case: &SettleCase, duration_s: f64) -> Result<Settled
         end_speed_m_s: speed(&q),
         delivered_s,
         min_end_worker_m,
+        arrived_s,
+        waiting_s: delivered_s.map(|t| (t - arrived_s).max(0.0)),
     })
 }
 
-/// Every combination of `offsets` x `ws` x `sigmas` at `position`, in that
-/// nesting order (sigma outermost).
+/// The axes of a sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepAxes {
+    /// Walk-in lengths, m.
+    pub walks_m: Vec<f64>,
+    /// Worker standard deviations, m.
+    pub sigmas_m: Vec<f64>,
+    /// Target distances from the worker, m.
+    pub offsets_m: Vec<f64>,
+    /// Weights of the potential.
+    pub ws: Vec<f64>,
+}
+
+/// Every combination of the axes at `position`, nested in the order of
+/// [`SweepAxes`]' fields (walk outermost, w innermost).
 pub fn sweep(
     cell: &Cell,
     position: usize,
-    offsets: &[f64],
-    ws: &[f64],
-    sigmas: &[f64],
+    axes: &SweepAxes,
     duration_s: f64,
 ) -> Result<Vec<Settled>, SettleError> {
-    let mut out = Vec::with_capacity(offsets.len() * ws.len() * sigmas.len());
-    for &sigma_m in sigmas {
-        for &offset_m in offsets {
-            for &w in ws {
-                out.push(settle(
-                    cell,
-                    &SettleCase {
+    let mut out = Vec::new();
+    for &walk_m in &axes.walks_m {
+        for &sigma_m in &axes.sigmas_m {
+            for &offset_m in &axes.offsets_m {
+                for &w in &axes.ws {
+                    let case = SettleCase {
                         position,
                         offset_m,
                         w,
                         sigma_m,
-                    },
-                    duration_s,
-                )?);
+                        walk_m,
+                    };
+                    out.push(settle(cell, &case, duration_s)?);
+                }
             }
         }
     }
@@ -187,7 +241,32 @@ mod tests {
             offset_m,
             w,
             sigma_m,
+            walk_m: 0.0,
         }
+    }
+
+    #[test]
+    fn a_walk_in_delays_the_arrival_and_w_trades_waiting_for_distance() {
+        let c = cell();
+        let walk = |w| {
+            let k = SettleCase {
+                walk_m: 1.5,
+                ..case(0.45, w, 0.1)
+            };
+            settle(&c, &k, 4.0).expect("settle")
+        };
+        let (a, b) = (walk(0.0), walk(100.0));
+        // 1.5 m at 1 m/s in 30 ms steps.
+        assert!((a.arrived_s - 1.5).abs() < 0.031, "{a:?}");
+        assert!(a.waiting_s.is_some(), "{a:?}");
+        // Fig. 10's trade: w keeps the arm farther away on the way.
+        assert!(
+            b.min_end_worker_m > a.min_end_worker_m + 0.01,
+            "{a:?} {b:?}"
+        );
+        let s = settle(&c, &case(0.45, 0.0, 0.1), 4.0).expect("standing");
+        assert_eq!(s.arrived_s, 0.0);
+        assert_eq!(s.waiting_s, s.delivered_s);
     }
 
     #[test]

@@ -669,15 +669,19 @@ fn settle_sweeps_the_fig_10_setting() {
     let rows: Vec<Vec<String>> = lines
         .map(|l| l.split(',').map(str::to_string).collect())
         .collect();
-    // Two sigmas (the ridge's and Sigma_const) x two offsets x two w.
-    assert_eq!(rows.len(), 8, "{text}");
+    // Two walk-ins (standing, 1.5 m) x two sigmas (the ridge's and
+    // Sigma_const) x two offsets x two w.
+    assert_eq!(rows.len(), 16, "{text}");
     let num = |r: &Vec<String>, n: &str| r[col(n)].parse::<f64>().expect(n);
     for r in &rows {
         let (w, offset) = (num(r, "w"), num(r, "offset_m"));
         let settled = num(r, "settled_end_worker_m");
+        let walked = num(r, "walk_m") > 0.0;
+        assert_eq!(num(r, "arrived_s") > 1.4, walked, "{r:?}");
         if w == 0.0 {
             assert!(num(r, "settled_end_target_m") < 0.01, "{r:?}");
             assert!(!r[col("delivered_s")].is_empty(), "{r:?}");
+            assert!(num(r, "waiting_s") >= 0.0, "{r:?}");
         } else {
             assert!(settled > offset + 0.02, "w = {w} holds the arm off: {r:?}");
         }

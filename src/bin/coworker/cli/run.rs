@@ -75,6 +75,10 @@ pub struct SettleArgs {
     /// Working position the worker stands at (default: the first one delivered to).
     #[arg(long)]
     pub position: Option<String>,
+    /// Walk-in lengths, m: the worker walks this far in at 1 m/s from the
+    /// previous working position's side, then stands (0: standing throughout).
+    #[arg(long, value_delimiter = ',', default_value = "0,1.5")]
+    pub walk: Vec<f64>,
     /// Target distances from the worker, m, along the cell's delivery direction.
     #[arg(long, value_delimiter = ',', default_value = "0.15,0.3,0.45,0.6")]
     pub offsets: Vec<f64>,

@@ -54,6 +54,7 @@ pub fn settle(a: SettleArgs) -> Result<Outcome> {
     coworker::pipeline::settle::run(&coworker::pipeline::settle::Settle {
         cell: a.cell,
         position: a.position,
+        walks_m: a.walk,
         offsets_m: a.offsets,
         ws: a.w,
         sigmas_m: a.sigma,
