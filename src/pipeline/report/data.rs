@@ -272,6 +272,27 @@ pub fn fmt_num(v: Option<f64>) -> String {
     }
 }
 
+/// Unfinished deliveries of the configured system (predicted variance at
+/// the cell's w) by cause, the most frequent first (ties by name); files
+/// without causes count as `unclassified`.
+pub fn main_causes(run: &Run) -> Vec<(String, usize)> {
+    let w = run.cell.params().planner.w;
+    let mut by: BTreeMap<String, usize> = BTreeMap::new();
+    for r in run
+        .sims
+        .iter()
+        .filter(|r| r.avoidance == "predicted" && r.w == w)
+    {
+        for g in r.segments.iter().filter(|g| g.waiting_s.is_none()) {
+            let c = g.cause.clone().unwrap_or_else(|| "unclassified".into());
+            *by.entry(c).or_default() += 1;
+        }
+    }
+    let mut v: Vec<(String, usize)> = by.into_iter().collect();
+    v.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+    v
+}
+
 pub fn headline(run: &Run) -> Headline {
     let w = run.cell.params().planner.w;
     let main = |r: &&SimRow| r.avoidance == "predicted" && r.w == w;

@@ -153,11 +153,21 @@ impl Facts {
                 "waiting <= {} s per delivery, every delivery finished (regular trials)",
                 tp.max_waiting_s
             ),
-            format!(
-                "max {} s, {} missed/unfinished",
-                fmt_opt(max_wait, 3),
-                fmt_opt(missed, 0)
-            ),
+            {
+                let causes = data::main_causes(run);
+                let why = if causes.is_empty() {
+                    String::new()
+                } else {
+                    let list: Vec<String> =
+                        causes.iter().map(|(c, n)| format!("{c} {n}")).collect();
+                    format!(" ({})", list.join(", "))
+                };
+                format!(
+                    "max {} s, {} missed/unfinished{why}",
+                    fmt_opt(max_wait, 3),
+                    fmt_opt(missed, 0)
+                )
+            },
             if wait_pass { "PASS" } else { "FAIL" }.into(),
         ]);
         Ok(Self {
