@@ -632,6 +632,9 @@ impl<'a> Loop<'a> {
                 ),
             });
         }
+        if let (RobotState::Delivering { .. }, Some(l)) = (self.state, self.live.as_mut()) {
+            l.diag.braked_s += t0_s - t_end;
+        }
         let mut ev = SafeStopEvent {
             reason: StopReason::TrackingLost,
             start_s: t_end,
@@ -1269,6 +1272,58 @@ mod tests {
     use super::*;
     use crate::plan::solver::SolveOptions;
     use crate::plan::Avoidance;
+
+    /// The worker is at Task 1 for three samples and then at Task 2: no
+    /// movement from home could have finished, and the delivery says so.
+    #[test]
+    fn a_stay_shorter_than_any_movement_is_worker_left_early() {
+        let (cell, _, pred, mut f) = crate::predict::online::walk_fixture(40);
+        let at = |i: usize| {
+            let p = cell.positions()[i].position;
+            [p.x, p.y]
+        };
+        let mut pts = vec![at(0); 40];
+        pts.extend([at(1); 3]);
+        pts.extend([at(2); 60]);
+        let tr = Resampled {
+            dt_s: cell.dt_s(),
+            segments: vec![crate::track::Segment {
+                t0_s: 0.0,
+                points: pts,
+            }],
+        };
+        let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+        let run = simulate(
+            &pred,
+            &mut f,
+            &tr,
+            &cell,
+            &mut planner,
+            &SimSettings::default(),
+        )
+        .expect("simulate");
+        let s = run.segments.first().copied().expect("a delivery");
+        assert_eq!((s.from, s.to), (0, 1), "{s:?}");
+        assert!(s.missed && s.waiting_s.is_none(), "{s:?}");
+        assert!(s.min_motion_s > 1.0, "from home to Task 1: {s:?}");
+        assert_eq!(s.cause, Some(Cause::WorkerLeftEarly), "{s:?}");
+        // A finished delivery has no cause.
+        let (cell, tr, pred, mut f) = crate::predict::online::walk_fixture(40);
+        let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
+        let ok = simulate(
+            &pred,
+            &mut f,
+            &tr,
+            &cell,
+            &mut planner,
+            &SimSettings::default(),
+        )
+        .expect("simulate");
+        assert!(ok
+            .segments
+            .iter()
+            .all(|g| g.waiting_s.is_some() && g.cause.is_none()));
+    }
 
     #[test]
     fn delivers_to_task_1_and_measures_waiting_and_distance() {
