@@ -130,20 +130,6 @@ impl Planner {
         self.sigma_const = sigma_m;
     }
 
-    /// The fewest planner steps in which the arm can bring its end point
-    /// from the state `q` to rest at `target` ([`Arm::min_motion_to`] under
-    /// the cost's speed and acceleration limits, rounded up); 0 when the
-    /// target has no joint solution within the limits. T_o below it asks the
-    /// optimiser for a movement the arm cannot make, and the terminal cost
-    /// then pulls the end point along whichever way is shortest in the
-    /// plane, not in the joints (docs/model.md, reading 10).
-    pub fn motion_steps(&self, q: &State, target: &Vector2<f64>) -> usize {
-        let c = &self.cost;
-        self.arm
-            .min_motion_to(q, target, c.max_velocity, c.max_acceleration)
-            .map_or(0, |(t, _)| (t / self.dt - 1e-9).ceil().max(0.0) as usize)
-    }
-
     /// The arm.
     pub fn arm(&self) -> &Arm {
         &self.arm
