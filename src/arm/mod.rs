@@ -233,6 +233,11 @@ impl Arm {
         self.end_point(&Vector2::new(q[0], q[1]))
     }
 
+    /// End-point speed at a joint state, m/s.
+    pub fn end_speed_at(&self, q: &State) -> f64 {
+        (self.jacobian(&Vector2::new(q[0], q[1])) * Vector2::new(q[2], q[3])).norm()
+    }
+
     /// Position of a point on the arm.
     pub fn point(&self, th: &Vector2<f64>, p: LinkPoint) -> Vector2<f64> {
         self.point_at(&Trig::new(th), p)
@@ -542,9 +547,13 @@ impl Arm {
     /// `p`: both elbow signs, each joint angle also shifted by whole turns
     /// (a joint whose range spans more than one turn, or an angle just past
     /// +pi that is reachable at -pi + epsilon, has more than one). At most
-    /// [`MAX_IK`] solutions, elbow sign +1 first.
-    pub fn ik_within_limits(&self, p: &Vector2<f64>) -> Vec<Vector2<f64>> {
-        let mut out = Vec::new();
+    /// [`MAX_IK`] solutions, elbow sign +1 first. No allocation: the basin
+    /// guard asks for them at every solve.
+    pub fn ik_within_limits(&self, p: &Vector2<f64>) -> IkSolutions {
+        let mut out = IkSolutions {
+            sols: [Vector2::zeros(); MAX_IK],
+            n: 0,
+        };
         let tau = std::f64::consts::TAU;
         for s in [1.0, -1.0] {
             let Some(th) = self.inverse_kinematics(p, s) else {
@@ -553,9 +562,10 @@ impl Arm {
             for k1 in -1..=1 {
                 for k2 in -1..=1 {
                     let c = Vector2::new(th[0] + k1 as f64 * tau, th[1] + k2 as f64 * tau);
-                    let dup = out.iter().any(|o: &Vector2<f64>| (o - c).norm() < 1e-9);
-                    if self.within_limits(&c) && !dup && out.len() < MAX_IK {
-                        out.push(c);
+                    let dup = out.as_slice().iter().any(|o| (o - c).norm() < 1e-9);
+                    if self.within_limits(&c) && !dup && out.n < MAX_IK {
+                        out.sols[out.n] = c;
+                        out.n += 1;
                     }
                 }
             }
@@ -592,14 +602,29 @@ impl Arm {
         amax: [f64; 2],
     ) -> Option<(f64, Vector2<f64>)> {
         self.ik_within_limits(p)
-            .into_iter()
-            .map(|g| (self.min_motion_time(q, &g, vmax, amax), g))
+            .as_slice()
+            .iter()
+            .map(|&g| (self.min_motion_time(q, &g, vmax, amax), g))
             .min_by(|a, b| a.0.total_cmp(&b.0))
     }
 }
 
 /// Most inverse-kinematics solutions [`Arm::ik_within_limits`] returns.
 pub const MAX_IK: usize = 8;
+
+/// The solutions [`Arm::ik_within_limits`] found, in a fixed array.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkSolutions {
+    sols: [Vector2<f64>; MAX_IK],
+    n: usize,
+}
+
+impl IkSolutions {
+    /// The solutions found.
+    pub fn as_slice(&self) -> &[Vector2<f64>] {
+        &self.sols[..self.n]
+    }
+}
 
 /// The time-optimal rest-to-rest (from speed `v0`) move of one joint by
 /// `delta`, s, with |v| <= `vmax`, |a| <= `amax`: bang-bang, with a cruise at
@@ -734,11 +759,12 @@ mod tests {
         let raw = a.inverse_kinematics(&p, -1.0).expect("reachable");
         assert!(raw[0] > PI && !a.within_limits(&raw));
         let sols = a.ik_within_limits(&p);
+        let sols = sols.as_slice();
         assert_eq!(sols.len(), 2, "{sols:?}");
         assert!(sols
             .iter()
             .any(|s| (s[0] - (raw[0] - 2.0 * PI)).abs() < 1e-12));
-        for s in &sols {
+        for s in sols {
             assert!(a.within_limits(s));
             assert!((a.end_point(s) - p).norm() < 1e-12);
         }

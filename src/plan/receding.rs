@@ -262,7 +262,10 @@ impl Planner {
             // problem is non-convex; the hinge on the joint limits alone can
             // leave a local method pushing into a hard stop).
             let ik = self.arm.ik_within_limits(target);
-            for seed in [None].into_iter().chain(ik.into_iter().map(Some)) {
+            for seed in [None]
+                .into_iter()
+                .chain(ik.as_slice().iter().copied().map(Some))
+            {
                 if budget.exhausted() {
                     break;
                 }

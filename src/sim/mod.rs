@@ -1149,7 +1149,7 @@ impl<'a> Loop<'a> {
         l.in_contact = inside;
         let (near, rest) = (
             (end - l.target).norm() < task_p.target_tolerance_m,
-            end_speed(&arm, &q) < task_p.rest_speed_m_s,
+            arm.end_speed_at(&q) < task_p.rest_speed_m_s,
         );
         l.diag.control_step(ts, self.h, held, rest && !near);
         if near && rest {
@@ -1201,7 +1201,7 @@ impl<'a> Loop<'a> {
         if self.state == RobotState::Returning
             && (self.arm.end_point_at(&self.q) - self.home_end).norm()
                 < self.task_p.target_tolerance_m
-            && end_speed(&self.arm, &self.q) < self.task_p.rest_speed_m_s
+            && self.arm.end_speed_at(&self.q) < self.task_p.rest_speed_m_s
         {
             self.state = RobotState::Idle;
         }
@@ -1228,11 +1228,6 @@ impl<'a> Loop<'a> {
         }
         self.run
     }
-}
-
-/// End-point speed at `q`, m/s.
-fn end_speed(arm: &Arm, q: &State) -> f64 {
-    (arm.jacobian(&Vector2::new(q[0], q[1])) * Vector2::new(q[2], q[3])).norm()
 }
 
 /// Joint accelerations that brake `q` to rest within `amax` (a velocity
@@ -1307,22 +1302,6 @@ mod tests {
         assert!(s.missed && s.waiting_s.is_none(), "{s:?}");
         assert!(s.min_motion_s > 1.0, "from home to Task 1: {s:?}");
         assert_eq!(s.cause, Some(Cause::WorkerLeftEarly), "{s:?}");
-        // A finished delivery has no cause.
-        let (cell, tr, pred, mut f) = crate::predict::online::walk_fixture(40);
-        let mut planner = Planner::new(&cell, Avoidance::Predicted, SolveOptions::default(), 0);
-        let ok = simulate(
-            &pred,
-            &mut f,
-            &tr,
-            &cell,
-            &mut planner,
-            &SimSettings::default(),
-        )
-        .expect("simulate");
-        assert!(ok
-            .segments
-            .iter()
-            .all(|g| g.waiting_s.is_some() && g.cause.is_none()));
     }
 
     #[test]
@@ -1347,6 +1326,7 @@ mod tests {
         );
         let w = s.waiting_s.expect("finished");
         assert!((0.0..2.0).contains(&w), "waiting {w}");
+        assert_eq!(s.cause, None, "a finished delivery has no cause");
         assert!(
             s.min_distance_end_m.is_finite() && s.min_distance_end_m > 0.2,
             "{s:?}"

@@ -30,7 +30,7 @@ use crate::plan::receding::Planner;
 use crate::plan::solver::{SolveOptions, Unlimited};
 use crate::plan::{Avoidance, PlanError};
 use crate::predict::gmr::Step;
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::Matrix2;
 
 /// Walking speed of the walk-in, m/s.
 pub const WALK_SPEED_M_S: f64 = 1.0;
@@ -152,10 +152,6 @@ pub fn settle(cell: &Cell, case: &SettleCase, duration_s: f64) -> Result<Settled
     let mut q = State::new(home.x, home.y, 0.0, 0.0);
     let steps = n_walk + (duration_s / dt).ceil() as usize;
     let (tol, rest) = (p.task.target_tolerance_m, p.task.rest_speed_m_s);
-    let speed = |q: &State| {
-        let j = arm.jacobian(&Vector2::new(q[0], q[1]));
-        (j * Vector2::new(q[2], q[3])).norm()
-    };
     let mut delivered_s = None;
     let mut min_end_worker_m = f64::INFINITY;
     for k in 1..=steps {
@@ -168,7 +164,7 @@ pub fn settle(cell: &Cell, case: &SettleCase, duration_s: f64) -> Result<Settled
         q = planner.states()[1];
         let end = arm.end_point_at(&q);
         min_end_worker_m = min_end_worker_m.min((end - worker_at(k)).norm());
-        if delivered_s.is_none() && (end - target).norm() < tol && speed(&q) < rest {
+        if delivered_s.is_none() && (end - target).norm() < tol && arm.end_speed_at(&q) < rest {
             delivered_s = Some(k as f64 * dt);
         }
     }
@@ -178,7 +174,7 @@ pub fn settle(cell: &Cell, case: &SettleCase, duration_s: f64) -> Result<Settled
         case: *case,
         end_worker_m: (end - worker).norm(),
         end_target_m: (end - target).norm(),
-        end_speed_m_s: speed(&q),
+        end_speed_m_s: arm.end_speed_at(&q),
         delivered_s,
         min_end_worker_m,
         arrived_s,

@@ -599,12 +599,13 @@ fn causes(run: &Run, o: &mut Buf) -> Result<()> {
     let mut t = Table::new(&head);
     // (group, avoidance, w as bits for ordering) -> (deliveries, unfinished,
     // per-cause counts with the unclassified last).
-    type Counts = (usize, usize, [usize; 9]);
+    const N: usize = Cause::ALL.len();
+    type Counts = (usize, usize, [usize; N + 1]);
     let mut by: BTreeMap<(String, String, u64), Counts> = BTreeMap::new();
     for r in &run.sims {
         let e = by
             .entry((r.group.clone(), r.avoidance.clone(), r.w.to_bits()))
-            .or_insert((0, 0, [0; 9]));
+            .or_insert((0, 0, [0; N + 1]));
         for g in &r.segments {
             e.0 += 1;
             if g.waiting_s.is_some() {
@@ -616,7 +617,7 @@ fn causes(run: &Run, o: &mut Buf) -> Result<()> {
                 .as_deref()
                 .and_then(Cause::from_name)
                 .and_then(|c| Cause::ALL.iter().position(|x| *x == c))
-                .unwrap_or(8);
+                .unwrap_or(N);
             e.2[i] += 1;
         }
     }
