@@ -8,6 +8,10 @@ use super::files::{write_json, Header, ModelRef, RunDoc, Stages, RUN_FORMAT, RUN
 use super::learn::Learn;
 use super::predict::Predict;
 use super::report::{Report, ReportSummary};
+use super::shard::{
+    key_of, partition, shard_docs, short, Lock, ShardDoc, ShardSpec, Stages as Marks, SHARD_FORMAT,
+    SHARD_SCHEMA,
+};
 use super::simulate::Simulate;
 use super::{dataset_cell, report, simulate, Lines, Mode, ModelRun, Outcome, Progress, SigmaConst};
 use crate::io::manifest::{InputRef, Label, Manifest, Role};
@@ -16,6 +20,7 @@ use crate::plan::Avoidance;
 use crate::Quiet;
 use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
+use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// `run`'s parameters.
@@ -31,7 +36,8 @@ pub struct Run {
     pub seed: u64,
     /// Weights w of the sweep besides the cell's (comma-separated).
     pub sweep: String,
-    /// Use `out` even if it is not a run directory.
+    /// Recompute every stage (and use `out` even if it is not a run
+    /// directory, or holds another run's shards).
     pub force: bool,
     /// Also echo every stage's detail lines to stderr (they are always in run.log).
     pub verbose: bool,
@@ -39,23 +45,81 @@ pub struct Run {
     pub allow_outside_paths: bool,
     /// Who the worker is (overrides of the cell's `[sensor]`).
     pub worker: super::WorkerFlags,
+    /// This process's shard of the run ([`ShardSpec::WHOLE`]: all of it).
+    pub shard: ShardSpec,
 }
 
-/// What a finished run tells its user.
+/// What a finished run (or shard) tells its user.
 #[derive(Debug, Clone)]
 pub struct RunSummary {
     /// The run directory.
     pub dir: PathBuf,
-    /// Its `run.log`, every stage's detail lines.
+    /// Its log (`run.log`, or `logs/shard-I-of-K.log`), every stage's detail lines.
     pub log: PathBuf,
-    /// The report's verdict and tables.
-    pub report: ReportSummary,
-    /// Whether any stage warned.
+    /// The report's verdict and tables (None: a shard, which leaves the
+    /// report to `coworker report`, or a run with nothing to do).
+    pub report: Option<ReportSummary>,
+    /// Whether any stage warned (now or when it was computed).
     pub outcome: Outcome,
+    /// The shard run.
+    pub shard: ShardSpec,
+    /// Its participants.
+    pub participants: Vec<String>,
+    /// Stages computed.
+    pub computed: usize,
+    /// Stages skipped: their inputs, parameters and code unchanged.
+    pub skipped: usize,
 }
 
-/// The whole chain into the run directory; `obs` sees the stages and the
-/// simulations.
+/// The files and directories a run writes (what a run of another dataset
+/// or cell replaces).
+const RUN_ENTRIES: [&str; 12] = [
+    "models",
+    "predict",
+    "sim",
+    "report",
+    "stages",
+    "shards",
+    "logs",
+    "deliveries",
+    "prediction",
+    "learning",
+    "run.json",
+    "run.log",
+];
+
+/// The run's identity: what makes two runs the same run.
+fn run_identity(
+    a: &Run,
+    manifest: &InputRef,
+    cell_bytes: &[u8],
+    cell_w: f64,
+    sweep: &[f64],
+) -> String {
+    let cell_sha: String = Sha256::digest(cell_bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    key_of(&[
+        "coworker.run",
+        &a.dataset.to_string_lossy(),
+        &manifest.sha256,
+        &cell_sha,
+        &a.seed.to_string(),
+        &format!("{cell_w:?} {sweep:?}"),
+        &format!("{:?}", a.worker),
+        &a.allow_outside_paths.to_string(),
+    ])
+}
+
+/// Whether `out` holds anything from a run ([`RUN_ENTRIES`]).
+fn holds_run(out: &Path) -> bool {
+    RUN_ENTRIES.iter().any(|e| out.join(e).exists())
+}
+
+/// The whole chain (or this shard's part of it) into the run directory;
+/// `obs` sees the stages and the simulations. Stages whose key is
+/// unchanged are skipped (see [`super::shard`]).
 pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     let (m, mpath) = Manifest::load_with(&a.dataset, super::path_policy(a.allow_outside_paths))
         .context("reading the dataset manifest")?;
@@ -68,16 +132,16 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         .out
         .clone()
         .unwrap_or_else(|| Path::new("reports").join(&name));
-    // The run directory belongs to `run`: a previous run there is replaced;
-    // anything else is refused so no user file is overwritten.
+    // The run directory belongs to `run`; anything else is refused so no
+    // user file is overwritten.
     if out.exists() {
         let non_empty = std::fs::read_dir(&out)
             .with_context(|| format!("reading {}", out.display()))?
             .next()
             .is_some();
-        if non_empty && !out.join("run.json").is_file() && !a.force {
+        if non_empty && !holds_run(&out) && !a.force {
             bail!(
-                "{} exists and is not a coworker run directory (no run.json); choose another --out or pass --force",
+                "{} exists and is not a coworker run directory (no run.json, stages/ or shards/); choose another --out or pass --force",
                 out.display()
             );
         }
@@ -86,21 +150,146 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     let cell_path = dataset_cell(a.cell.as_deref(), Some(&root))
         .context("the dataset has no cell.toml; pass --cell")?;
     let cell = a.worker.apply(super::load_cell(Some(&cell_path))?)?;
-    // The run keeps a copy of its cell, so the report does not depend on the dataset staying put.
     let cell_bytes =
         std::fs::read(&cell_path).with_context(|| format!("reading {}", cell_path.display()))?;
-    crate::io::atomic::write_file(&out.join("cell.toml"), &cell_bytes)
-        .with_context(|| format!("writing {}", out.join("cell.toml").display()))?;
     let cell_w = cell.params().planner.w;
     let sweep: Vec<f64> = parse_ws(&a.sweep)?
         .into_iter()
         .filter(|w| *w != cell_w)
         .collect();
+    let manifest_ref = InputRef::of(&mpath)?;
+    let run_id = run_identity(a, &manifest_ref, &cell_bytes, cell_w, &sweep);
+    let participants = m.participants();
+    let counts: Vec<(String, usize)> = participants
+        .iter()
+        .map(|p| {
+            (
+                p.clone(),
+                m.trials.iter().filter(|t| &t.participant == p).count(),
+            )
+        })
+        .collect();
+    let assignment = partition(&counts, a.shard.count);
+    let mine = assignment[a.shard.index as usize].clone();
+    let sharded = a.shard.count > 1;
+
+    // The directory lock: held while the identity is checked and the
+    // participants claimed (a shard), or for the whole run (unsharded).
+    let dir_lock = Lock::take(
+        &out.join(".coworker.lock"),
+        std::time::Duration::from_secs(60),
+    )?;
+    let stages = Marks::new(&out, a.force);
+    let prev_id = crate::pipeline::files::read_json::<super::shard::StageMark>(
+        &out.join("stages/run.json"),
+        super::shard::STAGE_FORMAT,
+        super::shard::STAGE_SCHEMA,
+    )
+    .ok()
+    .map(|m| m.key);
+    let docs: Vec<ShardDoc> = shard_docs(&out)?.into_iter().map(|(_, d)| d).collect();
+    let live = |d: &ShardDoc| -> Result<bool> {
+        Lock::held(
+            &out.join("shards")
+                .join(format!("{}.lock", ShardSpec::new(d.index, d.count)?.stem())),
+        )
+    };
+    if prev_id.as_deref() != Some(run_id.as_str()) && holds_run(&out) {
+        // Another run (another dataset, cell, seed, ...) is there.
+        if sharded && !a.force {
+            bail!(
+                "{} holds another run ({}) than this shard's ({}, dataset {}); shards of two runs never share a directory: \
+                 choose another --out, or pass --force to replace it",
+                out.display(),
+                prev_id.as_deref().map(short).unwrap_or("written without stage keys"),
+                short(&run_id),
+                a.dataset.display()
+            );
+        }
+        for d in &docs {
+            if live(d)? {
+                bail!(
+                    "{}: shard {} of another run is being written right now; wait for it or choose another --out",
+                    out.display(),
+                    d.shard
+                );
+            }
+        }
+        // Replaced, as a run of another dataset or cell always was.
+        for e in RUN_ENTRIES {
+            let p = out.join(e);
+            if p.is_dir() {
+                std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
+            } else if p.exists() {
+                std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+            }
+        }
+    }
+    let spec = a.shard;
+    let shard_lock_path = out.join("shards").join(format!("{}.lock", spec.stem()));
+    let Some(_shard_lock) = Lock::try_take(&shard_lock_path)? else {
+        bail!(
+            "{}: shard {spec} of this run is being written by another process ({}); wait for it to finish",
+            out.display(),
+            std::fs::read_to_string(&shard_lock_path).unwrap_or_default().trim()
+        );
+    };
+    for d in &docs {
+        if d.run_id != run_id || (d.index == spec.index && d.count == spec.count) {
+            continue;
+        }
+        if let Some(p) = d.participants.iter().find(|p| mine.contains(p)) {
+            if live(d)? {
+                bail!(
+                    "{}: participant {p} is being written by shard {} right now; two shards never write one participant's partitions \
+                     (the shards of one run share K: this is {spec})",
+                    out.display(),
+                    d.shard
+                );
+            }
+        }
+    }
+    stages.finish("run", &run_id, Outcome::Ok)?;
+    // The run keeps a copy of its cell, so the report does not depend on the dataset staying put.
+    crate::io::atomic::write_file(&out.join("cell.toml"), &cell_bytes)
+        .with_context(|| format!("writing {}", out.join("cell.toml").display()))?;
+    let shard_doc_path = out.join("shards").join(format!("{}.json", spec.stem()));
+    let mut shard_doc = ShardDoc {
+        header: Header::new(SHARD_FORMAT, SHARD_SCHEMA),
+        run_id: run_id.clone(),
+        dataset: a.dataset.to_string_lossy().into_owned(),
+        shard: spec.to_string(),
+        index: spec.index,
+        count: spec.count,
+        participants: mine.clone(),
+        all_participants: participants.clone(),
+        partition: assignment.clone(),
+        status: "running".into(),
+        outcome: None,
+        computed: 0,
+        skipped: 0,
+        run: None,
+    };
+    write_json(&shard_doc_path, &shard_doc)?;
+    let _dir_lock = if sharded {
+        drop(dir_lock);
+        None
+    } else {
+        Some(dir_lock)
+    };
+
     let mut warned = false;
-    let mut note = |o: Outcome| warned |= o == Outcome::Warnings;
-    // Every stage's detail lines go to run.log (and stderr with -v); the
+    let (mut computed, mut skipped) = (0usize, 0usize);
+    // Every stage's detail lines go to the log (and stderr with -v); the
     // terminal shows the stages and the summary.
-    let log_path = out.join("run.log");
+    let log_path = if sharded {
+        out.join("logs").join(format!("{}.log", spec.stem()))
+    } else {
+        out.join("run.log")
+    };
+    if let Some(d) = log_path.parent() {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
     let lines = Lines::to_log(&log_path, a.verbose)?;
     let stage = |what: &str| {
         lines.out(&format!("== {what}"));
@@ -108,31 +297,75 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             obs.stage(what);
         }
     };
+    if sharded {
+        lines.out(&format!(
+            "shard {spec} of run {}: participants {}",
+            short(&run_id),
+            if mine.is_empty() {
+                "(none)".to_string()
+            } else {
+                mine.join(", ")
+            }
+        ));
+    }
+    // Each participant's recordings, by content: part of its stage keys.
+    let mut pkeys = std::collections::BTreeMap::new();
+    for p in &mine {
+        let mut parts = vec![
+            run_id.clone(),
+            super::shard::code_id().to_string(),
+            p.clone(),
+        ];
+        for t in m.trials.iter().filter(|t| &t.participant == p) {
+            let r = InputRef::of(&root.join(&t.path))
+                .with_context(|| format!("hashing trial {} of participant {p}", t.index))?;
+            parts.push(format!("{} {} {}", t.path, r.bytes, r.sha256));
+        }
+        pkeys.insert(p.clone(), parts);
+    }
+    let key = |p: &str, unit: &str| -> String {
+        let mut v: Vec<&str> = pkeys[p].iter().map(String::as_str).collect();
+        v.push(unit);
+        key_of(&v)
+    };
+    let mut all_keys: Vec<String> = Vec::new();
 
     stage("learn");
-    note(super::learn::run(
-        &Learn {
-            dataset: a.dataset.clone(),
-            participant: None,
-            trials: None,
-            out: out.join("models"),
-            cell: Some(cell_path.clone()),
-            seed: a.seed,
-            init_components: 12,
-            learner: Default::default(),
-            batch: false,
-            force: true,
-            allow_outside_paths: a.allow_outside_paths,
-            worker: a.worker.clone(),
-            lines: lines.clone(),
-        },
-        &Quiet,
-    )?);
-    let participants = m.participants();
+    for p in &mine {
+        let (unit, k) = (format!("{p}/learn"), key(p, "learn"));
+        all_keys.push(k.clone());
+        if let Some(o) = stages.done(&unit, &k)? {
+            note(&mut warned, o);
+            skipped += 1;
+            continue;
+        }
+        stages.start(&unit)?;
+        let o = super::learn::run(
+            &Learn {
+                dataset: a.dataset.clone(),
+                participant: Some(p.clone()),
+                trials: None,
+                out: out.join("models"),
+                cell: Some(cell_path.clone()),
+                seed: a.seed,
+                init_components: 12,
+                learner: Default::default(),
+                batch: false,
+                force: true,
+                allow_outside_paths: a.allow_outside_paths,
+                worker: a.worker.clone(),
+                lines: lines.clone(),
+            },
+            &Quiet,
+        )?;
+        note(&mut warned, o);
+        stages.finish(&unit, &k, o)?;
+        computed += 1;
+    }
     let mut sims = Vec::new();
     let mut predicts = Vec::new();
     let mut model_refs = Vec::new();
-    for p in &participants {
+    for p in &mine {
         let mut learn: Vec<_> = m
             .trials
             .iter()
@@ -165,17 +398,24 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             worker: a.worker.clone(),
             lines: lines.clone(),
         };
-        predicts.push(Predict {
-            run: model(snap(last.index), None),
-            out: out_path(&out, &["predict", p])?,
-            mode: Mode::MomentMatching,
-            table_stride: 10,
-        });
+        predicts.push((
+            p.clone(),
+            Predict {
+                run: model(snap(last.index), None),
+                out: out_path(&out, &["predict", p])?,
+                mode: Mode::MomentMatching,
+                table_stride: 10,
+            },
+        ));
         let sim_dir = out_path(&out, &["sim", p])?;
-        let sim =
-            |run: ModelRun, dir: String, avoidance: Vec<Avoidance>, w: Option<String>| Simulate {
+        let mut group = |run: ModelRun,
+                         dir: String,
+                         avoidance: Vec<Avoidance>,
+                         w: Option<String>,
+                         edit: &dyn Fn(&mut Simulate)| {
+            let mut s = Simulate {
                 run,
-                out: sim_dir.join(dir),
+                out: sim_dir.join(&dir),
                 avoidance,
                 w,
                 mode: Mode::Adaptive,
@@ -192,6 +432,10 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
                 timings: false,
                 force: true,
             };
+            edit(&mut s);
+            sims.push((p.clone(), format!("{p}/sim/{dir}"), s));
+        };
+        let none = |_: &mut Simulate| {};
         // Learning trials 2.. (and the regular test trial): each with the
         // snapshot learned before it, as the system would have run then.
         let mut regular: Vec<_> = m
@@ -203,12 +447,13 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         // The first learning trial on the untrained system (the snapshot
         // before any trial), as the paper's first trial ran.
         if let Some(first) = regular.first().filter(|t| t.role == Role::Learn) {
-            sims.push(sim(
+            group(
                 model(snap(0), Some(first.index.to_string())),
                 format!("learning/trial_{:02}", first.index),
                 vec![Avoidance::Predicted],
                 None,
-            ));
+                &none,
+            );
         }
         for w in regular.windows(2) {
             let (prev, t) = (w[0], w[1]);
@@ -217,81 +462,105 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             } else {
                 last.index
             };
-            sims.push(sim(
+            group(
                 model(snap(before), Some(t.index.to_string())),
                 format!("learning/trial_{:02}", t.index),
                 vec![Avoidance::Predicted],
                 None,
-            ));
+                &none,
+            );
         }
-        let mut test = sim(
-            model(snap(last.index), None),
+        let last_model = || model(snap(last.index), None);
+        group(
+            last_model(),
             "test".into(),
             vec![Avoidance::Predicted, Avoidance::ConstantVariance],
             None,
+            &|s| s.viz = true,
         );
-        test.viz = true;
-        sims.push(test);
         // The constant-variance baseline again with Sigma_const matched to
         // the predictor's own regular-case variance (the paper's rule).
-        let mut matched = sim(
-            model(snap(last.index), None),
+        group(
+            last_model(),
             "test-matched".into(),
             vec![Avoidance::ConstantVariance],
             None,
+            &|s| s.sigma_const_m = Some(SigmaConst::Matched),
         );
-        matched.sigma_const_m = Some(SigmaConst::Matched);
-        sims.push(matched);
-        let mut ss = sim(
-            model(snap(last.index), None),
+        group(
+            last_model(),
             "safe-stop".into(),
             vec![Avoidance::Predicted],
             None,
+            &|s| s.safe_stop = true,
         );
-        ss.safe_stop = true;
-        sims.push(ss);
         // Beyond the paper: the separation constraint and link points, against the soft cost.
-        let mut sep = sim(
-            model(snap(last.index), None),
+        let sep = cell.params().task.min_separation_m;
+        group(
+            last_model(),
             "separation".into(),
             vec![Avoidance::Predicted],
             None,
+            &|s| s.separation_m = Some(sep),
         );
-        sep.separation_m = Some(cell.params().task.min_separation_m);
-        sims.push(sep);
-        let mut lp = sim(
-            model(snap(last.index), None),
+        group(
+            last_model(),
             "link-points".into(),
             vec![Avoidance::Predicted],
             None,
+            &|s| s.link_points = 2,
         );
-        lp.link_points = 2;
-        sims.push(lp);
         if !sweep.is_empty() {
-            sims.push(sim(
-                model(snap(last.index), None),
+            let ws = sweep
+                .iter()
+                .map(|w| w.to_string())
+                .collect::<Vec<_>>()
+                .join(",");
+            group(
+                last_model(),
                 "sweep".into(),
                 vec![Avoidance::Predicted],
-                Some(
-                    sweep
-                        .iter()
-                        .map(|w| w.to_string())
-                        .collect::<Vec<_>>()
-                        .join(","),
-                ),
-            ));
+                Some(ws),
+                &none,
+            );
         }
     }
     stage("predict");
-    for pa in predicts {
-        note(super::predict::run(&pa)?);
+    for (p, pa) in predicts {
+        let (unit, k) = (format!("{p}/predict"), key(&p, "predict"));
+        all_keys.push(k.clone());
+        if let Some(o) = stages.done(&unit, &k)? {
+            note(&mut warned, o);
+            skipped += 1;
+            continue;
+        }
+        stages.start(&unit)?;
+        let o = super::predict::run(&pa)?;
+        note(&mut warned, o);
+        stages.finish(&unit, &k, o)?;
+        computed += 1;
     }
-    stage(&format!("simulate ({} runs in parallel)", sims.len()));
-    let (total, done) = (sims.len() as u64, std::sync::atomic::AtomicU64::new(0));
-    let outcomes: Vec<Result<Outcome>> = sims
+    let mut todo = Vec::new();
+    for (p, unit, s) in sims {
+        let k = key(&p, &unit);
+        all_keys.push(k.clone());
+        match stages.done(&unit, &k)? {
+            Some(o) => {
+                note(&mut warned, o);
+                skipped += 1;
+            }
+            None => {
+                stages.start(&unit)?;
+                todo.push((unit, k, s));
+            }
+        }
+    }
+    stage(&format!("simulate ({} runs in parallel)", todo.len()));
+    let (total, done) = (todo.len() as u64, std::sync::atomic::AtomicU64::new(0));
+    let outcomes: Vec<Result<Outcome>> = todo
         .into_par_iter()
-        .map(|s| {
-            let o = simulate::run(&s, &Quiet);
+        .map(|(unit, k, s)| {
+            let o = simulate::run(&s, &Quiet).and_then(|o| stages.finish(&unit, &k, o).map(|()| o));
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             obs.progress(n, total, "simulate");
             o
@@ -299,13 +568,34 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         .collect();
     obs.finish();
     for o in outcomes {
-        note(o?);
+        note(&mut warned, o?);
+        computed += 1;
+    }
+    stage("tables");
+    for p in &mine {
+        let (unit, k) = (format!("{p}/tables"), key(p, "tables"));
+        all_keys.push(k.clone());
+        if stages.done(&unit, &k)?.is_some() {
+            skipped += 1;
+            continue;
+        }
+        stages.start(&unit)?;
+        let trials = m
+            .trials
+            .iter()
+            .filter(|t| &t.participant == p)
+            .map(|t| (t.path.clone(), t.index))
+            .collect();
+        let n = super::partitions::write_participant(&out, p, &trials, &run_id)?;
+        lines.out(&format!("participant {p}: {n} partition files"));
+        stages.finish(&unit, &k, Outcome::Ok)?;
+        computed += 1;
     }
     let doc = RunDoc {
         header: Header::new(RUN_FORMAT, RUN_SCHEMA),
         command: "coworker run".into(),
         dataset: a.dataset.to_string_lossy().into_owned(),
-        manifest: InputRef::of(&mpath)?,
+        manifest: manifest_ref,
         cell: InputRef {
             path: cell_path.to_string_lossy().into_owned(),
             ..InputRef::of(&cell_path)?
@@ -313,7 +603,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         seed: a.seed,
         w: cell_w,
         sweep,
-        participants,
+        participants: participants.clone(),
         models: model_refs,
         parameters: cell.params().clone(),
         stages: Stages {
@@ -323,21 +613,64 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             report: "report".into(),
         },
     };
-    write_json(&out.join("run.json"), &doc)?;
-    stage("report");
-    let summary = report::run(&Report {
-        run_dir: out.clone(),
-        out: None,
-        compare: None,
-        lines: lines.clone(),
-    })?;
-    note(summary.outcome);
+    shard_doc.status = "done".into();
+    shard_doc.outcome = Some(super::shard::outcome_name(Outcome::from_warned(warned)).into());
+    shard_doc.computed = computed;
+    shard_doc.skipped = skipped;
+    shard_doc.run = Some(doc.clone());
+    write_json(&shard_doc_path, &shard_doc)?;
+    let mut report = None;
+    if !sharded {
+        write_if_changed(&out.join("run.json"), &doc)?;
+        let k = key_of(&all_keys.iter().map(String::as_str).collect::<Vec<_>>());
+        match stages.done("report", &k)? {
+            Some(o) if computed == 0 && out.join("report/index.html").is_file() => {
+                note(&mut warned, o);
+                skipped += 1;
+            }
+            _ => {
+                stages.start("report")?;
+                stage("report");
+                let summary = report::run(&Report {
+                    run_dir: out.clone(),
+                    out: None,
+                    compare: None,
+                    lines: lines.clone(),
+                })?;
+                note(&mut warned, summary.outcome);
+                stages.finish("report", &k, summary.outcome)?;
+                computed += 1;
+                report = Some(summary);
+            }
+        }
+    }
     Ok(RunSummary {
         dir: out,
         log: log_path,
-        report: summary,
+        report,
         outcome: Outcome::from_warned(warned),
+        shard: spec,
+        participants: mine,
+        computed,
+        skipped,
     })
+}
+
+fn note(warned: &mut bool, o: Outcome) {
+    *warned |= o == Outcome::Warnings;
+}
+
+/// Writes `run.json` unless it already holds the same document (a rerun
+/// that changes nothing leaves it untouched).
+pub fn write_if_changed(path: &Path, doc: &RunDoc) -> Result<()> {
+    let same = crate::pipeline::files::read_json::<RunDoc>(path, RUN_FORMAT, RUN_SCHEMA)
+        .ok()
+        .and_then(|old| Some(serde_json::to_value(&old).ok()? == serde_json::to_value(doc).ok()?))
+        .unwrap_or(false);
+    if same {
+        return Ok(());
+    }
+    write_json(path, doc)
 }
 
 /// Parses a comma-separated list of weights >= 0.

@@ -233,6 +233,12 @@ pub fn run(a: &Report) -> Result<ReportSummary> {
         let out = a.out.clone().unwrap_or_else(|| a.run_dir.join("report"));
         return audit::render(&a.run_dir, &out, &a.lines);
     }
+    // A directory of shards: their run documents merged into run.json once
+    // every participant is done.
+    if !crate::pipeline::shard::shard_docs(&a.run_dir)?.is_empty() {
+        let doc = crate::pipeline::shard::merge(&a.run_dir)?;
+        crate::pipeline::run::write_if_changed(&a.run_dir.join("run.json"), &doc)?;
+    }
     let run = load(&a.run_dir)?;
     let out_dir = a.out.clone().unwrap_or_else(|| run.dir.join("report"));
     let other = a.compare.as_deref().map(load).transpose()?;

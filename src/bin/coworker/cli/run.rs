@@ -8,7 +8,9 @@ use std::path::PathBuf;
 pub struct RunArgs {
     /// Dataset directory (with manifest.toml and cell.toml).
     pub dataset: PathBuf,
-    /// Run directory (default: reports/<dataset directory name>); a previous run there is replaced.
+    /// Run directory (default: reports/<dataset directory name>). A rerun of the same run
+    /// skips the stages that are up to date (and resumes a run killed part-way); a run of
+    /// another dataset, cell or seed replaces the one there.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Cell file (default: the dataset's cell.toml).
@@ -20,9 +22,16 @@ pub struct RunArgs {
     /// Weights w of the sweep besides the cell's (comma-separated).
     #[arg(long, default_value = "0,10,50,200")]
     pub sweep: String,
-    /// Use --out even if it is not a run directory.
+    /// Recompute every stage, even those whose inputs, parameters and code
+    /// are unchanged; also use --out if it is not a run directory or holds
+    /// another run's shards.
     #[arg(long)]
     pub force: bool,
+    /// Run shard I of K (I from 0): the participants a deterministic
+    /// partition of the manifest gives it, balanced by recording count.
+    /// `coworker report DIR` merges the shards once all are done.
+    #[arg(long, value_name = "I/K")]
+    pub shard: Option<coworker::pipeline::shard::ShardSpec>,
     /// Also print every stage's detail lines (per trial, per run) to stderr;
     /// they are always in <out>/run.log.
     #[arg(short, long)]

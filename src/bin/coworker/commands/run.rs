@@ -17,14 +17,40 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         verbose: a.verbose,
         allow_outside_paths: a.allow_outside_paths,
         worker: a.who.into(),
+        shard: a
+            .shard
+            .unwrap_or(coworker::pipeline::shard::ShardSpec::WHOLE),
     };
     let s = coworker::pipeline::run::run(&p, &Bar::new("simulate"))?;
-    print_summary(&s.report);
-    println!(
-        "run written to {} (report: {})",
-        s.dir.display(),
-        s.report.index.display()
-    );
+    match &s.report {
+        Some(r) => {
+            print_summary(r);
+            println!(
+                "run written to {} (report: {})",
+                s.dir.display(),
+                r.index.display()
+            );
+        }
+        None if s.shard.count > 1 => println!(
+            "shard {} written to {} (participants: {}; {} stages computed, {} up to date); \
+             once every shard is done: coworker report {}",
+            s.shard,
+            s.dir.display(),
+            if s.participants.is_empty() { "none".into() } else { s.participants.join(", ") },
+            s.computed,
+            s.skipped,
+            s.dir.display()
+        ),
+        None => println!(
+            "nothing to do: the run in {} is complete and up to date ({} stages skipped); report: {}",
+            s.dir.display(),
+            s.skipped,
+            s.dir.join("report/index.html").display()
+        ),
+    }
+    if s.report.is_some() && s.skipped > 0 {
+        println!("{} stages up to date, {} computed", s.skipped, s.computed);
+    }
     println!("every stage's lines: {}", s.log.display());
     Ok(s.outcome)
 }
