@@ -250,6 +250,22 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         }
     }
     stages.finish("run", &run_id, Outcome::Ok)?;
+    // A process killed while writing leaves its atomic writes' temporary
+    // siblings; this shard owns its participants' directories, so it
+    // removes them there.
+    for p in &mine {
+        for d in [
+            vec!["models", p.as_str()],
+            vec!["predict", p],
+            vec!["sim", p],
+            vec!["stages", p],
+        ] {
+            remove_temporaries(&out_path(&out, &d)?)?;
+        }
+        for t in super::partitions::TABLES {
+            remove_temporaries(&out_path(&out, &[t, &format!("participant={p}")])?)?;
+        }
+    }
     // The run keeps a copy of its cell, so the report does not depend on the dataset staying put.
     crate::io::atomic::write_file(&out.join("cell.toml"), &cell_bytes)
         .with_context(|| format!("writing {}", out.join("cell.toml").display()))?;
@@ -654,6 +670,34 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         computed,
         skipped,
     })
+}
+
+/// Removes the temporary files of interrupted atomic writes under `dir`
+/// (files and directories `.<name>.tmp-<pid>-<n>`, see [`crate::io::atomic`]).
+fn remove_temporaries(dir: &Path) -> Result<()> {
+    if !dir.is_dir() {
+        return Ok(());
+    }
+    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let p = e
+            .with_context(|| format!("reading {}", dir.display()))?
+            .path();
+        let temporary = p.file_name().is_some_and(|n| {
+            let n = n.to_string_lossy();
+            n.starts_with('.') && n.contains(".tmp-")
+        });
+        match (temporary, p.is_dir()) {
+            (true, true) => std::fs::remove_dir_all(&p),
+            (true, false) => std::fs::remove_file(&p),
+            (false, true) => {
+                remove_temporaries(&p)?;
+                Ok(())
+            }
+            (false, false) => Ok(()),
+        }
+        .with_context(|| format!("removing {}", p.display()))?;
+    }
+    Ok(())
 }
 
 fn note(warned: &mut bool, o: Outcome) {

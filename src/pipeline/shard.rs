@@ -86,13 +86,14 @@ impl FromStr for ShardSpec {
     fn from_str(s: &str) -> Result<Self> {
         let (i, k) = s
             .split_once('/')
-            .with_context(|| format!("--shard {s:?}: expected I/K, e.g. 0/5"))?;
+            .with_context(|| format!("expected I/K, e.g. 0/5, not {s:?}"))?;
         let num = |v: &str, what: &str| -> Result<u32> {
             v.trim()
                 .parse::<u32>()
-                .with_context(|| format!("--shard {s:?}: {what} {v:?} is not a whole number >= 0"))
+                .map_err(|_| anyhow::anyhow!("{what} {v:?} is not a whole number >= 0"))
         };
-        Self::new(num(i, "index")?, num(k, "count")?).with_context(|| format!("--shard {s:?}"))
+        // Flat messages: clap prints an error's outermost line only.
+        Self::new(num(i, "index")?, num(k, "count")?)
     }
 }
 

@@ -595,7 +595,9 @@ fn run_is_byte_identical_across_thread_counts() {
     let out = d.path().join("run");
     let chain = |threads: &str| {
         let o = Command::new(BIN)
-            .args(["run", &s(&data), "--out", &s(&out)])
+            // --force: the second run recomputes every stage instead of
+            // skipping them as up to date.
+            .args(["run", &s(&data), "--out", &s(&out), "--force"])
             .env("RAYON_NUM_THREADS", threads)
             .current_dir(root())
             .output()
@@ -620,8 +622,12 @@ fn run_is_byte_identical_across_thread_counts() {
         for p in e {
             if p.is_dir() {
                 collect(&p, out);
-            } else if p.file_name().is_some_and(|n| n != "run.log") {
-                // run.log holds the stages' lines in completion order.
+            } else if p
+                .file_name()
+                .is_some_and(|n| n != "run.log" && !n.to_string_lossy().ends_with(".lock"))
+            {
+                // run.log holds the stages' lines in completion order; a
+                // lock file names the process that held it.
                 out.push(p);
             }
         }

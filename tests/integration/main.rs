@@ -20,6 +20,7 @@ mod plan;
 mod planner_reference;
 mod predictor;
 mod recordings;
+mod scale;
 mod simulate;
 mod trackers;
 mod untrusted;

@@ -235,7 +235,11 @@ pub fn run(a: &Report) -> Result<ReportSummary> {
     }
     // A directory of shards: their run documents merged into run.json once
     // every participant is done.
-    if !crate::pipeline::shard::shard_docs(&a.run_dir)?.is_empty() {
+    // (An unsharded run wrote its own run.json.)
+    if crate::pipeline::shard::shard_docs(&a.run_dir)?
+        .iter()
+        .any(|(_, d)| d.count > 1)
+    {
         let doc = crate::pipeline::shard::merge(&a.run_dir)?;
         crate::pipeline::run::write_if_changed(&a.run_dir.join("run.json"), &doc)?;
     }
