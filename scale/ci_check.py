@@ -48,35 +48,47 @@ def compare_reports(single, sharded):
     print(f"report: {len(names)} tables equal byte for byte")
 
 
-def compare_partitions(single, sharded):
+def readings(run_dir, table):
+    """The table read four ways: DuckDB as it infers the keys (trial=03
+    stays VARCHAR, its detection keeps leading zeros; trial=10 is BIGINT), DuckDB with
+    hive_types BIGINT, pyarrow as it infers them (int32) and pyarrow with a
+    string schema for the exact partition names. Each: (types of the keys,
+    rows sorted)."""
     import duckdb
+    import pyarrow as pa
+    import pyarrow.dataset as ds
 
+    out = {}
     con = duckdb.connect()
+    for name, opts in (("duckdb", ""), ("duckdb_bigint", ", hive_types = {'participant': VARCHAR, 'trial': BIGINT}")):
+        r = con.sql(f"SELECT * FROM read_parquet('{run_dir}/{table}/*/*/*.parquet', hive_partitioning = true{opts})")
+        types = dict(zip(r.columns, (str(t) for t in r.types)))
+        out[name] = ((types["participant"], types["trial"]), sorted(r.fetchall(), key=repr))
+    for name, part in (("pyarrow", "hive"),
+                       ("pyarrow_string", ds.partitioning(pa.schema([("participant", pa.string()), ("trial", pa.string())]),
+                                                          flavor="hive"))):
+        t = ds.dataset(f"{run_dir}/{table}", format="parquet", partitioning=part).to_table()
+        rows = sorted((tuple(r.values()) for r in t.to_pylist()), key=repr)
+        out[name] = ((str(t.schema.field("participant").type), str(t.schema.field("trial").type)), rows)
+    return out
+
+
+def compare_partitions(single, sharded):
+    # DuckDB's own detection reads trial=03 as VARCHAR (it keeps leading
+    # zeros) but trial=10 as BIGINT: pass hive_types for a stable type.
+    want = {"duckdb": None, "duckdb_bigint": ("VARCHAR", "BIGINT"),
+            "pyarrow": ("string", "int32"), "pyarrow_string": ("string", "string")}
     for t in TABLES:
-        for typed in (False, True):
-            opts = "hive_partitioning = true"
-            if typed:
-                opts += ", hive_types = {'participant': VARCHAR, 'trial': VARCHAR}"
-            q = lambda d: con.sql(f"SELECT * FROM read_parquet('{d}/{t}/*/*/*.parquet', {opts})")
-            ra, rb = q(single), q(sharded)
-            cols = ra.columns
-            if cols != rb.columns:
-                fail(f"{t}: columns differ: {cols} vs {rb.columns}")
-            key = ", ".join(f'"{c}"' for c in cols)
-            rows_a = ra.order(key).fetchall()
-            rows_b = rb.order(key).fetchall()
-            if not rows_a:
+        a, b = readings(single, t), readings(sharded, t)
+        for name, (types, rows) in a.items():
+            if want[name] is not None and types != want[name]:
+                fail(f"{t}: {name} reads the keys as {types}, expected {want[name]}")
+            if not rows:
                 fail(f"{single}/{t}: no rows")
-            if rows_a != rows_b:
-                diff = next(i for i, (x, y) in enumerate(zip(rows_a, rows_b)) if x != y) if len(rows_a) == len(rows_b) else None
-                fail(f"{t}: {len(rows_a)} vs {len(rows_b)} rows; first difference at {diff}")
-            trial_type = dict(zip(cols, ra.types))["trial"]
-            want = "VARCHAR" if typed else "BIGINT"
-            if str(trial_type) != want:
-                fail(f"{t}: trial read as {trial_type}, expected {want}")
-            if typed and not all(len(r[cols.index("trial")]) == 2 for r in rows_a):
-                fail(f"{t}: trial strings are not the two-digit partition names")
-        print(f"{t}: {len(rows_a)} rows equal row for row (trial as BIGINT and as VARCHAR)")
+            if b[name] != (types, rows):
+                fail(f"{t}: {name}: the sharded run's {len(b[name][1])} rows differ from the single run's {len(rows)}")
+        print(f"{t}: {len(a['duckdb'][1])} rows equal row for row, read by DuckDB and pyarrow "
+              f"(trial as {', '.join(f'{n} {a[n][0][1]}' for n in want)})")
 
 
 def shard_docs(run_dir):
@@ -90,7 +102,7 @@ def killer(shard, count, run_dir, state):
     t0 = time.monotonic()
     while time.monotonic() - t0 < 600 and not state.get("stop"):
         if log.is_file() and "== simulate" in log.read_text(errors="replace"):
-            out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
+            out = subprocess.run(["pgrep", "-f", "--", pattern], capture_output=True, text=True).stdout.split()
             for pid in out:
                 cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
                 if cmdline and cmdline[0].endswith(b"coworker") and b"run" in cmdline:
@@ -105,7 +117,8 @@ def killer(shard, count, run_dir, state):
 def check_ray(a):
     out = Path(a.work) / "ray"
     driver = [sys.executable, str(HERE / "ray_run.py"), a.dataset, "--out", str(out), "--shards", str(a.shards),
-              "--coworker", a.coworker, "--summary-json", str(Path(a.work) / "ray-summary.json")]
+              "--coworker", a.coworker, "--address", a.ray_address,
+              "--summary-json", str(Path(a.work) / "ray-summary.json")]
     victim = a.shards // 2
     state = {}
     th = threading.Thread(target=killer, args=(victim, a.shards, out, state), daemon=True)
@@ -161,6 +174,7 @@ def main():
     ap.add_argument("--single", required=True, help="the single-machine run directory of the dataset")
     ap.add_argument("--work", required=True)
     ap.add_argument("--shards", type=int, default=5)
+    ap.add_argument("--ray-address", default="auto", help="the Ray cluster (ray check)")
     a = ap.parse_args()
     a.coworker = os.path.abspath(a.coworker)
     a.dataset = os.path.abspath(a.dataset)

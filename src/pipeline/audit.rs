@@ -13,6 +13,7 @@
 //! recording: samples, minimum separation and when, time below
 //! `task.min_separation_m`, findings, clock skew, robot gaps).
 
+use super::shard::{key_of, partition, short, Lock, ShardSpec};
 use super::{Lines, Outcome, Progress};
 use crate::audit::deliveries::{self, Arrival, Delivery};
 use crate::audit::{self, abnormal, Finding, Row, Setup};
@@ -60,6 +61,47 @@ pub struct Audit {
     pub allow_outside_paths: bool,
     /// Where the summary lines go.
     pub lines: Lines,
+    /// This process's shard of the recordings (whole participants; bare
+    /// recordings each on their own), [`ShardSpec::WHOLE`] for all.
+    pub shard: ShardSpec,
+}
+
+/// Format of an audit shard's document (`shards/audit-shard-I-of-K.json`).
+pub const AUDIT_SHARD_FORMAT: &str = "coworker.audit-shard";
+/// Its schema version.
+pub const AUDIT_SHARD_SCHEMA: u32 = 1;
+
+/// What one shard of a sharded audit leaves: its part of the summary, and
+/// where each of its recordings stands in the whole audit's order.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct AuditShardDoc {
+    /// Format, schema, writer.
+    #[serde(flatten)]
+    pub header: super::files::Header,
+    /// The audit's identity: the inputs as given, the cell, the model and
+    /// the flags (shards of one audit share it).
+    pub audit_id: String,
+    /// This shard's key: the identity, the code and its recordings'
+    /// contents (a rerun with the same key does nothing).
+    pub key: String,
+    /// The inputs as given (for the command that reruns a shard).
+    pub inputs: Vec<String>,
+    /// `I/K`.
+    pub shard: String,
+    /// I.
+    pub index: u32,
+    /// K.
+    pub count: u32,
+    /// Every owner (participant, or `recording=<stem>`) in input order.
+    pub all_owners: Vec<String>,
+    /// Every shard's owners.
+    pub partition: Vec<Vec<String>>,
+    /// Each of this shard's recordings' position in the whole audit.
+    pub order: Vec<usize>,
+    /// `ok` or `warnings`.
+    pub outcome: String,
+    /// The summary of this shard's recordings.
+    pub summary: AuditSummary,
 }
 
 /// The cell, the reading options and the model of an audit.
@@ -80,6 +122,8 @@ type Track = (String, Vec<(i64, [f64; 2])>);
 struct Job {
     path: PathBuf,
     partition: Vec<String>,
+    /// Whose it is, for sharding: the participant, or the bare recording's partition.
+    owner: String,
 }
 
 /// The audit of one recording, as `audit-summary.json` lists it.
@@ -192,6 +236,7 @@ fn jobs(inputs: &[PathBuf]) -> Result<Vec<Job>> {
                         format!("participant={}", t.participant),
                         format!("trial={:02}", t.index),
                     ],
+                    owner: t.participant.clone(),
                 });
             }
         } else {
@@ -203,9 +248,11 @@ fn jobs(inputs: &[PathBuf]) -> Result<Vec<Job>> {
                 .trim_end_matches(".mcap")
                 .trim_end_matches(".bag")
                 .trim_end_matches(".db3");
+            let part = format!("recording={}", crate::report::html::slug(stem));
             out.push(Job {
                 path: i.clone(),
-                partition: vec![format!("recording={}", crate::report::html::slug(stem))],
+                partition: vec![part.clone()],
+                owner: part,
             });
         }
     }
@@ -219,12 +266,29 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
         bail!("audit needs at least one recording or dataset");
     }
     let summary_path = a.out.join("audit-summary.json");
-    if summary_path.exists() && !a.force {
+    let sharded = a.shard.count > 1;
+    if summary_path.exists() && !a.force && !sharded {
         bail!(
             "{} already exists; pass --force to replace the audit there",
             summary_path.display()
         );
     }
+    // Shards: whole owners (participants; a bare recording is its own),
+    // balanced by recording count.
+    let mut owners: Vec<(String, usize)> = Vec::new();
+    for j in &jobs {
+        match owners.iter_mut().find(|o| o.0 == j.owner) {
+            Some(o) => o.1 += 1,
+            None => owners.push((j.owner.clone(), 1)),
+        }
+    }
+    let assignment = partition(&owners, a.shard.count);
+    let mine_owners = assignment[a.shard.index as usize].clone();
+    let (order, jobs): (Vec<usize>, Vec<Job>) = jobs
+        .into_iter()
+        .enumerate()
+        .filter(|(_, j)| mine_owners.contains(&j.owner))
+        .unzip();
     let dataset = a
         .inputs
         .iter()
@@ -261,6 +325,73 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
         max_gap_ns: (p.ssm.max_gap_s * 1e9) as i64,
     };
     let arm = crate::arm::Arm::from_cell(&ctx.cell);
+    // A shard: its identity, its key, its lock; a rerun with the same key
+    // does nothing.
+    let mut shard_ctx = None;
+    if sharded {
+        let cell_path = super::dataset_cell(a.cell.as_deref(), dataset.map(PathBuf::as_path));
+        let file_sha = |p: &Path| -> Result<String> {
+            Ok(crate::io::manifest::InputRef::of(p)
+                .with_context(|| format!("hashing {}", p.display()))?
+                .sha256)
+        };
+        let inputs: Vec<String> = a.inputs.iter().map(|i| i.display().to_string()).collect();
+        let mut id_parts = vec!["coworker.audit".to_string()];
+        id_parts.extend(inputs.iter().cloned());
+        id_parts.push(match &cell_path {
+            Some(c) => file_sha(c)?,
+            None => "built-in cell".into(),
+        });
+        id_parts.push(match &a.model {
+            Some(m) => file_sha(m)?,
+            None => "no model".into(),
+        });
+        id_parts.push(format!(
+            "{:?} {} {}",
+            a.worker, a.viz, a.allow_outside_paths
+        ));
+        let audit_id = key_of(&id_parts.iter().map(String::as_str).collect::<Vec<_>>());
+        let mut key_parts = vec![audit_id.clone(), super::shard::code_id().to_string()];
+        for j in &jobs {
+            key_parts.push(format!("{} {}", j.path.display(), file_sha(&j.path)?));
+        }
+        let key = key_of(&key_parts.iter().map(String::as_str).collect::<Vec<_>>());
+        let stem = format!("audit-{}", a.shard.stem());
+        let doc_path = a.out.join("shards").join(format!("{stem}.json"));
+        let lock_path = a.out.join("shards").join(format!("{stem}.lock"));
+        let Some(lock) = Lock::try_take(&lock_path)? else {
+            bail!(
+                "{}: audit shard {} is being written by another process ({}); wait for it to finish",
+                a.out.display(),
+                a.shard,
+                std::fs::read_to_string(&lock_path).unwrap_or_default().trim()
+            );
+        };
+        for (p, d) in audit_shard_docs(&a.out)? {
+            if d.audit_id != audit_id && !a.force {
+                bail!(
+                    "{} holds another audit's shard ({}, audit {}) than this one ({}); choose another --out, or pass --force",
+                    a.out.display(),
+                    p.display(),
+                    short(&d.audit_id),
+                    short(&audit_id)
+                );
+            }
+            if d.index == a.shard.index && d.count == a.shard.count && d.key == key && !a.force {
+                a.lines.out(&format!(
+                    "audit shard {} is up to date ({} recordings); nothing to do",
+                    a.shard,
+                    d.summary.recordings.len()
+                ));
+                return Ok(if d.outcome == "warnings" {
+                    Outcome::Warnings
+                } else {
+                    Outcome::Ok
+                });
+            }
+        }
+        shard_ctx = Some((audit_id, key, inputs, doc_path, lock));
+    }
     let done = std::sync::atomic::AtomicU64::new(0);
     use rayon::prelude::*;
     let results: Vec<Result<RecordingAudit>> = jobs
@@ -314,9 +445,127 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
         model: a.model.as_ref().map(|m| m.display().to_string()),
         recordings,
     };
-    super::files::write_json(&summary_path, &s)?;
+    match shard_ctx {
+        None => {
+            // An unsharded audit replaces the shards of an earlier one.
+            for (p, _) in audit_shard_docs(&a.out)? {
+                std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+            }
+            super::files::write_json(&summary_path, &s)?
+        }
+        Some((audit_id, key, inputs, doc_path, _lock)) => {
+            super::files::write_json(
+                &doc_path,
+                &AuditShardDoc {
+                    header: super::files::Header::new(AUDIT_SHARD_FORMAT, AUDIT_SHARD_SCHEMA),
+                    audit_id,
+                    key,
+                    inputs,
+                    shard: a.shard.to_string(),
+                    index: a.shard.index,
+                    count: a.shard.count,
+                    all_owners: owners.into_iter().map(|o| o.0).collect(),
+                    partition: assignment,
+                    order,
+                    outcome: super::shard::outcome_name(Outcome::from_warned(warned)).into(),
+                    summary: s,
+                },
+            )?;
+            a.lines.out(&format!(
+                "audit shard {} written to {} (owners: {}); once every shard is done: coworker report {}",
+                a.shard,
+                a.out.display(),
+                if mine_owners.is_empty() {
+                    "none".to_string()
+                } else {
+                    mine_owners.join(", ")
+                },
+                a.out.display()
+            ));
+        }
+    }
     bar.finish();
     Ok(Outcome::from_warned(warned))
+}
+
+/// The audit shard documents under `dir/shards`, by file name.
+pub fn audit_shard_docs(dir: &Path) -> Result<Vec<(PathBuf, AuditShardDoc)>> {
+    let d = dir.join("shards");
+    if !d.is_dir() {
+        return Ok(Vec::new());
+    }
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&d)
+        .with_context(|| format!("reading {}", d.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().is_some_and(|x| x == "json")
+                && p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("audit-shard-"))
+        })
+        .collect();
+    names.sort();
+    names
+        .into_iter()
+        .map(|p| {
+            let doc = super::files::read_json(&p, AUDIT_SHARD_FORMAT, AUDIT_SHARD_SCHEMA)?;
+            Ok((p, doc))
+        })
+        .collect()
+}
+
+/// The audit summary of a directory of audit shards (None: no shards):
+/// every shard of one audit, every owner in a shard; the recordings in the
+/// whole audit's order, so it equals the unsharded audit's summary.
+pub fn merge_shards(dir: &Path) -> Result<Option<AuditSummary>> {
+    let docs = audit_shard_docs(dir)?;
+    let Some((first_path, first)) = docs.first() else {
+        return Ok(None);
+    };
+    for (p, d) in &docs {
+        if d.audit_id != first.audit_id {
+            bail!(
+                "{}: audit shards of two different audits: {} is audit {}, {} is audit {}; put each audit in its own directory",
+                dir.display(),
+                first_path.display(),
+                short(&first.audit_id),
+                p.display(),
+                short(&d.audit_id)
+            );
+        }
+    }
+    // Every shard document present (of any K: the recordings' order is
+    // the audit's, the same for every K) contributes its recordings.
+    let mut rows: Vec<(usize, RecordingAudit)> = Vec::new();
+    let mut covered: std::collections::BTreeSet<&String> = Default::default();
+    for (_, d) in &docs {
+        covered.extend(d.partition.get(d.index as usize).into_iter().flatten());
+        rows.extend(
+            d.order
+                .iter()
+                .copied()
+                .zip(d.summary.recordings.iter().cloned()),
+        );
+    }
+    if let Some(missing) = first.all_owners.iter().find(|o| !covered.contains(o)) {
+        let i = first
+            .partition
+            .iter()
+            .position(|s| s.contains(missing))
+            .unwrap_or(0);
+        bail!(
+            "{}: {missing} is not audited: audit shard {i}/{} has not finished; rerun it: coworker audit {} --shard {i}/{} --out {}",
+            dir.display(),
+            first.count,
+            first.inputs.join(" "),
+            first.count,
+            dir.display()
+        );
+    }
+    rows.sort_by_key(|r| r.0);
+    rows.dedup_by_key(|r| r.0);
+    let mut s = first.summary.clone();
+    s.recordings = rows.into_iter().map(|r| r.1).collect();
+    Ok(Some(s))
 }
 
 fn audit_one(

@@ -293,10 +293,14 @@ pub struct Lines {
 }
 
 impl Lines {
-    /// Lines into `path` (created or truncated), echoed to stderr when `verbose`.
+    /// Lines appended to `path` (created if missing, so a rerun or a
+    /// resumed run keeps the earlier lines), echoed to stderr when `verbose`.
     pub fn to_log(path: &Path, verbose: bool) -> Result<Self> {
-        let f =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
         Ok(Self {
             log: Some(std::sync::Arc::new(std::sync::Mutex::new(f))),
             verbose,

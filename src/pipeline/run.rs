@@ -194,7 +194,11 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
                 .join(format!("{}.lock", ShardSpec::new(d.index, d.count)?.stem())),
         )
     };
-    if prev_id.as_deref() != Some(run_id.as_str()) && holds_run(&out) {
+    // A previous run: its identity mark, or the run.json of a run written
+    // before stage keys (a directory with only logs/, e.g. made by a job
+    // scheduler for its output files, holds none).
+    let previous = prev_id.is_some() || out.join("run.json").is_file() || !docs.is_empty();
+    if prev_id.as_deref() != Some(run_id.as_str()) && previous {
         // Another run (another dataset, cell, seed, ...) is there.
         if sharded && !a.force {
             bail!(
@@ -313,17 +317,20 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             obs.stage(what);
         }
     };
-    if sharded {
-        lines.out(&format!(
-            "shard {spec} of run {}: participants {}",
-            short(&run_id),
-            if mine.is_empty() {
-                "(none)".to_string()
-            } else {
-                mine.join(", ")
-            }
-        ));
-    }
+    // The log is appended to (a rerun keeps the earlier lines): each
+    // invocation starts with what it is.
+    lines.out(&format!(
+        "== {} run {} --out {}: shard {spec} of run {}, participants {}",
+        crate::WRITTEN_BY,
+        a.dataset.display(),
+        out.display(),
+        short(&run_id),
+        if mine.is_empty() {
+            "(none)".to_string()
+        } else {
+            mine.join(", ")
+        }
+    ));
     // Each participant's recordings, by content: part of its stage keys.
     let mut pkeys = std::collections::BTreeMap::new();
     for p in &mine {
@@ -350,7 +357,8 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     for p in &mine {
         let (unit, k) = (format!("{p}/learn"), key(p, "learn"));
         all_keys.push(k.clone());
-        if let Some(o) = stages.done(&unit, &k)? {
+        let output = out_path(&out, &["models", p, "learning_curve.json"])?;
+        if let Some(o) = up_to_date(&stages, &unit, &k, &output)? {
             note(&mut warned, o);
             skipped += 1;
             continue;
@@ -545,7 +553,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     for (p, pa) in predicts {
         let (unit, k) = (format!("{p}/predict"), key(&p, "predict"));
         all_keys.push(k.clone());
-        if let Some(o) = stages.done(&unit, &k)? {
+        if let Some(o) = up_to_date(&stages, &unit, &k, &pa.out.join("metrics.json"))? {
             note(&mut warned, o);
             skipped += 1;
             continue;
@@ -560,7 +568,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     for (p, unit, s) in sims {
         let k = key(&p, &unit);
         all_keys.push(k.clone());
-        match stages.done(&unit, &k)? {
+        match up_to_date(&stages, &unit, &k, &s.out.join("simulate-summary.json"))? {
             Some(o) => {
                 note(&mut warned, o);
                 skipped += 1;
@@ -591,7 +599,8 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     for p in &mine {
         let (unit, k) = (format!("{p}/tables"), key(p, "tables"));
         all_keys.push(k.clone());
-        if stages.done(&unit, &k)?.is_some() {
+        let output = out_path(&out, &["deliveries", &format!("participant={p}")])?;
+        if up_to_date(&stages, &unit, &k, &output)?.is_some() {
             skipped += 1;
             continue;
         }
@@ -698,6 +707,12 @@ fn remove_temporaries(dir: &Path) -> Result<()> {
         .with_context(|| format!("removing {}", p.display()))?;
     }
     Ok(())
+}
+
+/// The stored outcome of `unit` if its mark holds `key` and its main
+/// output is still there (a deleted output is recomputed).
+fn up_to_date(stages: &Marks, unit: &str, key: &str, output: &Path) -> Result<Option<Outcome>> {
+    Ok(stages.done(unit, key)?.filter(|_| output.exists()))
 }
 
 fn note(warned: &mut bool, o: Outcome) {

@@ -146,10 +146,15 @@ fn hex(b: &[u8]) -> String {
 pub fn code_id() -> &'static str {
     static ID: std::sync::OnceLock<String> = std::sync::OnceLock::new();
     ID.get_or_init(|| {
+        // Streamed: the executable is tens of MB.
         let exe = std::env::current_exe()
             .ok()
-            .and_then(|p| std::fs::read(p).ok())
-            .map(|b| hex(&Sha256::digest(&b)))
+            .and_then(|p| std::fs::File::open(p).ok())
+            .and_then(|mut f| {
+                let mut h = Sha256::new();
+                std::io::copy(&mut f, &mut h).ok()?;
+                Some(hex(&h.finalize()))
+            })
             .unwrap_or_else(|| "unknown-executable".into());
         format!("{} {exe}", crate::WRITTEN_BY)
     })

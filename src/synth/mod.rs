@@ -82,7 +82,7 @@ pub enum SynthError {
 /// Generation parameters (unchecked).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SynthParams {
-    /// Number of participants (named A, B, C, ...).
+    /// Number of participants (named A, B, C, ..., Z, AA, AB, ...).
     pub participants: usize,
     /// Regular trials per participant; the last is the held-back test trial.
     pub regular: usize,
@@ -148,8 +148,11 @@ impl SynthParams {
                 reason: reason.into(),
             })
         };
-        if !(1..=26).contains(&self.participants) {
-            return bad("participants", "must be in 1..=26");
+        if !(1..=MAX_PARTICIPANTS).contains(&self.participants) {
+            return bad(
+                "participants",
+                "must be in 1..=702 (named A..Z, then AA..ZZ)",
+            );
         }
         if !(1..=1000).contains(&self.regular) {
             return bad("regular", "must be in 1..=1000");
@@ -349,12 +352,27 @@ fn perp(a: V2, b: V2) -> V2 {
     V2::new(-d.y / n, d.x / n)
 }
 
+/// Most participants `synth` names: A..Z, then AA..ZZ.
+pub const MAX_PARTICIPANTS: usize = 26 + 26 * 26;
+
+/// The name of participant `i` (from 0): A..Z, then AA, AB, ..., ZZ (as
+/// spreadsheet columns), so small datasets keep their one-letter names.
+pub fn participant_name(i: usize) -> String {
+    let letter = |k: usize| char::from(b'A' + (k % 26) as u8);
+    if i < 26 {
+        letter(i).to_string()
+    } else {
+        let j = i - 26;
+        format!("{}{}", letter(j / 26), letter(j % 26))
+    }
+}
+
 /// Generates the whole dataset for a cell.
 pub fn generate(cell: &Cell, params: &ValidSynthParams) -> Vec<SynthTrial> {
     let p = params.get();
     let mut out = Vec::new();
     for pi in 0..p.participants {
-        let name = ((b'A' + pi as u8) as char).to_string();
+        let name = participant_name(pi as usize);
         let mut prng = rand::rngs::StdRng::seed_from_u64(
             p.seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(pi as u64 + 1)),
         );
@@ -584,6 +602,18 @@ fn one_trial(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn participant_names_by_hand() {
+        let n: Vec<String> = [0, 1, 25, 26, 27, 51, 52, MAX_PARTICIPANTS - 1]
+            .iter()
+            .map(|&i| participant_name(i))
+            .collect();
+        assert_eq!(n, ["A", "B", "Z", "AA", "AB", "AZ", "BA", "ZZ"]);
+        let all: std::collections::BTreeSet<String> =
+            (0..MAX_PARTICIPANTS).map(participant_name).collect();
+        assert_eq!(all.len(), MAX_PARTICIPANTS, "names are distinct");
+    }
     use crate::cell::CellParams;
 
     fn small() -> (Cell, ValidSynthParams) {

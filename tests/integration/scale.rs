@@ -324,3 +324,68 @@ fn two_writers_of_one_participant_are_refused() {
     assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
     assert!(stdout(&o).contains("0 stages computed"), "{}", stdout(&o));
 }
+
+#[test]
+fn audit_shards_merge_into_the_unsharded_audit() {
+    let d = tempfile::tempdir().expect("tmp");
+    // Two owners: participant A of the dataset, and a bare recording.
+    let inputs = [
+        "datasets/recorded-cell",
+        "datasets/recorded-cell/A/trial_10.record",
+    ];
+    let audit = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["audit"];
+        args.extend_from_slice(&inputs);
+        args.extend(["--out", s(out)]);
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let whole = d.path().join("whole");
+    let o = audit(&whole, &[]);
+    assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
+    let sharded = d.path().join("sharded");
+    let o = audit(&sharded, &["--shard", "1/2"]);
+    assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("audit shard 1/2 written"),
+        "{}",
+        stdout(&o)
+    );
+    // The report before shard 0 names it and the command that reruns it.
+    let o = run(&["report", s(&sharded)]);
+    assert_eq!(code(&o), 1);
+    assert!(
+        stderr(&o).contains("is not audited") && stderr(&o).contains("--shard 0/2"),
+        "{}",
+        stderr(&o)
+    );
+    let o = audit(&sharded, &["--shard", "0/2"]);
+    assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
+    // A rerun of a finished shard does nothing and says so.
+    let o = audit(&sharded, &["--shard", "0/2"]);
+    assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
+    assert!(stdout(&o).contains("up to date"), "{}", stdout(&o));
+    let o = run(&["report", s(&sharded)]);
+    assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
+    let (a, b) = (files(&whole), files(&sharded));
+    for prefix in ["audit-summary.json", "series", "findings", "deliveries"] {
+        let (x, y) = (under(&a, prefix), under(&b, prefix));
+        assert!(!x.is_empty(), "{prefix}: no files");
+        assert_eq!(
+            x.iter().map(|f| &f.0).collect::<Vec<_>>(),
+            y.iter().map(|f| &f.0).collect::<Vec<_>>(),
+            "{prefix}: other files"
+        );
+        for (f, g) in x.iter().zip(&y) {
+            assert!(
+                f.1 == g.1,
+                "{} differs between the whole and the sharded audit",
+                f.0.display()
+            );
+        }
+    }
+    // Bad shard: refused by the flag.
+    let o = audit(&sharded, &["--shard", "2/2"]);
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("out of range"), "{}", stderr(&o));
+}

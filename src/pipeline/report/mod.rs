@@ -223,6 +223,18 @@ impl Buf {
 
 /// Reads the run directory and writes the report.
 pub fn run(a: &Report) -> Result<ReportSummary> {
+    // A directory of audit shards: merged into audit-summary.json once
+    // every shard is done.
+    if let Some(s) = crate::pipeline::audit::merge_shards(&a.run_dir)? {
+        let path = a.run_dir.join("audit-summary.json");
+        let same = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<crate::pipeline::audit::AuditSummary>(&t).ok())
+            .is_some_and(|old| old == s);
+        if !same {
+            crate::pipeline::files::write_json(&path, &s)?;
+        }
+    }
     if a.run_dir.join("audit-summary.json").is_file() {
         if a.compare.is_some() {
             anyhow::bail!(

@@ -22,9 +22,15 @@ pub struct AuditArgs {
     /// Also write a Foxglove replay per recording: viz/<partition>/audit.viz.mcap (people with their S_p circles, the robot's links, findings and deliveries as events).
     #[arg(long)]
     pub viz: bool,
-    /// Replace an audit already there.
+    /// Replace an audit already there (a shard: recompute it even if up to date).
     #[arg(long)]
     pub force: bool,
+    /// Audit shard I of K (I from 0): whole participants (a bare recording
+    /// on its own), balanced by recording count; writes its partitions and
+    /// shards/audit-shard-I-of-K.json. `coworker report DIR` merges the
+    /// shards into audit-summary.json once all are done.
+    #[arg(long, value_name = "I/K")]
+    pub shard: Option<coworker::pipeline::shard::ShardSpec>,
     /// Read bag data files that lie outside the bag directory; refused by default.
     #[arg(long)]
     pub allow_outside_paths: bool,

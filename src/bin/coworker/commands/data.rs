@@ -100,6 +100,9 @@ pub fn audit(a: AuditArgs) -> Result<Outcome> {
         worker: a.who.into(),
         allow_outside_paths: a.allow_outside_paths,
         lines: Default::default(),
+        shard: a
+            .shard
+            .unwrap_or(coworker::pipeline::shard::ShardSpec::WHOLE),
     };
     coworker::pipeline::audit::run(&p, &Bar::new("audit"))
 }
