@@ -372,7 +372,7 @@ pub fn generate(cell: &Cell, params: &ValidSynthParams) -> Vec<SynthTrial> {
     let p = params.get();
     let mut out = Vec::new();
     for pi in 0..p.participants {
-        let name = participant_name(pi as usize);
+        let name = participant_name(pi);
         let mut prng = rand::rngs::StdRng::seed_from_u64(
             p.seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(pi as u64 + 1)),
         );
