@@ -101,7 +101,8 @@ def killer(shard, count, run_dir, state):
     pattern = f"--shard {shard}/{count}"
     t0 = time.monotonic()
     while time.monotonic() - t0 < 600 and not state.get("stop"):
-        if log.is_file() and "== simulate" in log.read_text(errors="replace"):
+        # The stage line "== predict and simulate (...)": learning is done.
+        if log.is_file() and "simulate (" in log.read_text(errors="replace"):
             out = subprocess.run(["pgrep", "-f", "--", pattern], capture_output=True, text=True).stdout.split()
             for pid in out:
                 cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")

@@ -549,22 +549,28 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             );
         }
     }
-    stage("predict");
+    // Prediction and simulation in one parallel pool: both need only the
+    // learned snapshots.
+    enum Work {
+        Predict(Box<Predict>),
+        Simulate(Box<Simulate>),
+    }
+    let mut todo = Vec::new();
     for (p, pa) in predicts {
         let (unit, k) = (format!("{p}/predict"), key(&p, "predict"));
         all_keys.push(k.clone());
-        if let Some(o) = up_to_date(&stages, &unit, &k, &pa.out.join("metrics.json"))? {
-            note(&mut warned, o);
-            skipped += 1;
-            continue;
+        match up_to_date(&stages, &unit, &k, &pa.out.join("metrics.json"))? {
+            Some(o) => {
+                note(&mut warned, o);
+                skipped += 1;
+            }
+            None => {
+                stages.start(&unit)?;
+                todo.push((unit, k, Work::Predict(Box::new(pa))));
+            }
         }
-        stages.start(&unit)?;
-        let o = super::predict::run(&pa)?;
-        note(&mut warned, o);
-        stages.finish(&unit, &k, o)?;
-        computed += 1;
     }
-    let mut todo = Vec::new();
+    let predicting = todo.len();
     for (p, unit, s) in sims {
         let k = key(&p, &unit);
         all_keys.push(k.clone());
@@ -575,16 +581,24 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             }
             None => {
                 stages.start(&unit)?;
-                todo.push((unit, k, s));
+                todo.push((unit, k, Work::Simulate(Box::new(s))));
             }
         }
     }
-    stage(&format!("simulate ({} runs in parallel)", todo.len()));
+    stage(&format!(
+        "predict and simulate ({} predictions, {} simulation runs in parallel)",
+        predicting,
+        todo.len() - predicting
+    ));
     let (total, done) = (todo.len() as u64, std::sync::atomic::AtomicU64::new(0));
     let outcomes: Vec<Result<Outcome>> = todo
         .into_par_iter()
-        .map(|(unit, k, s)| {
-            let o = simulate::run(&s, &Quiet).and_then(|o| stages.finish(&unit, &k, o).map(|()| o));
+        .map(|(unit, k, w)| {
+            let o = match &w {
+                Work::Predict(pa) => super::predict::run(pa),
+                Work::Simulate(s) => simulate::run(s, &Quiet),
+            }
+            .and_then(|o| stages.finish(&unit, &k, o).map(|()| o));
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             obs.progress(n, total, "simulate");
             o
