@@ -117,6 +117,10 @@ def killer(shard, count, run_dir, state):
 
 def check_ray(a):
     out = Path(a.work) / "ray"
+    r = subprocess.run([sys.executable, str(HERE / "ray_run.py"), a.dataset, "--out", str(out), "--shards", "0",
+                        "--coworker", a.coworker], text=True, capture_output=True)
+    if r.returncode != 2 or "at least one shard" not in r.stderr:
+        fail(f"ray_run.py --shards 0: exit {r.returncode}, {r.stderr.strip()!r}")
     driver = [sys.executable, str(HERE / "ray_run.py"), a.dataset, "--out", str(out), "--shards", str(a.shards),
               "--coworker", a.coworker, "--address", a.ray_address,
               "--summary-json", str(Path(a.work) / "ray-summary.json")]
@@ -149,6 +153,15 @@ def check_ray(a):
 def check_slurm(a):
     out = Path(a.work) / "slurm"
     env = dict(os.environ, COWORKER=a.coworker)
+    # Bad input is refused before anything is submitted.
+    for args, says in ((["submit", a.dataset, str(out), "0"], "at least one shard"),
+                       (["task", a.dataset, str(out), "5"], "SLURM_ARRAY_TASK_ID is not set")):
+        r = subprocess.run(["bash", str(HERE / "slurm_array.sh"), *args], text=True, capture_output=True,
+                           env={k: v for k, v in env.items() if k != "SLURM_ARRAY_TASK_ID"})
+        if r.returncode == 0 or says not in r.stderr:
+            fail(f"slurm_array.sh {' '.join(args)}: exit {r.returncode}, {r.stderr.strip()!r}")
+    if out.exists():
+        fail(f"{out}: a refused submission created it")
     r = subprocess.run(["bash", str(HERE / "slurm_array.sh"), "submit", a.dataset, str(out), str(a.shards)],
                        text=True, capture_output=True, env=env)
     if r.returncode != 0:
