@@ -26,6 +26,7 @@ Exit code: 0 (no warnings), 3 (finished with warnings, as `coworker run`),
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -46,7 +47,8 @@ def parse_args(argv=None):
                     help="Ray cluster address (default: auto, the running cluster; 'local' starts one in this process)")
     ap.add_argument("--cpus-per-task", type=float, default=1.0, help="num_cpus of each task (and RAYON_NUM_THREADS)")
     ap.add_argument("--max-retries", type=int, default=3, help="reruns of a failed shard task")
-    ap.add_argument("--force", action="store_true", help="recompute every stage (coworker run --force)")
+    ap.add_argument("--force", action="store_true",
+                    help="recompute every stage (the stage marks are removed before the shards start)")
     ap.add_argument("--extra", default="", help="further `coworker run` options, space-separated (e.g. '--seed 2')")
     ap.add_argument("--summary-json", default=None, help="also write the per-shard results (wall time, peak memory) here")
     return ap.parse_args(argv)
@@ -57,19 +59,25 @@ def default_binary():
 
 
 @ray.remote
-def run_shard(binary, dataset, out, index, count, threads, force, extra):
+def run_shard(binary, dataset, out, index, count, threads, extra):
     """One shard: the coworker child process; raises if it fails so Ray retries."""
     env = dict(os.environ)
     env["RAYON_NUM_THREADS"] = str(threads)
     cmd = [binary, "run", dataset, "--shard", f"{index}/{count}", "--out", out]
-    if force:
-        cmd.append("--force")
     cmd += [a for a in extra.split() if a]
     t0 = time.monotonic()
     with tempfile.TemporaryFile("w+") as so, tempfile.TemporaryFile("w+") as se:
-        child = subprocess.Popen(cmd, stdout=so, stderr=se, env=env, text=True)
-        # wait4: this child's own peak memory (a Ray worker runs many tasks).
-        _, status, usage = os.wait4(child.pid, 0)
+        # The child dies with this worker (PR_SET_PDEATHSIG), so a task Ray
+        # cancels or a worker that dies never leaves a coworker holding the
+        # shard's lock against the retry.
+        child = subprocess.Popen(cmd, stdout=so, stderr=se, env=env, text=True, preexec_fn=die_with_parent)
+        try:
+            # wait4: this child's own peak memory (a Ray worker runs many tasks).
+            _, status, usage = os.wait4(child.pid, 0)
+        except BaseException:
+            child.kill()
+            child.wait()
+            raise
         child.returncode = rc = os.waitstatus_to_exitcode(status)
         so.seek(0)
         se.seek(0)
@@ -94,9 +102,28 @@ def run_shard(binary, dataset, out, index, count, threads, force, extra):
     }
 
 
+def die_with_parent():
+    """In the child before exec: SIGKILL when the parent (the Ray worker) dies."""
+    import ctypes
+    import signal
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
 def peak_rss_mb(usage):
     """ru_maxrss is in KiB on Linux."""
     return usage.ru_maxrss / 1024.0
+
+
+def report_newer_than_stages(out, index):
+    """Whether the report was rendered after the last stage was computed
+    (a stage mark is written only when its stage is; stages/run.json is
+    rewritten by every shard and does not count)."""
+    if not index.is_file():
+        return False
+    marks = [p.stat().st_mtime for p in (Path(out) / "stages").rglob("*.json") if p.name != "run.json"
+             or p.parent != Path(out) / "stages"]
+    return not marks or index.stat().st_mtime > max(marks)
 
 
 def main(argv=None):
@@ -116,7 +143,16 @@ def main(argv=None):
     threads = max(1, int(a.cpus_per_task))
     task = run_shard.options(num_cpus=a.cpus_per_task, max_retries=a.max_retries, retry_exceptions=True)
     t0 = time.monotonic()
-    pending = {task.remote(binary, dataset, out, i, a.shards, threads, a.force, a.extra): i for i in range(a.shards)}
+    if a.force and (Path(out) / "stages").is_dir():
+        # --force: the stage marks go first (not the run's identity,
+        # stages/run.json), so every stage recomputes while a retried task
+        # still resumes from what its first attempt finished.
+        for p in (Path(out) / "stages").iterdir():
+            if p.is_dir():
+                shutil.rmtree(p)
+            elif p.name != "run.json":
+                p.unlink()
+    pending = {task.remote(binary, dataset, out, i, a.shards, threads, a.extra): i for i in range(a.shards)}
     results, failed = [], []
     print(f"{a.shards} shards of {a.dataset} submitted to the Ray cluster ({ray.cluster_resources().get('CPU', 0):g} CPUs)",
           flush=True)
@@ -143,7 +179,7 @@ def main(argv=None):
         return 1
     computed = sum(r["computed"] for r in results)
     report_index = Path(out) / "report" / "index.html"
-    if computed == 0 and report_index.is_file():
+    if computed == 0 and report_newer_than_stages(out, report_index):
         print(f"nothing to do: every shard was up to date ({wall:.1f} s); report: {report_index}")
         rc = 3 if any(r["rc"] == 3 for r in results) else 0
         return rc

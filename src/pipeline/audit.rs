@@ -284,6 +284,9 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
     }
     let assignment = partition(&owners, a.shard.count);
     let mine_owners = assignment[a.shard.index as usize].clone();
+    // Every recording of the whole audit, in order: part of its identity
+    // (a shard's `order` indexes this list).
+    let all_paths: Vec<String> = jobs.iter().map(|j| j.path.display().to_string()).collect();
     let (order, jobs): (Vec<usize>, Vec<Job>) = jobs
         .into_iter()
         .enumerate()
@@ -350,6 +353,7 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
             "{:?} {} {}",
             a.worker, a.viz, a.allow_outside_paths
         ));
+        id_parts.extend(all_paths.iter().cloned());
         let audit_id = key_of(&id_parts.iter().map(String::as_str).collect::<Vec<_>>());
         let mut key_parts = vec![audit_id.clone(), super::shard::code_id().to_string()];
         for j in &jobs {
@@ -368,7 +372,16 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
             );
         };
         for (p, d) in audit_shard_docs(&a.out)? {
-            if d.audit_id != audit_id && !a.force {
+            let other_lock = p.with_extension("lock");
+            // Superseded: another K of this audit, or (--force) another
+            // audit; unless its process is writing it now.
+            let superseded = (d.audit_id == audit_id && d.count != a.shard.count)
+                || (d.audit_id != audit_id && a.force);
+            if superseded && p != doc_path && !Lock::held(&other_lock)? {
+                std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+                continue;
+            }
+            if d.audit_id != audit_id {
                 bail!(
                     "{} holds another audit's shard ({}, audit {}) than this one ({}); choose another --out, or pass --force",
                     a.out.display(),

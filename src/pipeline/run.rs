@@ -91,6 +91,7 @@ const RUN_ENTRIES: [&str; 12] = [
 /// The run's identity: what makes two runs the same run.
 fn run_identity(
     a: &Run,
+    root: &Path,
     manifest: &InputRef,
     cell_bytes: &[u8],
     cell_w: f64,
@@ -102,7 +103,12 @@ fn run_identity(
         .collect();
     key_of(&[
         "coworker.run",
-        &a.dataset.to_string_lossy(),
+        // The dataset's directory, canonical: the same dataset given as a
+        // relative path on one machine and an absolute one on another is
+        // the same run.
+        &std::fs::canonicalize(root)
+            .unwrap_or_else(|_| root.to_path_buf())
+            .to_string_lossy(),
         &manifest.sha256,
         &cell_sha,
         &a.seed.to_string(),
@@ -135,10 +141,12 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     // The run directory belongs to `run`; anything else is refused so no
     // user file is overwritten.
     if out.exists() {
+        // (The directory lock alone: another shard of this run has just
+        // started in a new directory.)
         let non_empty = std::fs::read_dir(&out)
             .with_context(|| format!("reading {}", out.display()))?
-            .next()
-            .is_some();
+            .filter_map(|e| e.ok())
+            .any(|e| e.file_name() != ".coworker.lock");
         if non_empty && !holds_run(&out) && !a.force {
             bail!(
                 "{} exists and is not a coworker run directory (no run.json, stages/ or shards/); choose another --out or pass --force",
@@ -158,7 +166,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         .filter(|w| *w != cell_w)
         .collect();
     let manifest_ref = InputRef::of(&mpath)?;
-    let run_id = run_identity(a, &manifest_ref, &cell_bytes, cell_w, &sweep);
+    let run_id = run_identity(a, &root, &manifest_ref, &cell_bytes, cell_w, &sweep);
     let participants = m.participants();
     let counts: Vec<(String, usize)> = participants
         .iter()
@@ -219,10 +227,13 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
                 );
             }
         }
-        // Replaced, as a run of another dataset or cell always was.
+        // Replaced, as a run of another dataset or cell always was (of
+        // logs/ only the shards' logs: a scheduler's job logs stay).
         for e in RUN_ENTRIES {
             let p = out.join(e);
-            if p.is_dir() {
+            if e == "logs" {
+                remove_shard_logs(&p)?;
+            } else if p.is_dir() {
                 std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
             } else if p.exists() {
                 std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
@@ -253,6 +264,13 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             }
         }
     }
+    // Shard documents of this run with another K are superseded: this run
+    // is now split K ways (a live one was refused above).
+    for (path, d) in shard_docs(&out)? {
+        if d.run_id == run_id && d.count != spec.count && !live(&d)? {
+            std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
+        }
+    }
     stages.finish("run", &run_id, Outcome::Ok)?;
     // A process killed while writing leaves its atomic writes' temporary
     // siblings; this shard owns its participants' directories, so it
@@ -270,6 +288,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             remove_temporaries(&out_path(&out, &[t, &format!("participant={p}")])?)?;
         }
     }
+    remove_own_temporaries(&out.join("shards"), &format!("{}.json", spec.stem()))?;
     // The run keeps a copy of its cell, so the report does not depend on the dataset staying put.
     crate::io::atomic::write_file(&out.join("cell.toml"), &cell_bytes)
         .with_context(|| format!("writing {}", out.join("cell.toml").display()))?;
@@ -357,7 +376,15 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     for p in &mine {
         let (unit, k) = (format!("{p}/learn"), key(p, "learn"));
         all_keys.push(k.clone());
-        let output = out_path(&out, &["models", p, "learning_curve.json"])?;
+        // Its output: the last snapshot, which the simulations need.
+        let last = m
+            .trials
+            .iter()
+            .filter(|t| &t.participant == p && t.role == Role::Learn)
+            .map(|t| t.index)
+            .max()
+            .unwrap_or(0);
+        let output = out_path(&out, &["models", p, &format!("model_trial_{last:02}.json")])?;
         if let Some(o) = up_to_date(&stages, &unit, &k, &output)? {
             note(&mut warned, o);
             skipped += 1;
@@ -693,6 +720,45 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         computed,
         skipped,
     })
+}
+
+/// Removes the shards' logs (`shard-*.log`) from `dir`.
+fn remove_shard_logs(dir: &Path) -> Result<()> {
+    if !dir.is_dir() {
+        return Ok(());
+    }
+    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let p = e
+            .with_context(|| format!("reading {}", dir.display()))?
+            .path();
+        if p.file_name().is_some_and(|n| {
+            let n = n.to_string_lossy();
+            n.starts_with("shard-") && n.ends_with(".log")
+        }) {
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Removes the temporaries of `name`'s interrupted atomic writes in `dir`
+/// (a directory other processes write in too, so only `name`'s).
+fn remove_own_temporaries(dir: &Path, name: &str) -> Result<()> {
+    if !dir.is_dir() {
+        return Ok(());
+    }
+    let prefix = format!(".{name}.tmp-");
+    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let p = e
+            .with_context(|| format!("reading {}", dir.display()))?
+            .path();
+        if p.file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with(&prefix))
+        {
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Removes the temporary files of interrupted atomic writes under `dir`

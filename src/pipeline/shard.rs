@@ -363,7 +363,10 @@ impl Lock {
     fn note(&self) {
         use std::io::{Seek, Write};
         let mut f = &self.file;
-        let host = std::env::var("HOSTNAME").unwrap_or_default();
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .map(|h| h.trim().to_string())
+            .or_else(|_| std::env::var("HOSTNAME"))
+            .unwrap_or_default();
         let _ = f.set_len(0);
         let _ = f.seek(std::io::SeekFrom::Start(0));
         let _ = writeln!(f, "pid {} host {host}", std::process::id());
@@ -438,12 +441,18 @@ pub fn merge(run_dir: &Path) -> Result<RunDoc> {
     }
     let mut models = Vec::new();
     let mut base: Option<RunDoc> = None;
+    // The snapshot a done shard names must be the file there now (not one
+    // a later run of the participant replaced).
+    let current = |m: &super::files::ModelRef| -> bool {
+        crate::io::manifest::InputRef::of(&run_dir.join(&m.snapshot.path))
+            .is_ok_and(|r| r.sha256 == m.snapshot.sha256)
+    };
     for want in &first.all_participants {
         let found = docs.iter().find_map(|(_, d)| {
             let run = d.run.as_ref().filter(|_| d.status == "done")?;
             run.models
                 .iter()
-                .find(|m| &m.participant == want)
+                .find(|m| &m.participant == want && current(m))
                 .map(|m| (m.clone(), run))
         });
         match found {
@@ -456,10 +465,17 @@ pub fn merge(run_dir: &Path) -> Result<RunDoc> {
                     .iter()
                     .find(|(_, d)| d.participants.contains(want))
                     .map(|(_, d)| {
-                        (
-                            d.shard.clone(),
-                            format!("its shard {} is {}", d.shard, d.status),
-                        )
+                        let lock = run_dir
+                            .join("shards")
+                            .join(format!("shard-{}-of-{}.lock", d.index, d.count));
+                        let state = match d.status.as_str() {
+                            "running" if !Lock::held(&lock).unwrap_or(true) => {
+                                "interrupted (its process is gone)".to_string()
+                            }
+                            "done" => "done, but its snapshot has changed since".to_string(),
+                            s => s.to_string(),
+                        };
+                        (d.shard.clone(), format!("its shard {} is {state}", d.shard))
                     })
                     .unwrap_or_else(|| {
                         let i = first
@@ -471,8 +487,8 @@ pub fn merge(run_dir: &Path) -> Result<RunDoc> {
                         (spec.clone(), format!("its shard {spec} has not started"))
                     });
                 bail!(
-                    "{}: participant {want} is not done ({state}); rerun that shard: \
-                     coworker run {} --shard {spec} --out {}",
+                    "{}: participant {want} is not done ({state}); rerun that shard with the options the others ran with: \
+                     coworker run {} --shard {spec} --out {} [...]",
                     run_dir.display(),
                     first.dataset,
                     run_dir.display()

@@ -323,6 +323,16 @@ fn two_writers_of_one_participant_are_refused() {
     let o = run_into(&data, &out, &["--shard", "0/3"]);
     assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
     assert!(stdout(&o).contains("0 stages computed"), "{}", stdout(&o));
+    // The split into 3 supersedes the split into 2: the report merges one
+    // split, and names the shard of the new split that has not run.
+    assert!(!out.join("shards/shard-0-of-2.json").exists());
+    let o = run(&["report", s(&out)]);
+    assert_eq!(code(&o), 1);
+    assert!(
+        stderr(&o).contains("participant B is not done (its shard 1/3 has not started)"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]
