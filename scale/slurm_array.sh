@@ -66,7 +66,10 @@ case "$cmd" in
         exit 1
       fi
       attempt=$((attempt + 1))
-      echo "shard $i/$k exited $rc; retry $attempt of $RETRIES (resumes)" >&2
+      # A short backoff: a lock held by a process that is just ending, a
+      # filesystem that is catching up.
+      echo "shard $i/$k exited $rc; retry $attempt of $RETRIES in $((attempt * 10)) s (resumes)" >&2
+      sleep $((attempt * 10))
     done
     ;;
   report)
