@@ -300,6 +300,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         shard: spec.to_string(),
         index: spec.index,
         count: spec.count,
+        options: rerun_options(a),
         participants: mine.clone(),
         all_participants: participants.clone(),
         partition: assignment.clone(),
@@ -722,6 +723,46 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     })
 }
 
+/// The `run` options of `a` besides the dataset, the shard and `--out`,
+/// as a command line would give them.
+fn rerun_options(a: &Run) -> String {
+    let quote = |v: &str| -> String {
+        if !v.is_empty()
+            && v.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_./,:=+@".contains(c))
+        {
+            v.to_string()
+        } else {
+            format!("'{}'", v.replace('\'', "'\\''"))
+        }
+    };
+    let mut o = vec![
+        format!("--seed {}", a.seed),
+        format!("--sweep {}", quote(&a.sweep)),
+    ];
+    if let Some(c) = &a.cell {
+        o.push(format!("--cell {}", quote(&c.to_string_lossy())));
+    }
+    if a.allow_outside_paths {
+        o.push("--allow-outside-paths".into());
+    }
+    let w = &a.worker;
+    let divisor = w.person_id_divisor.map(|d| d.to_string());
+    for (flag, v) in [
+        ("--worker", &w.worker),
+        ("--person-id", &w.person_id),
+        ("--person-id-divisor", &divisor),
+        ("--person", &w.person),
+        ("--start", &w.start),
+        ("--end", &w.end),
+    ] {
+        if let Some(v) = v {
+            o.push(format!("{flag} {}", quote(v)));
+        }
+    }
+    o.join(" ")
+}
+
 /// Removes the shards' logs (`shard-*.log`) from `dir`.
 fn remove_shard_logs(dir: &Path) -> Result<()> {
     if !dir.is_dir() {
@@ -824,4 +865,36 @@ pub fn parse_ws(list: &str) -> Result<Vec<f64>> {
                 .with_context(|| format!("{s:?} is not a weight >= 0"))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rerun_options_as_a_command_line_gives_them() {
+        let mut a = Run {
+            dataset: "d".into(),
+            out: None,
+            cell: None,
+            seed: 7,
+            sweep: "0,50".into(),
+            force: true,
+            verbose: true,
+            allow_outside_paths: false,
+            worker: Default::default(),
+            shard: ShardSpec::WHOLE,
+        };
+        assert_eq!(rerun_options(&a), "--seed 7 --sweep 0,50");
+        a.cell = Some("my cells/it's.toml".into());
+        a.allow_outside_paths = true;
+        a.worker.person = Some("7".into());
+        a.worker.person_id_divisor = Some(1000);
+        a.sweep = String::new();
+        assert_eq!(
+            rerun_options(&a),
+            "--seed 7 --sweep '' --cell 'my cells/it'\\''s.toml' --allow-outside-paths \
+             --person-id-divisor 1000 --person 7"
+        );
+    }
 }

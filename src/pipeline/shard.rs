@@ -177,6 +177,10 @@ pub struct ShardDoc {
     pub index: u32,
     /// K.
     pub count: u32,
+    /// The `run` options besides the dataset, the shard and `--out` (for
+    /// the command that reruns a missing shard).
+    #[serde(default)]
+    pub options: String,
     /// This shard's participants.
     pub participants: Vec<String>,
     /// Every participant of the run, in manifest order.
@@ -487,11 +491,13 @@ pub fn merge(run_dir: &Path) -> Result<RunDoc> {
                         (spec.clone(), format!("its shard {spec} has not started"))
                     });
                 bail!(
-                    "{}: participant {want} is not done ({state}); rerun that shard with the options the others ran with: \
-                     coworker run {} --shard {spec} --out {} [...]",
+                    "{}: participant {want} is not done ({state}); rerun that shard: \
+                     coworker run {} --shard {spec} --out {}{}{}",
                     run_dir.display(),
                     first.dataset,
-                    run_dir.display()
+                    run_dir.display(),
+                    if first.options.is_empty() { "" } else { " " },
+                    first.options
                 );
             }
         }

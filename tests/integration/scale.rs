@@ -129,7 +129,12 @@ fn shards_merge_into_the_single_run_and_reruns_do_nothing() {
     assert_eq!(code(&o), 1);
     let e = stderr(&o);
     assert!(
-        e.contains("is not done") && e.contains("--shard 0/2") && e.contains("coworker run"),
+        e.contains("is not done")
+            && e.contains("coworker run")
+            && e.contains(&format!(
+                "--shard 0/2 --out {} --seed 1 --sweep 0",
+                sharded.display()
+            )),
         "{e}"
     );
     let shard1 = code(&o);
