@@ -503,27 +503,7 @@ pub fn run(a: &Audit, bar: Progress) -> Result<Outcome> {
 
 /// The audit shard documents under `dir/shards`, by file name.
 pub fn audit_shard_docs(dir: &Path) -> Result<Vec<(PathBuf, AuditShardDoc)>> {
-    let d = dir.join("shards");
-    if !d.is_dir() {
-        return Ok(Vec::new());
-    }
-    let mut names: Vec<PathBuf> = std::fs::read_dir(&d)
-        .with_context(|| format!("reading {}", d.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.extension().is_some_and(|x| x == "json")
-                && p.file_name()
-                    .is_some_and(|n| n.to_string_lossy().starts_with("audit-shard-"))
-        })
-        .collect();
-    names.sort();
-    names
-        .into_iter()
-        .map(|p| {
-            let doc = super::files::read_json(&p, AUDIT_SHARD_FORMAT, AUDIT_SHARD_SCHEMA)?;
-            Ok((p, doc))
-        })
-        .collect()
+    super::shard::docs_in(dir, "audit-shard-", AUDIT_SHARD_FORMAT, AUDIT_SHARD_SCHEMA)
 }
 
 /// The audit summary of a directory of audit shards (None: no shards):

@@ -93,33 +93,24 @@ impl Deliveries {
     }
 }
 
-/// The simulate summaries under `dir` (recursively, in name order) with
+/// The simulate summaries under `sim_dir` (recursively, in path order) with
 /// the group each belongs to (`learning`, `test`, `sweep`, ...).
 fn summaries(sim_dir: &Path) -> Result<Vec<(String, PathBuf)>> {
-    let mut out = Vec::new();
-    let mut stack = vec![sim_dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        let mut entries: Vec<PathBuf> = std::fs::read_dir(&d)
-            .with_context(|| format!("reading {}", d.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .collect();
-        entries.sort();
-        for p in entries.into_iter().rev() {
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.file_name().is_some_and(|n| n == "simulate-summary.json") {
-                let rel = p.strip_prefix(sim_dir).unwrap_or(&p);
-                let group = rel
-                    .components()
-                    .next()
-                    .map(|c| c.as_os_str().to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                out.push((group, p));
-            }
-        }
-    }
-    out.sort();
-    Ok(out)
+    let mut files = Vec::new();
+    super::report::data::find_files(sim_dir, "simulate-summary.json", &mut files)?;
+    Ok(files
+        .into_iter()
+        .map(|p| {
+            let group = p
+                .strip_prefix(sim_dir)
+                .unwrap_or(&p)
+                .components()
+                .next()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .unwrap_or_default();
+            (group, p)
+        })
+        .collect())
 }
 
 fn part_path(run_dir: &Path, table: &str, participant: &str, trial: u32) -> Result<PathBuf> {

@@ -20,7 +20,6 @@ use crate::plan::Avoidance;
 use crate::Quiet;
 use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
-use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// `run`'s parameters.
@@ -97,10 +96,7 @@ fn run_identity(
     cell_w: f64,
     sweep: &[f64],
 ) -> String {
-    let cell_sha: String = Sha256::digest(cell_bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
+    let cell_sha = super::shard::sha256_hex(cell_bytes);
     key_of(&[
         "coworker.run",
         // The dataset's directory, canonical: the same dataset given as a
@@ -232,7 +228,9 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         for e in RUN_ENTRIES {
             let p = out.join(e);
             if e == "logs" {
-                remove_shard_logs(&p)?;
+                remove_where(&p, false, &|n| {
+                    n.starts_with("shard-") && n.ends_with(".log")
+                })?;
             } else if p.is_dir() {
                 std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
             } else if p.exists() {
@@ -282,13 +280,19 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             vec!["sim", p],
             vec!["stages", p],
         ] {
-            remove_temporaries(&out_path(&out, &d)?)?;
+            remove_where(&out_path(&out, &d)?, true, &temporary)?;
         }
         for t in super::partitions::TABLES {
-            remove_temporaries(&out_path(&out, &[t, &format!("participant={p}")])?)?;
+            remove_where(
+                &out_path(&out, &[t, &format!("participant={p}")])?,
+                true,
+                &temporary,
+            )?;
         }
     }
-    remove_own_temporaries(&out.join("shards"), &format!("{}.json", spec.stem()))?;
+    // In shards/, which every shard writes in, only this shard's own.
+    let own = format!(".{}.json.tmp-", spec.stem());
+    remove_where(&out.join("shards"), false, &|n| n.starts_with(&own))?;
     // The run keeps a copy of its cell, so the report does not depend on the dataset staying put.
     crate::io::atomic::write_file(&out.join("cell.toml"), &cell_bytes)
         .with_context(|| format!("writing {}", out.join("cell.toml").display()))?;
@@ -583,36 +587,42 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         Predict(Box<Predict>),
         Simulate(Box<Simulate>),
     }
+    // Each unit with its participant, name and main output; the ones not
+    // up to date go into the pool.
+    let units = predicts
+        .into_iter()
+        .map(|(p, pa)| {
+            let output = pa.out.join("metrics.json");
+            (
+                p.clone(),
+                format!("{p}/predict"),
+                output,
+                Work::Predict(Box::new(pa)),
+            )
+        })
+        .chain(sims.into_iter().map(|(p, unit, s)| {
+            let output = s.out.join("simulate-summary.json");
+            (p, unit, output, Work::Simulate(Box::new(s)))
+        }));
     let mut todo = Vec::new();
-    for (p, pa) in predicts {
-        let (unit, k) = (format!("{p}/predict"), key(&p, "predict"));
-        all_keys.push(k.clone());
-        match up_to_date(&stages, &unit, &k, &pa.out.join("metrics.json"))? {
-            Some(o) => {
-                note(&mut warned, o);
-                skipped += 1;
-            }
-            None => {
-                stages.start(&unit)?;
-                todo.push((unit, k, Work::Predict(Box::new(pa))));
-            }
-        }
-    }
-    let predicting = todo.len();
-    for (p, unit, s) in sims {
+    for (p, unit, output, w) in units {
         let k = key(&p, &unit);
         all_keys.push(k.clone());
-        match up_to_date(&stages, &unit, &k, &s.out.join("simulate-summary.json"))? {
+        match up_to_date(&stages, &unit, &k, &output)? {
             Some(o) => {
                 note(&mut warned, o);
                 skipped += 1;
             }
             None => {
                 stages.start(&unit)?;
-                todo.push((unit, k, Work::Simulate(Box::new(s))));
+                todo.push((unit, k, w));
             }
         }
     }
+    let predicting = todo
+        .iter()
+        .filter(|t| matches!(t.2, Work::Predict(_)))
+        .count();
     stage(&format!(
         "predict and simulate ({} predictions, {} simulation runs in parallel)",
         predicting,
@@ -763,8 +773,9 @@ fn rerun_options(a: &Run) -> String {
     o.join(" ")
 }
 
-/// Removes the shards' logs (`shard-*.log`) from `dir`.
-fn remove_shard_logs(dir: &Path) -> Result<()> {
+/// Removes the entries of `dir` whose name `doomed` picks (a directory
+/// whole), looking into the other directories too when `recurse`.
+fn remove_where(dir: &Path, recurse: bool, doomed: &dyn Fn(&str) -> bool) -> Result<()> {
     if !dir.is_dir() {
         return Ok(());
     }
@@ -772,62 +783,28 @@ fn remove_shard_logs(dir: &Path) -> Result<()> {
         let p = e
             .with_context(|| format!("reading {}", dir.display()))?
             .path();
-        if p.file_name().is_some_and(|n| {
-            let n = n.to_string_lossy();
-            n.starts_with("shard-") && n.ends_with(".log")
-        }) {
-            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
-        }
-    }
-    Ok(())
-}
-
-/// Removes the temporaries of `name`'s interrupted atomic writes in `dir`
-/// (a directory other processes write in too, so only `name`'s).
-fn remove_own_temporaries(dir: &Path, name: &str) -> Result<()> {
-    if !dir.is_dir() {
-        return Ok(());
-    }
-    let prefix = format!(".{name}.tmp-");
-    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
-        let p = e
-            .with_context(|| format!("reading {}", dir.display()))?
-            .path();
-        if p.file_name()
-            .is_some_and(|n| n.to_string_lossy().starts_with(&prefix))
-        {
-            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
-        }
-    }
-    Ok(())
-}
-
-/// Removes the temporary files of interrupted atomic writes under `dir`
-/// (files and directories `.<name>.tmp-<pid>-<n>`, see [`crate::io::atomic`]).
-fn remove_temporaries(dir: &Path) -> Result<()> {
-    if !dir.is_dir() {
-        return Ok(());
-    }
-    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
-        let p = e
-            .with_context(|| format!("reading {}", dir.display()))?
-            .path();
-        let temporary = p.file_name().is_some_and(|n| {
-            let n = n.to_string_lossy();
-            n.starts_with('.') && n.contains(".tmp-")
-        });
-        match (temporary, p.is_dir()) {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        match (doomed(&name), p.is_dir()) {
             (true, true) => std::fs::remove_dir_all(&p),
             (true, false) => std::fs::remove_file(&p),
-            (false, true) => {
-                remove_temporaries(&p)?;
+            (false, true) if recurse => {
+                remove_where(&p, true, doomed)?;
                 Ok(())
             }
-            (false, false) => Ok(()),
+            _ => Ok(()),
         }
         .with_context(|| format!("removing {}", p.display()))?;
     }
     Ok(())
+}
+
+/// The temporary files and directories of interrupted atomic writes
+/// (`.<name>.tmp-<pid>-<n>`, see [`crate::io::atomic`]).
+fn temporary(name: &str) -> bool {
+    name.starts_with('.') && name.contains(".tmp-")
 }
 
 /// The stored outcome of `unit` if its mark holds `key` and its main

@@ -319,16 +319,20 @@ impl Lock {
 
     /// The lock, or None when another process holds it.
     pub fn try_take(path: &Path) -> Result<Option<Lock>> {
+        let l = Self::try_lock(path)?;
+        if let Some(l) = &l {
+            l.note();
+        }
+        Ok(l)
+    }
+
+    fn try_lock(path: &Path) -> Result<Option<Lock>> {
         let file = Self::open(path)?;
         match file.try_lock() {
-            Ok(()) => {
-                let l = Lock {
-                    file,
-                    path: path.to_owned(),
-                };
-                l.note();
-                Ok(Some(l))
-            }
+            Ok(()) => Ok(Some(Lock {
+                file,
+                path: path.to_owned(),
+            })),
             Err(std::fs::TryLockError::WouldBlock) => Ok(None),
             Err(std::fs::TryLockError::Error(e)) => {
                 Err(e).with_context(|| format!("locking {}", path.display()))
@@ -360,7 +364,8 @@ impl Lock {
         if !path.is_file() {
             return Ok(false);
         }
-        Ok(Self::try_take(path)?.is_none())
+        // Probed without writing this process into the file.
+        Ok(Self::try_lock(path)?.is_none())
     }
 
     /// Writes who holds it into the file (for the error another process prints).
@@ -391,29 +396,45 @@ fn holder(path: &Path) -> String {
         .unwrap_or_else(|| "holder unknown".into())
 }
 
-/// The shard documents under `run_dir/shards`, by file name.
-pub fn shard_docs(run_dir: &Path) -> Result<Vec<(PathBuf, ShardDoc)>> {
-    let dir = run_dir.join("shards");
-    if !dir.is_dir() {
+/// The versioned documents `shards/<prefix>*.json` under `dir`, by file
+/// name, read as `format` (schema <= `max_schema`).
+pub fn docs_in<T: serde::de::DeserializeOwned>(
+    dir: &Path,
+    prefix: &str,
+    format: &str,
+    max_schema: u32,
+) -> Result<Vec<(PathBuf, T)>> {
+    let d = dir.join("shards");
+    if !d.is_dir() {
         return Ok(Vec::new());
     }
-    let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .with_context(|| format!("reading {}", dir.display()))?
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&d)
+        .with_context(|| format!("reading {}", d.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.extension().is_some_and(|x| x == "json")
                 && p.file_name()
-                    .is_some_and(|n| n.to_string_lossy().starts_with("shard-"))
+                    .is_some_and(|n| n.to_string_lossy().starts_with(prefix))
         })
         .collect();
     names.sort();
     names
         .into_iter()
         .map(|p| {
-            let d = read_json::<ShardDoc>(&p, SHARD_FORMAT, SHARD_SCHEMA)?;
-            Ok((p, d))
+            let doc = read_json(&p, format, max_schema)?;
+            Ok((p, doc))
         })
         .collect()
+}
+
+/// The shard documents of a run directory, by file name.
+pub fn shard_docs(run_dir: &Path) -> Result<Vec<(PathBuf, ShardDoc)>> {
+    docs_in(run_dir, "shard-", SHARD_FORMAT, SHARD_SCHEMA)
+}
+
+/// SHA-256 (hex) of `bytes`.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
 }
 
 /// The run document of a directory of shards: every shard document must

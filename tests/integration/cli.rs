@@ -1,7 +1,7 @@
 //! The CLI at the process boundary: exit codes, messages naming the file,
 //! determinism of generated data, and the README's commands.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use crate::common;
@@ -603,35 +603,8 @@ fn run_is_byte_identical_across_thread_counts() {
             .output()
             .expect("spawn");
         assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
-        let mut files = Vec::new();
-        collect(&out, &mut files);
-        files
-            .into_iter()
-            .map(|p| {
-                let bytes = std::fs::read(&p).expect("read");
-                (p.strip_prefix(&out).expect("inside").to_path_buf(), bytes)
-            })
-            .collect::<Vec<_>>()
+        common::run_files(&out)
     };
-    fn collect(dir: &Path, out: &mut Vec<PathBuf>) {
-        let mut e: Vec<_> = std::fs::read_dir(dir)
-            .expect("dir")
-            .map(|e| e.expect("entry").path())
-            .collect();
-        e.sort();
-        for p in e {
-            if p.is_dir() {
-                collect(&p, out);
-            } else if p
-                .file_name()
-                .is_some_and(|n| n != "run.log" && !n.to_string_lossy().ends_with(".lock"))
-            {
-                // run.log holds the stages' lines in completion order; a
-                // lock file names the process that held it.
-                out.push(p);
-            }
-        }
-    }
     let one = chain("1");
     let two = chain("2");
     assert!(one.len() > 40, "{} files", one.len());

@@ -327,3 +327,30 @@ pub fn synth_tiny(dir: &Path, seed: u64, regular: u32, irregular: u32) -> PathBu
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     data
 }
+
+/// Every file under `dir` (relative, in path order) with its bytes,
+/// leaving out what names a process or the order things finished in: the
+/// logs (`run.log`, `logs/`) and lock files.
+pub fn run_files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    fn walk(base: &Path, dir: &Path, out: &mut Vec<(PathBuf, Vec<u8>)>) {
+        let mut e: Vec<_> = std::fs::read_dir(dir)
+            .expect("dir")
+            .map(|e| e.expect("entry").path())
+            .collect();
+        e.sort();
+        for p in e {
+            let name = p.file_name().expect("name").to_string_lossy().into_owned();
+            if p.is_dir() {
+                if name != "logs" {
+                    walk(base, &p, out);
+                }
+            } else if name != "run.log" && !name.ends_with(".lock") {
+                let rel = p.strip_prefix(base).expect("inside").to_path_buf();
+                out.push((rel, std::fs::read(&p).expect("read")));
+            }
+        }
+    }
+    let mut v = Vec::new();
+    walk(dir, dir, &mut v);
+    v
+}

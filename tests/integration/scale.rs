@@ -5,7 +5,7 @@
 //! shard, two writers of one participant) are refused by name with nothing
 //! overwritten.
 
-use crate::common::{code, root, run, stderr, BIN};
+use crate::common::{code, root, run, run_files as files, stderr, BIN};
 use coworker::pipeline::shard::Lock;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -47,32 +47,6 @@ fn run_into(data: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
     run(&args)
 }
 
-/// Every file under `dir` (relative) with its bytes, leaving out what
-/// names a process or the order things finished in: logs and lock files.
-fn files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    fn walk(base: &Path, dir: &Path, out: &mut Vec<(PathBuf, Vec<u8>)>) {
-        let mut e: Vec<_> = std::fs::read_dir(dir)
-            .expect("dir")
-            .map(|e| e.expect("entry").path())
-            .collect();
-        e.sort();
-        for p in e {
-            let name = p.file_name().expect("name").to_string_lossy().into_owned();
-            if p.is_dir() {
-                if name != "logs" {
-                    walk(base, &p, out);
-                }
-            } else if name != "run.log" && !name.ends_with(".lock") {
-                let rel = p.strip_prefix(base).expect("inside").to_path_buf();
-                out.push((rel, std::fs::read(&p).expect("read")));
-            }
-        }
-    }
-    let mut v = Vec::new();
-    walk(dir, dir, &mut v);
-    v
-}
-
 /// The files not under `prefix`.
 fn without(all: &[(PathBuf, Vec<u8>)], prefix: &str) -> Vec<(PathBuf, Vec<u8>)> {
     all.iter()
@@ -84,6 +58,23 @@ fn without(all: &[(PathBuf, Vec<u8>)], prefix: &str) -> Vec<(PathBuf, Vec<u8>)> 
 /// The files of `dir` under `prefix` (a table or the report's tables).
 fn under<'a>(all: &'a [(PathBuf, Vec<u8>)], prefix: &str) -> Vec<&'a (PathBuf, Vec<u8>)> {
     all.iter().filter(|(p, _)| p.starts_with(prefix)).collect()
+}
+
+/// The files under each of `prefixes` are the same in `a` and `b`, names
+/// and bytes (and there are some).
+fn assert_same(a: &[(PathBuf, Vec<u8>)], b: &[(PathBuf, Vec<u8>)], prefixes: &[&str], what: &str) {
+    for prefix in prefixes {
+        let (x, y) = (under(a, prefix), under(b, prefix));
+        assert!(!x.is_empty(), "{prefix}: no files");
+        assert_eq!(
+            x.iter().map(|f| &f.0).collect::<Vec<_>>(),
+            y.iter().map(|f| &f.0).collect::<Vec<_>>(),
+            "{prefix}: other files"
+        );
+        for (f, g) in x.iter().zip(&y) {
+            assert!(f.1 == g.1, "{} differs {what}", f.0.display());
+        }
+    }
 }
 
 #[test]
@@ -146,29 +137,19 @@ fn shards_merge_into_the_single_run_and_reruns_do_nothing() {
     // The run warns where a shard or the report does (the drivers' rule).
     assert_eq!(shard0.max(shard1).max(code(&o)), first_code);
     let (a, b) = (files(&single), files(&sharded));
-    for prefix in [
-        "report/tables",
-        "deliveries",
-        "prediction",
-        "learning",
-        "models",
-        "run.json",
-    ] {
-        let (x, y) = (under(&a, prefix), under(&b, prefix));
-        assert!(!x.is_empty(), "{prefix}: no files");
-        assert_eq!(
-            x.iter().map(|f| &f.0).collect::<Vec<_>>(),
-            y.iter().map(|f| &f.0).collect::<Vec<_>>(),
-            "{prefix}: other files"
-        );
-        for (f, g) in x.iter().zip(&y) {
-            assert!(
-                f.1 == g.1,
-                "{} differs between the single and the sharded run",
-                f.0.display()
-            );
-        }
-    }
+    assert_same(
+        &a,
+        &b,
+        &[
+            "report/tables",
+            "deliveries",
+            "prediction",
+            "learning",
+            "models",
+            "run.json",
+        ],
+        "between the single and the sharded run",
+    );
     // Every participant of every partitioned table, two-digit trials.
     for t in ["deliveries", "learning"] {
         for p in ["A", "B", "C"] {
@@ -275,19 +256,20 @@ fn a_killed_run_resumes_to_the_same_files() {
         a.iter().map(|f| &f.0).collect::<Vec<_>>(),
         b.iter().map(|f| &f.0).collect::<Vec<_>>()
     );
-    for prefix in [
-        "report/tables",
-        "deliveries",
-        "prediction",
-        "learning",
-        "models",
-        "stages",
-        "run.json",
-    ] {
-        for (f, g) in under(&a, prefix).iter().zip(under(&b, prefix)) {
-            assert!(f.1 == g.1, "{} differs after the resume", f.0.display());
-        }
-    }
+    assert_same(
+        &a,
+        &b,
+        &[
+            "report/tables",
+            "deliveries",
+            "prediction",
+            "learning",
+            "models",
+            "stages",
+            "run.json",
+        ],
+        "after the resume",
+    );
     // --force recomputes every stage.
     let o = run_into(&data, &killed, &["--force"]);
     assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
@@ -383,22 +365,12 @@ fn audit_shards_merge_into_the_unsharded_audit() {
     let o = run(&["report", s(&sharded)]);
     assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
     let (a, b) = (files(&whole), files(&sharded));
-    for prefix in ["audit-summary.json", "series", "findings", "deliveries"] {
-        let (x, y) = (under(&a, prefix), under(&b, prefix));
-        assert!(!x.is_empty(), "{prefix}: no files");
-        assert_eq!(
-            x.iter().map(|f| &f.0).collect::<Vec<_>>(),
-            y.iter().map(|f| &f.0).collect::<Vec<_>>(),
-            "{prefix}: other files"
-        );
-        for (f, g) in x.iter().zip(&y) {
-            assert!(
-                f.1 == g.1,
-                "{} differs between the whole and the sharded audit",
-                f.0.display()
-            );
-        }
-    }
+    assert_same(
+        &a,
+        &b,
+        &["audit-summary.json", "series", "findings", "deliveries"],
+        "between the whole and the sharded audit",
+    );
     // Bad shard: refused by the flag.
     let o = audit(&sharded, &["--shard", "2/2"]);
     assert_eq!(code(&o), 2, "{}", stderr(&o));
