@@ -342,6 +342,13 @@ pub struct PredictorParams {
     /// (the paper) or per-step displacements, `velocity` (translation
     /// invariant, beyond the paper; for open floors such as CITR).
     pub gmr_frame: GmrFrame,
+    /// Input smoothing window of the trajectory GMR, samples (1: none, the
+    /// paper): each position of its joint vector, learned and in every
+    /// forecast's history, is the value at its own time of the
+    /// least-squares line through it and the positions before it. Averages
+    /// the tracker noise out of the displacements the velocity frame is
+    /// made of (on real walking: docs/findings.md); 1..=67.
+    pub input_smoothing_steps: usize,
 }
 
 impl Default for PredictorParams {
@@ -359,6 +366,7 @@ impl Default for PredictorParams {
             gmr_unit_deletion: true,
             ridge_m2: 4e-4,
             gmr_frame: GmrFrame::Absolute,
+            input_smoothing_steps: 1,
         }
     }
 }
@@ -688,6 +696,15 @@ impl CellParams {
             return Err(invalid(
                 "predictor.d",
                 "autoregression order must be in 2..=6 (d-1 past positions + current)",
+            ));
+        }
+        if !(1..=crate::predict::gmr::MAX_SMOOTHING).contains(&p.input_smoothing_steps) {
+            return Err(invalid(
+                "predictor.input_smoothing_steps",
+                format!(
+                    "must be in 1..={} samples (1: no smoothing)",
+                    crate::predict::gmr::MAX_SMOOTHING
+                ),
             ));
         }
         if !(1..=100).contains(&p.speed_window_steps) {

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 /// The model file's `format`.
 pub const FORMAT: &str = "coworker.model";
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: u32 = 5;
+pub const SCHEMA_VERSION: u32 = 6;
 
 /// The oldest schema this build reads. Migrations on read:
 /// - v1 -> v2: v2 added `calibration` (per-horizon covariance scales fitted
@@ -32,6 +32,9 @@ pub const SCHEMA_VERSION: u32 = 5;
 /// - v4 -> v5: v5 added `learn.learner`, `learn.robust` and `robust_state`
 ///   (the robust online learner and what it carries between trials); older
 ///   files were learned by Alg. 2 and load as `paper`.
+/// - v5 -> v6: v6 added `gmr.smoothing` and
+///   `predictor.input_smoothing_steps` (the GMR's input smoothing window);
+///   older files had none and load with 1.
 pub const OLDEST_SCHEMA_VERSION: u32 = 1;
 
 /// Why a model file could not be used.

@@ -25,9 +25,10 @@ use std::path::Path;
 pub const RUN_FORMAT: &str = "coworker.run";
 /// Schema version of `run.json` (2: the cell's `parameters` gained
 /// `predictor.gmr_frame`; 3: `sensor.max_array_len` and the optional
-/// `sensor.worker`, `person_id`, `person_id_divisor`, `person`; older files
-/// are still read, the new keys at their defaults).
-pub const RUN_SCHEMA: u32 = 3;
+/// `sensor.worker`, `person_id`, `person_id_divisor`, `person`; 4: `learner`
+/// and `predictor.input_smoothing_steps`; older files are still read, the
+/// new keys at their defaults, `learner` as `paper`: Alg. 2 made their models).
+pub const RUN_SCHEMA: u32 = 4;
 /// Format name of `learning_curve.json`.
 pub const CURVE_FORMAT: &str = "coworker.learning-curve";
 /// Schema version of `learning_curve.json` (2: `learner`; a version 1 file
@@ -149,6 +150,9 @@ pub struct RunDoc {
     pub cell: InputRef,
     /// Seed of the learning stage.
     pub seed: u64,
+    /// The online learner after each participant's first trial (schema 4).
+    #[serde(default = "crate::predict::model::Learner::paper")]
+    pub learner: crate::predict::model::Learner,
     /// The cell's w.
     pub w: f64,
     /// The sweep's other weights.
@@ -513,7 +517,7 @@ mod tests {
     /// for the current schema).
     #[test]
     fn goldens_read_and_round_trip() {
-        for v in [1, 2, 3] {
+        for v in [1, 2, 3, 4] {
             let r: RunDoc = read_json(&golden(&format!("run-v{v}.json")), RUN_FORMAT, RUN_SCHEMA)
                 .unwrap_or_else(|e| panic!("run v{v}: {e:#}"));
             assert_eq!(r.participants.len(), r.models.len());

@@ -33,6 +33,8 @@ pub struct Run {
     pub cell: Option<PathBuf>,
     /// Seed of the learning stage.
     pub seed: u64,
+    /// The online learner after each participant's first trial.
+    pub learner: crate::predict::model::Learner,
     /// Weights w of the sweep besides the cell's (comma-separated).
     pub sweep: String,
     /// Recompute every stage (and use `out` even if it is not a run
@@ -108,6 +110,7 @@ fn run_identity(
         &manifest.sha256,
         &cell_sha,
         &a.seed.to_string(),
+        &format!("learner {:?}", a.learner),
         &format!("{cell_w:?} {sweep:?}"),
         &format!("{:?}", a.worker),
         &a.allow_outside_paths.to_string(),
@@ -405,7 +408,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
                 cell: Some(cell_path.clone()),
                 seed: a.seed,
                 init_components: 12,
-                learner: Default::default(),
+                learner: a.learner,
                 batch: false,
                 force: true,
                 allow_outside_paths: a.allow_outside_paths,
@@ -678,6 +681,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             ..InputRef::of(&cell_path)?
         },
         seed: a.seed,
+        learner: a.learner,
         w: cell_w,
         sweep,
         participants: participants.clone(),
@@ -748,6 +752,13 @@ fn rerun_options(a: &Run) -> String {
     };
     let mut o = vec![
         format!("--seed {}", a.seed),
+        format!(
+            "--learner {}",
+            match a.learner {
+                crate::predict::model::Learner::Paper => "paper",
+                crate::predict::model::Learner::Robust => "robust",
+            }
+        ),
         format!("--sweep {}", quote(&a.sweep)),
     ];
     if let Some(c) = &a.cell {
@@ -855,6 +866,7 @@ mod tests {
             out: None,
             cell: None,
             seed: 7,
+            learner: crate::predict::model::Learner::Robust,
             sweep: "0,50".into(),
             force: true,
             verbose: true,
@@ -862,7 +874,7 @@ mod tests {
             worker: Default::default(),
             shard: ShardSpec::WHOLE,
         };
-        assert_eq!(rerun_options(&a), "--seed 7 --sweep 0,50");
+        assert_eq!(rerun_options(&a), "--seed 7 --learner robust --sweep 0,50");
         a.cell = Some("my cells/it's.toml".into());
         a.allow_outside_paths = true;
         a.worker.person = Some("7".into());
@@ -870,7 +882,7 @@ mod tests {
         a.sweep = String::new();
         assert_eq!(
             rerun_options(&a),
-            "--seed 7 --sweep '' --cell 'my cells/it'\\''s.toml' --allow-outside-paths \
+            "--seed 7 --learner robust --sweep '' --cell 'my cells/it'\\''s.toml' --allow-outside-paths \
              --person-id-divisor 1000 --person 7"
         );
     }

@@ -154,8 +154,53 @@ pub struct Gmr {
     /// What the joint vector holds (absent in model schema 1-2: absolute).
     #[serde(default)]
     pub frame: GmrFrame,
+    /// Input smoothing window, samples (1: none, the paper): every position
+    /// the joint vector is made of, in learning and in each rollout's
+    /// history, is the value at its own time of the least-squares line
+    /// through it and the `smoothing - 1` positions before it
+    /// ([`smooth_causal`]; absent in model schema 1-5: 1).
+    #[serde(default = "one")]
+    pub smoothing: usize,
     /// Components.
     pub components: Vec<Component>,
+}
+
+fn one() -> usize {
+    1
+}
+
+/// Most input smoothing window, samples (2 s at 33 Hz).
+pub const MAX_SMOOTHING: usize = 67;
+
+/// Weight of the i-th of `n` positions (oldest first) in the value at the
+/// newest one's time of their least-squares line: with `t = 0..n-1`, the
+/// fitted value at `n - 1` is `sum_i c_i y_i`,
+/// `c_i = 1/n + (i - (n-1)/2)(n-1-(n-1)/2) / S_tt` and `S_tt = n(n^2-1)/12`,
+/// so `c_i = 1/n + 6 (i - (n-1)/2) / (n (n+1))`; the weights sum to 1 and
+/// `n = 1` gives the position itself.
+pub fn ls_end_weight(i: usize, n: usize) -> f64 {
+    let nf = n as f64;
+    1.0 / nf + 6.0 * (i as f64 - (nf - 1.0) / 2.0) / (nf * (nf + 1.0))
+}
+
+/// The causal least-squares smoothing of a run of positions with window
+/// `w`: one value per position with `w - 1` positions before it (the
+/// first `w - 1` have no full window and give none), appended to `out`.
+/// `w = 1` copies the run.
+pub fn smooth_causal(points: &[[f64; 2]], w: usize, out: &mut Vec<[f64; 2]>) {
+    let w = w.max(1);
+    if points.len() < w {
+        return;
+    }
+    for t in w - 1..points.len() {
+        let mut v = [0.0; 2];
+        for (i, q) in points[t + 1 - w..=t].iter().enumerate() {
+            let c = ls_end_weight(i, w);
+            v[0] += c * q[0];
+            v[1] += c * q[1];
+        }
+        out.push(v);
+    }
 }
 
 /// Per-sample log densities ln N(z_l | mean, cov) for the columns of `data`.
@@ -349,6 +394,7 @@ impl Gmr {
         let g = Gmr {
             d,
             frame: GmrFrame::Absolute,
+            smoothing: 1,
             components: Vec::new(),
         };
         g.check_data(data)?;
@@ -430,6 +476,7 @@ impl Gmr {
         Ok(Gmr {
             d,
             frame: GmrFrame::Absolute,
+            smoothing: 1,
             components: comps,
         })
     }
@@ -649,14 +696,22 @@ impl Gmr {
         Ok((mean, cov))
     }
 
-    /// Checks that d is a supported autoregression order (2..=6): all a
-    /// model without units (the untrained snapshot) has to check.
+    /// Checks that d is a supported autoregression order (2..=6) and the
+    /// input smoothing window is in range: all a model without units (the
+    /// untrained snapshot) has to check.
     pub fn validate_order(&self) -> Result<(), GmrError> {
-        if (2..=6).contains(&self.d) {
-            Ok(())
-        } else {
-            Err(GmrError::UnsupportedOrder { d: self.d })
+        if !(2..=6).contains(&self.d) {
+            return Err(GmrError::UnsupportedOrder { d: self.d });
         }
+        if !(1..=MAX_SMOOTHING).contains(&self.smoothing) {
+            return Err(GmrError::Shape {
+                what: format!(
+                    "input smoothing window {} is outside 1..={MAX_SMOOTHING} samples",
+                    self.smoothing
+                ),
+            });
+        }
+        Ok(())
     }
 
     /// Checks a model read from a file before it is used: a supported d, at
@@ -763,6 +818,8 @@ struct Reg<const H: usize> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CompiledH<const H: usize> {
     frame: GmrFrame,
+    /// Input smoothing window ([`Gmr::smoothing`]).
+    smoothing: usize,
     regs: Vec<Reg<H>>,
     /// Scratch for responsibilities (sized once).
     w: Vec<f64>,
@@ -812,6 +869,7 @@ impl<const H: usize> CompiledH<H> {
         let w = vec![0.0; regs.len()];
         Ok(Self {
             frame: g.frame,
+            smoothing: g.smoothing.max(1),
             regs,
             w,
         })
@@ -862,6 +920,22 @@ impl<const H: usize> CompiledH<H> {
     }
 
     fn rollout(&mut self, recent: &[Vector2<f64>], mode: RolloutMode, out: &mut [Step]) {
+        let n = self.frame.history_positions(H / 2 + 1);
+        let w = self.smoothing;
+        // The smoothed history (most recent first): at most 6 positions
+        // (d <= 6), each from the w raw ones ending at it.
+        let mut smoothed = [Vector2::zeros(); 6];
+        let recent = if w > 1 {
+            for (j, s) in smoothed[..n].iter_mut().enumerate() {
+                // recent[j + w - 1] is the oldest of the window (i = 0).
+                for (i, q) in recent[j..j + w].iter().rev().enumerate() {
+                    *s += q * ls_end_weight(i, w);
+                }
+            }
+            &smoothed[..n]
+        } else {
+            recent
+        };
         match self.frame {
             GmrFrame::Absolute => self.rollout_absolute(recent, mode, out),
             GmrFrame::Velocity => self.rollout_velocity(recent, mode, out),
@@ -984,10 +1058,13 @@ macro_rules! dispatch {
 }
 
 impl Compiled {
-    /// Positions of history the model needs (d - 1, or d in the velocity frame).
+    /// Positions of history the model needs (d - 1, or d in the velocity
+    /// frame; plus `smoothing - 1` with input smoothing).
     pub fn history_len(&self) -> usize {
         // H = 2(d-1) history values.
-        dispatch!(self, c => c.regs.first().map_or(0, |r| c.frame.history_positions(r.a.ncols() / 2 + 1)))
+        dispatch!(self, c => c.regs.first().map_or(0, |r| {
+            c.frame.history_positions(r.a.ncols() / 2 + 1) + c.smoothing - 1
+        }))
     }
 
     /// One-step conditional (eq. 7-11) from `recent` (most recent first, d-1 positions).
@@ -1024,6 +1101,7 @@ mod tests {
         Gmr {
             d,
             frame: GmrFrame::Absolute,
+            smoothing: 1,
             components: comps
                 .into_iter()
                 .map(|mut c| {
@@ -1054,6 +1132,128 @@ mod tests {
     fn velocity(mut g: Gmr) -> Gmr {
         g.frame = GmrFrame::Velocity;
         g
+    }
+
+    #[test]
+    fn least_squares_end_weights_by_hand_and_against_a_fitted_line() {
+        // n = 3 by hand: c = 1/3 + (i - 1)/2, i.e. -1/6, 1/3, 5/6.
+        let c: Vec<f64> = (0..3).map(|i| ls_end_weight(i, 3)).collect();
+        for (got, want) in c.iter().zip([-1.0 / 6.0, 1.0 / 3.0, 5.0 / 6.0]) {
+            assert!((got - want).abs() < 1e-15, "{c:?}");
+        }
+        // n = 1 is the position, n = 2 the newest of the two.
+        assert_eq!(ls_end_weight(0, 1), 1.0);
+        assert!(ls_end_weight(0, 2).abs() < 1e-15 && (ls_end_weight(1, 2) - 1.0).abs() < 1e-15);
+        // Against an explicit least-squares fit (normal equations) on
+        // random runs of every window length up to the largest.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        for n in 2..=MAX_SMOOTHING {
+            let y: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let a = DMatrix::from_fn(n, 2, |r, q| if q == 0 { 1.0 } else { r as f64 });
+            let coef = (a.transpose() * &a)
+                .cholesky()
+                .expect("SPD")
+                .solve(&(a.transpose() * DVector::from_vec(y.clone())));
+            let fitted = coef[0] + coef[1] * (n - 1) as f64;
+            let ours: f64 = y
+                .iter()
+                .enumerate()
+                .map(|(i, v)| ls_end_weight(i, n) * v)
+                .sum();
+            assert!((fitted - ours).abs() < 1e-9, "n = {n}: {fitted} vs {ours}");
+            let sum: f64 = (0..n).map(|i| ls_end_weight(i, n)).sum();
+            assert!((sum - 1.0).abs() < 1e-12, "n = {n}");
+        }
+    }
+
+    #[test]
+    fn smoothing_keeps_a_line_and_drops_the_first_partial_windows() {
+        let line: Vec<[f64; 2]> = (0..20)
+            .map(|t| [0.3 + 0.04 * t as f64, -0.02 * t as f64])
+            .collect();
+        let mut out = Vec::new();
+        smooth_causal(&line, 7, &mut out);
+        assert_eq!(out.len(), 20 - 6);
+        for (o, p) in out.iter().zip(&line[6..]) {
+            assert!((o[0] - p[0]).abs() < 1e-12 && (o[1] - p[1]).abs() < 1e-12);
+        }
+        out.clear();
+        smooth_causal(&line[..5], 7, &mut out);
+        assert!(out.is_empty());
+        smooth_causal(&line[..5], 1, &mut out);
+        assert_eq!(out, line[..5].to_vec());
+        // Noise averages out: a noisy line's smoothed end error is far below
+        // the noise (about sqrt(4/w) of it for w large).
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let noisy: Vec<[f64; 2]> = line
+            .iter()
+            .chain(&line)
+            .enumerate()
+            .map(|(t, _)| [0.04 * t as f64 + rng.gen_range(-0.01..0.01), 0.0])
+            .collect();
+        out.clear();
+        smooth_causal(&noisy, 30, &mut out);
+        let rms = |v: &mut dyn Iterator<Item = f64>| {
+            let e: Vec<f64> = v.collect();
+            (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+        };
+        let raw = rms(&mut noisy
+            .iter()
+            .enumerate()
+            .map(|(t, p)| p[0] - 0.04 * t as f64));
+        let smooth = rms(&mut out
+            .iter()
+            .enumerate()
+            .map(|(k, p)| p[0] - 0.04 * (k + 29) as f64));
+        assert!(smooth < 0.6 * raw, "{smooth} vs {raw}");
+    }
+
+    #[test]
+    fn a_smoothing_model_rolls_out_from_its_smoothed_history() {
+        // The compiled rollout smooths the raw history itself: the same as
+        // the model without smoothing fed the smoothed positions.
+        for frame in [GmrFrame::Absolute, GmrFrame::Velocity] {
+            let mut plain = mixture(11, 3, 4);
+            plain.frame = frame;
+            let mut smooth = plain.clone();
+            smooth.smoothing = 9;
+            let (mut cp, mut cs) = (
+                plain.compile(1e-9).expect("compile"),
+                smooth.compile(1e-9).expect("compile"),
+            );
+            let need = frame.history_positions(4);
+            assert_eq!(cs.history_len(), need + 8);
+            let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+            // Oldest first, then most recent first as rollouts take them.
+            let raw: Vec<[f64; 2]> = (0..need + 8)
+                .map(|t| {
+                    [
+                        0.05 * t as f64 + rng.gen_range(-0.02..0.02),
+                        rng.gen_range(-0.02..0.02),
+                    ]
+                })
+                .collect();
+            let mut sm = Vec::new();
+            smooth_causal(&raw, 9, &mut sm);
+            assert_eq!(sm.len(), need);
+            let recent_raw: Vec<Vector2<f64>> =
+                raw.iter().rev().map(|p| Vector2::from(*p)).collect();
+            let recent_sm: Vec<Vector2<f64>> = sm.iter().rev().map(|p| Vector2::from(*p)).collect();
+            for mode in [RolloutMode::Paper, RolloutMode::MomentMatching] {
+                let (mut a, mut b) = ([Step::default(); 12], [Step::default(); 12]);
+                cs.rollout(&recent_raw, mode, &mut a);
+                cp.rollout(&recent_sm, mode, &mut b);
+                for (sa, sb) in a.iter().zip(&b) {
+                    assert!((sa.mean - sb.mean).norm() < 1e-12, "{frame:?} {mode:?}");
+                    assert!((sa.cov - sb.cov).norm() < 1e-12, "{frame:?} {mode:?}");
+                }
+            }
+        }
+        let mut bad = mixture(1, 1, 3);
+        bad.smoothing = MAX_SMOOTHING + 1;
+        assert!(matches!(bad.validate(), Err(GmrError::Shape { .. })));
+        bad.smoothing = 0;
+        assert!(bad.validate().is_err());
     }
 
     /// Displacements of `recent` (most recent first), flattened.
@@ -1312,6 +1512,7 @@ mod tests {
         let mut g1 = Gmr {
             d: 4,
             frame: GmrFrame::Absolute,
+            smoothing: 1,
             components: vec![g.components[0].clone()],
         };
         g1.components[0].pi = 1.0;

@@ -22,7 +22,8 @@
 //! ADE@T averages the error over h <= T steps; FDE@T is the error at T.
 
 use super::gmr::{
-    joint_samples, Compiled, EmParams, Gmr, GmrError, GmrFrame, OnlineParams, RolloutMode, Step,
+    joint_samples, smooth_causal, Compiled, EmParams, Gmr, GmrError, GmrFrame, OnlineParams,
+    RolloutMode, Step,
 };
 use super::robust::{RobustParams, RobustState};
 use super::working::{WorkingError, WorkingPositionModel};
@@ -62,7 +63,7 @@ pub struct LearnSettings {
     pub em: EmParams,
     /// The online learner after the first trial (absent in model schema
     /// 1-4: those were learned by Alg. 2, `paper`).
-    #[serde(default)]
+    #[serde(default = "Learner::paper")]
     pub learner: Learner,
     /// The robust learner's settings (its alpha and ridge are the cell's).
     #[serde(default)]
@@ -74,11 +75,19 @@ pub struct LearnSettings {
 #[serde(rename_all = "snake_case")]
 pub enum Learner {
     /// The paper's Alg. 2 ([`Gmr::online_update`]).
-    #[default]
     Paper,
     /// Stepwise EM on sufficient statistics with buffered births, merging
-    /// and a unit budget ([`super::robust`]).
+    /// and a unit budget ([`super::robust`]); the default: Alg. 2 does not
+    /// converge on pooled real walking (docs/findings.md).
+    #[default]
     Robust,
+}
+
+impl Learner {
+    /// The paper's Alg. 2: what a model file without a learner was learned by.
+    pub fn paper() -> Self {
+        Self::Paper
+    }
 }
 
 impl Default for LearnSettings {
@@ -127,11 +136,20 @@ pub struct LearnStats {
     pub eta: f64,
 }
 
-fn joint_matrix(track: &Resampled, d: usize, frame: GmrFrame) -> DMatrix<f64> {
+/// The joint samples of a track (every run without tracking loss), its
+/// positions first smoothed with window `smoothing` ([`smooth_causal`]).
+fn joint_matrix(track: &Resampled, d: usize, frame: GmrFrame, smoothing: usize) -> DMatrix<f64> {
     let mut flat = Vec::new();
+    let mut smoothed = Vec::new();
     let mut n = 0;
     for s in &track.segments {
-        n += joint_samples(&s.points, d, frame, &mut flat);
+        if smoothing > 1 {
+            smoothed.clear();
+            smooth_causal(&s.points, smoothing, &mut smoothed);
+            n += joint_samples(&smoothed, d, frame, &mut flat);
+        } else {
+            n += joint_samples(&s.points, d, frame, &mut flat);
+        }
     }
     DMatrix::from_column_slice(2 * d, n, &flat)
 }
@@ -163,6 +181,7 @@ impl Predictor {
             gmr: Gmr {
                 d: cell.params().predictor.d,
                 frame: cell.params().predictor.gmr_frame,
+                smoothing: cell.params().predictor.input_smoothing_steps,
                 components: Vec::new(),
             },
             k: 0,
@@ -184,12 +203,14 @@ impl Predictor {
         s: &LearnSettings,
     ) -> Result<(Predictor, LearnStats), ModelError> {
         let p = &cell.params().predictor;
-        // A model keeps the frame it was first learned in.
-        let frame = prev
+        // A model keeps the frame and input smoothing it was first learned in.
+        let (frame, smoothing) = prev
             .as_ref()
             .filter(|q| !q.is_untrained())
-            .map_or(p.gmr_frame, |q| q.gmr.frame);
-        let data = joint_matrix(track, p.d, frame);
+            .map_or((p.gmr_frame, p.input_smoothing_steps), |q| {
+                (q.gmr.frame, q.gmr.smoothing)
+            });
+        let data = joint_matrix(track, p.d, frame, smoothing);
         let still = stationary(track, p.v_th_m_s, p.speed_window_steps);
         let online = OnlineParams {
             beta: p.beta,
@@ -204,6 +225,7 @@ impl Predictor {
             None => {
                 let mut gmr = Gmr::init_kmeans(p.d, &data, s.init_components, s.seed, p.ridge_m2)?;
                 gmr.frame = frame;
+                gmr.smoothing = smoothing;
                 gmr.batch_em(
                     &data,
                     &EmParams {
@@ -433,7 +455,7 @@ fn learn_one(
                     mode,
                 };
                 let a = evaluate(&mut f, tr, t_p, stride);
-                let data = joint_matrix(tr, m.gmr.d, m.gmr.frame);
+                let data = joint_matrix(tr, m.gmr.d, m.gmr.frame, m.gmr.smoothing);
                 let p = Prequential {
                     joint_log_likelihood: m.gmr.mean_log_likelihood(&data)?,
                     ade_1s: a.ade(1.0),

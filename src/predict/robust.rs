@@ -267,6 +267,7 @@ fn to_gmr(template: &Gmr, stats: &[Stats], ridge: f64) -> Result<Gmr, GmrError> 
     let g = Gmr {
         d: template.d,
         frame: template.frame,
+        smoothing: template.smoothing,
         components: comps,
     };
     g.validate()?;
@@ -458,6 +459,7 @@ pub fn update(
             let one = Gmr {
                 d: g.d,
                 frame: g.frame,
+                smoothing: g.smoothing,
                 components: vec![Component {
                     pi: 1.0,
                     ..cand.clone()

@@ -9,11 +9,11 @@
 
 use coworker::cell::{ArmParams, Cell, CellParams, PredictorParams, WorkingPositionParams};
 use coworker::io::recording::{read_worker, ReadOptions};
-use coworker::predict::baselines::{KalmanCv, WindowCv};
+use coworker::predict::baselines::{Anchor, KalmanCv, WindowCv};
 use coworker::predict::gmr::{GmrFrame, RolloutMode};
 use coworker::predict::model::{
     evaluate, learn_batch, learn_sequence, Accuracy, Calibrated, ConstantVelocity, Forecaster,
-    GmrForecaster, LearnSettings, Learner, Metrics, Predictor, BATCH_FOLDS,
+    GmrForecaster, LearnSettings, Learner, Metrics, Predictor, BATCH_FOLDS, CALIBRATION_WINDOW,
 };
 use coworker::predict::robust::RobustParams;
 use coworker::track::{prepare, Resampled};
@@ -57,6 +57,21 @@ fn citr_cell_d(a: [f64; 2], b: [f64; 2], deletion: bool, frame: GmrFrame, d: usi
     .check()
     .expect("citr cell")
 }
+
+/// The velocity frame with input smoothing over `w` samples, and a ridge
+/// for displacements: (1 mm per step)^2, (3.3 cm/s)^2 at 33 Hz. The cell's
+/// (2 cm)^2, meant for positions, is a quarter of a whole walking step's
+/// displacement squared (4 cm at 1.3 m/s) and would shrink every unit's
+/// regression to its mean.
+fn citr_cell_smoothed(a: [f64; 2], b: [f64; 2], w: usize) -> Cell {
+    let mut p = citr_cell(a, b, false, GmrFrame::Velocity).params().clone();
+    p.predictor.input_smoothing_steps = w;
+    p.predictor.ridge_m2 = SMOOTHED_RIDGE_M2;
+    p.check().expect("smoothed citr cell")
+}
+
+/// The velocity frame's ridge with input smoothing, m^2 per step^2.
+const SMOOTHED_RIDGE_M2: f64 = 1e-6;
 
 /// The clips, read once: learning tracks (clips 01-03 of the 8 persons, in
 /// clip order), test tracks (clip 04) and the first clip's end points.
@@ -139,6 +154,7 @@ fn run(clips: &Clips, deletion: bool) -> Vec<(&'static str, Metrics)> {
         &cell,
         &LearnSettings {
             init_components: 6,
+            learner: Learner::Paper,
             ..LearnSettings::default()
         },
         RolloutMode::MomentMatching,
@@ -178,7 +194,16 @@ fn run(clips: &Clips, deletion: bool) -> Vec<(&'static str, Metrics)> {
 /// every learning track at once) instead of trial by trial with Alg. 2;
 /// calibrated on held-out learning tracks (cross-validation).
 fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static str, Metrics)> {
-    let cell = citr_cell(clips.ends.0, clips.ends.1, false, frame);
+    run_batch_in(
+        clips,
+        components,
+        &citr_cell(clips.ends.0, clips.ends.1, false, frame),
+    )
+}
+
+fn run_batch_in(clips: &Clips, components: usize, cell: &Cell) -> Vec<(&'static str, Metrics)> {
+    let frame = cell.params().predictor.gmr_frame;
+    let smoothing = cell.params().predictor.input_smoothing_steps;
     let t_p = cell.params().predictor.t_p_steps;
     let settings = LearnSettings {
         init_components: components,
@@ -190,7 +215,7 @@ fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static
     // +y clip, and with it a whole direction).
     let fit = learn_batch(
         &clips.learn,
-        &cell,
+        cell,
         &settings,
         RolloutMode::MomentMatching,
         BATCH_FOLDS,
@@ -208,13 +233,13 @@ fn run_batch(clips: &Clips, components: usize, frame: GmrFrame) -> Vec<(&'static
     let mut g = moment_matching(&fit.model);
     let mut cal = Calibrated::new(moment_matching(&fit.model), Some(&calibration));
     let title = format!(
-        "CITR, batch EM with {components} units over {} learning tracks, {frame:?} frame; 8 test tracks",
+        "CITR, batch EM with {components} units over {} learning tracks, {frame:?} frame, input smoothing {smoothing}; 8 test tracks",
         clips.learn.len()
     );
     score(
         &title,
         clips,
-        &cell,
+        cell,
         &mut [
             ("gmr_batch_moment_matching", &mut g),
             ("gmr_batch_calibrated", &mut cal),
@@ -237,10 +262,42 @@ fn run_robust_with(
     frame: GmrFrame,
     robust: RobustParams,
 ) -> (Vec<(&'static str, Metrics)>, usize, f64, f64) {
-    let cell = citr_cell(clips.ends.0, clips.ends.1, false, frame);
+    run_robust_in(
+        clips,
+        &citr_cell(clips.ends.0, clips.ends.1, false, frame),
+        robust,
+    )
+}
+
+/// What [`run_robust_in`] measured besides the test-clip table.
+struct Online {
+    /// Prequential ADE@1 s of the first and last thirds of the clips.
+    thirds: (f64, f64),
+    /// The same of the fair window (40 samples) on the same tracks.
+    cv_thirds: (f64, f64),
+    /// Each snapshot's calibrated regions on the next trial.
+    next: Metrics,
+}
+
+fn run_robust_in(
+    clips: &Clips,
+    cell: &Cell,
+    robust: RobustParams,
+) -> (Vec<(&'static str, Metrics)>, usize, f64, f64) {
+    let (m, units, o) = run_robust_online(clips, cell, robust);
+    (m, units, o.thirds.0, o.thirds.1)
+}
+
+fn run_robust_online(
+    clips: &Clips,
+    cell: &Cell,
+    robust: RobustParams,
+) -> (Vec<(&'static str, Metrics)>, usize, Online) {
+    let frame = cell.params().predictor.gmr_frame;
+    let smoothing = cell.params().predictor.input_smoothing_steps;
     let steps = learn_sequence(
         &clips.learn,
-        &cell,
+        cell,
         &LearnSettings {
             init_components: 6,
             learner: Learner::Robust,
@@ -263,26 +320,54 @@ fn run_robust_with(
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let (early, late) = (mean(&pre[..third]), mean(&pre[pre.len() - third..]));
     eprintln!(
-        "robust learner, {frame:?} frame: units per clip {:?}; prequential ADE@1s first third {early:.3}, last third {late:.3}",
+        "robust learner, {frame:?} frame, input smoothing {smoothing}: units per clip {:?}; prequential ADE@1s first third {early:.3}, last third {late:.3}",
         steps.iter().map(|s| s.stats.components).collect::<Vec<_>>()
+    );
+    // The online calibration where it is used: each snapshot's regions
+    // (fitted on the trials before it) on the next trial, from the fifth on.
+    let t_p = cell.params().predictor.t_p_steps;
+    let mut next = Accuracy::new(t_p, cell.dt_s());
+    for (i, tr) in clips.learn.iter().enumerate().skip(1 + CALIBRATION_WINDOW) {
+        let prev = &steps[i - 1];
+        let mut f = Calibrated::new(moment_matching(&prev.model), prev.calibration.as_ref());
+        next.merge(&evaluate(&mut f, tr, t_p, 1));
+    }
+    let n = next.metrics();
+    // The fair window's error on the same tracks and thirds (its 40
+    // samples, as on the learning clips): how hard each third is.
+    let mut cvw = WindowCv::new(40, Anchor::Last);
+    let cv_pre: Vec<f64> = clips.learn[1..]
+        .iter()
+        .map(|tr| evaluate(&mut cvw, tr, t_p, 1).ade(1.0))
+        .collect();
+    let (cv_early, cv_late) = (
+        mean(&cv_pre[..third]),
+        mean(&cv_pre[cv_pre.len() - third..]),
+    );
+    eprintln!(
+        "robust learner, {frame:?} frame, input smoothing {smoothing}: calibrated coverage 50/90/95 at 1 s on the next trial {:.2}/{:.2}/{:.2} ({} anchors); cv_window (40) prequential thirds {cv_early:.4}/{cv_late:.4}, the learner's ratio to it {:.3}/{:.3}",
+        n.cov50_1s, n.cov90_1s, n.cov95_1s, n.anchors, early / cv_early, late / cv_late
     );
     let calibration = last.calibration.as_ref().expect("calibrated");
     let mut mm = moment_matching(mdl);
     let mut cal = Calibrated::new(moment_matching(mdl), Some(calibration));
     let title = format!(
-        "CITR, robust online learner, {frame:?} frame: {units} GMR units after {} learning tracks; 8 test tracks",
+        "CITR, robust online learner, {frame:?} frame, input smoothing {smoothing}: {units} GMR units after {} learning tracks; 8 test tracks",
         clips.learn.len()
     );
     (
         score(
             &title,
             clips,
-            &cell,
+            cell,
             &mut [("gmr_robust", &mut mm), ("gmr_robust_calibrated", &mut cal)],
         ),
         units,
-        early,
-        late,
+        Online {
+            thirds: (early, late),
+            cv_thirds: (cv_early, cv_late),
+            next: n,
+        },
     )
 }
 
@@ -301,6 +386,18 @@ fn citr_gmr_against_constant_velocity() {
     let vel6 = run_batch(&clips, 6, GmrFrame::Velocity);
     let (robust_abs, units_abs, _, _) = run_robust(&clips, GmrFrame::Absolute);
     let (robust_vel, units_vel, early, late) = run_robust(&clips, GmrFrame::Velocity);
+    // Input smoothing over the window the fair constant velocity chooses on
+    // the learning clips (its rule, fixed before the test clip is seen).
+    let t_p = citr_cell(clips.ends.0, clips.ends.1, false, GmrFrame::Velocity)
+        .params()
+        .predictor
+        .t_p_steps;
+    let w = WindowCv::fit(&clips.learn.iter().collect::<Vec<_>>(), t_p).window;
+    let smoothed = citr_cell_smoothed(clips.ends.0, clips.ends.1, w);
+    let sm6 = run_batch_in(&clips, 6, &smoothed);
+    let (robust_sm, units_sm, online_sm) =
+        run_robust_online(&clips, &smoothed, RobustParams::default());
+    let (early_sm, late_sm) = online_sm.thirds;
     eprintln!(
         "robust against batch EM (6 units): absolute ADE 1 s {:.4} vs {:.4}, 2 s {:.4} vs {:.4} ({units_abs} units); velocity 1 s {:.4} vs {:.4}, 2 s {:.4} vs {:.4} ({units_vel} units); prequential first/last third {early:.4}/{late:.4}",
         robust_abs[0].1.ade_1s, batch6[0].1.ade_1s, robust_abs[0].1.ade_2s, batch6[0].1.ade_2s,
@@ -400,6 +497,39 @@ fn citr_gmr_against_constant_velocity() {
         "{ra:?}"
     );
     assert!(units_abs <= RobustParams::default().max_units);
+    // With input smoothing over the fair window's length (velocity frame),
+    // the robust learner comes within 5 % of the best fair baseline at 1 s
+    // and 2 s (measured: docs/findings.md, The robust online learner),
+    // within 10 % of the batch fit of the same setting with at most 3 times
+    // its units, and its regions calibrated on its last prequential trials
+    // hold each level to within 0.05 at 1 s.
+    let (rs, bs, rsc) = (&robust_sm[0].1, &sm6[0].1, &robust_sm[1].1);
+    eprintln!(
+        "input smoothing {w}: robust ADE 1 s {:.4} 2 s {:.4} ({units_sm} units), batch {:.4} {:.4}, best fair {:.4} {:.4}; calibrated {:.2}/{:.2}/{:.2}; prequential first/last third {early_sm:.4}/{late_sm:.4}",
+        rs.ade_1s, rs.ade_2s, bs.ade_1s, bs.ade_2s, best(|m| m.ade_1s), best(|m| m.ade_2s),
+        rsc.cov50_1s, rsc.cov90_1s, rsc.cov95_1s
+    );
+    assert!(
+        rs.ade_1s <= 1.05 * best(|m| m.ade_1s) && rs.ade_2s <= 1.05 * best(|m| m.ade_2s),
+        "{rs:?} vs {cvw:?} {kf:?}"
+    );
+    assert!(
+        rs.ade_1s <= 1.1 * bs.ade_1s && rs.ade_2s <= 1.1 * bs.ade_2s,
+        "{rs:?} vs {bs:?}"
+    );
+    assert!(units_sm <= 3 * 6, "{units_sm}");
+    // The prequential error of the last third of the clips is above the
+    // first third's, for the fair window too: clip 03's walks are harder to
+    // predict than clip 01's (measured). Against the fair window on the
+    // same tracks the learner's error falls from the first third to the
+    // last, which is what learning over the clips can show here.
+    let (cv_early, cv_late) = online_sm.cv_thirds;
+    assert!(cv_late > cv_early, "{cv_early} {cv_late}");
+    assert!(
+        late_sm / cv_late < early_sm / cv_early,
+        "{early_sm}/{cv_early} {late_sm}/{cv_late}"
+    );
+    eprintln!("online calibration on the next trial: {:?}", online_sm.next);
     eprintln!(
         "GMR (batch, velocity frame) against the best fair baseline: ADE 1 s {:.4} vs {:.4} m, ADE 2 s {:.4} vs {:.4} m",
         vg.ade_1s, best(|m| m.ade_1s), vg.ade_2s, best(|m| m.ade_2s)
@@ -454,34 +584,266 @@ fn citr_order_sweep() {
         return;
     }
     let clips = load_clips(&root);
-    for d in [2, 3, 4, 5, 6] {
-        let cell = citr_cell_d(clips.ends.0, clips.ends.1, false, GmrFrame::Velocity, d);
+    let orders: Vec<usize> = std::env::var("CITR_ORDERS")
+        .unwrap_or_else(|_| "2,3,4,5,6".into())
+        .split(',')
+        .map(|s| {
+            s.trim()
+                .parse()
+                .expect("CITR_ORDERS: comma-separated orders")
+        })
+        .collect();
+    let ridges: Vec<f64> = std::env::var("CITR_RIDGES")
+        .unwrap_or_else(|_| "4e-4".into())
+        .split(',')
+        .map(|s| s.trim().parse().expect("CITR_RIDGES: comma-separated m^2"))
+        .collect();
+    for (d, ridge) in orders
+        .iter()
+        .flat_map(|&d| ridges.iter().map(move |&r| (d, r)))
+    {
+        let mut params = citr_cell_d(clips.ends.0, clips.ends.1, false, GmrFrame::Velocity, d)
+            .params()
+            .clone();
+        params.predictor.ridge_m2 = ridge;
+        let cell = params.check().expect("cell");
         let t_p = cell.params().predictor.t_p_steps;
-        for learner in [Learner::Robust] {
-            let steps = learn_sequence(
-                &clips.learn,
-                &cell,
-                &LearnSettings {
-                    init_components: 6,
-                    learner,
-                    ..LearnSettings::default()
-                },
-                RolloutMode::MomentMatching,
-                5,
-                &coworker::Quiet,
-            )
-            .expect("learn");
-            let mdl = &steps.last().expect("learned").model;
-            let mut g = moment_matching(mdl);
+        let steps = learn_sequence(
+            &clips.learn,
+            &cell,
+            &LearnSettings {
+                init_components: 6,
+                learner: Learner::Robust,
+                ..LearnSettings::default()
+            },
+            RolloutMode::MomentMatching,
+            5,
+            &coworker::Quiet,
+        )
+        .expect("learn");
+        let last = steps.last().expect("learned");
+        let pre: Vec<f64> = steps
+            .iter()
+            .filter_map(|s| s.prequential.map(|p| p.ade_1s))
+            .collect();
+        let third = pre.len() / 3;
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let (early, late) = (mean(&pre[..third]), mean(&pre[pre.len() - third..]));
+        let test = |f: &mut dyn Forecaster| {
             let mut acc = Accuracy::new(t_p, cell.dt_s());
             for test in &clips.tests {
-                acc.merge(&evaluate(&mut g, test, t_p, 1));
+                acc.merge(&evaluate(f, test, t_p, 1));
             }
-            let m = acc.metrics();
-            eprintln!(
-                "ORDER d {d} {learner:?}: units {} ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2}",
-                mdl.gmr.components.len(), m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s
-            );
+            acc.metrics()
+        };
+        let m = test(&mut moment_matching(&last.model));
+        let c = test(&mut Calibrated::new(
+            moment_matching(&last.model),
+            last.calibration.as_ref(),
+        ));
+        eprintln!(
+            "ORDER d {d} ridge {ridge:e} robust: units {} ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2} calibrated {:.2}/{:.2}/{:.2} prequential {early:.4}/{late:.4}",
+            last.model.gmr.components.len(), m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s,
+            c.cov50_1s, c.cov90_1s, c.cov95_1s
+        );
+        let fit = learn_batch(
+            &clips.learn,
+            &cell,
+            &LearnSettings {
+                init_components: 6,
+                ..LearnSettings::default()
+            },
+            RolloutMode::MomentMatching,
+            BATCH_FOLDS,
+        )
+        .expect("batch fit");
+        let m = test(&mut moment_matching(&fit.model));
+        let c = test(&mut Calibrated::new(
+            moment_matching(&fit.model),
+            fit.calibration.as_ref(),
+        ));
+        eprintln!(
+            "ORDER d {d} ridge {ridge:e} batch: ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2} calibrated {:.2}/{:.2}/{:.2}",
+            m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s, c.cov50_1s, c.cov90_1s, c.cov95_1s
+        );
+    }
+}
+
+/// The causal least-squares smoothing of a run: each point replaced by the
+/// value at its own time of the line fitted through it and the `w - 1`
+/// points before it (fewer at the run's start).
+fn smooth_points(p: &[[f64; 2]], w: usize) -> Vec<[f64; 2]> {
+    (0..p.len())
+        .map(|t| {
+            let lo = (t + 1).saturating_sub(w);
+            let n = (t + 1 - lo) as f64;
+            if n < 2.0 {
+                return p[t];
+            }
+            let tm = (n - 1.0) / 2.0;
+            let stt: f64 = (0..t + 1 - lo).map(|i| (i as f64 - tm).powi(2)).sum();
+            let mut out = [0.0; 2];
+            for (k, o) in out.iter_mut().enumerate() {
+                let mean = p[lo..=t].iter().map(|q| q[k]).sum::<f64>() / n;
+                let b = p[lo..=t]
+                    .iter()
+                    .enumerate()
+                    .map(|(i, q)| (i as f64 - tm) * (q[k] - mean))
+                    .sum::<f64>()
+                    / stt;
+                *o = mean + b * (n - 1.0 - tm);
+            }
+            out
+        })
+        .collect()
+}
+
+fn smooth_track(r: &Resampled, w: usize) -> Resampled {
+    let mut r = r.clone();
+    for s in &mut r.segments {
+        s.points = smooth_points(&s.points, w);
+    }
+    r
+}
+
+/// A forecaster fed the smoothed history (the last `w` smoothing windows).
+struct SmoothedInput<F> {
+    inner: F,
+    w: usize,
+    raw: Vec<[f64; 2]>,
+    buf: Vec<nalgebra::Vector2<f64>>,
+}
+
+impl<F: Forecaster> Forecaster for SmoothedInput<F> {
+    fn forecast(
+        &mut self,
+        recent: &[nalgebra::Vector2<f64>],
+        out: &mut [coworker::predict::gmr::Step],
+    ) {
+        let need = self.inner.history_len();
+        self.raw.clear();
+        self.raw.extend(recent.iter().rev().map(|v| [v.x, v.y]));
+        let s = smooth_points(&self.raw, self.w);
+        self.buf.clear();
+        self.buf.extend(
+            s.iter()
+                .rev()
+                .take(need)
+                .map(|q| nalgebra::Vector2::new(q[0], q[1])),
+        );
+        self.inner.forecast(&self.buf, out);
+    }
+    fn history_len(&self) -> usize {
+        self.inner.history_len() + self.w - 1
+    }
+    fn regions(&self) -> Option<&[[f64; 3]]> {
+        self.inner.regions()
+    }
+}
+
+/// Input smoothing on CITR (ignored: a measurement, printed).
+#[test]
+#[ignore = "a smoothing sweep for the notes"]
+fn citr_smoothing_sweep() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/citr-p2p-uni");
+    if !root.is_dir() {
+        return;
+    }
+    let clips = load_clips(&root);
+    let list = |k: &str, def: &str| -> Vec<f64> {
+        std::env::var(k)
+            .unwrap_or_else(|_| def.into())
+            .split(',')
+            .map(|s| s.trim().parse().expect("comma-separated numbers"))
+            .collect()
+    };
+    let t_p = 67;
+    let per_track = |f: &mut dyn Forecaster, tracks: &[Resampled]| -> Vec<f64> {
+        tracks
+            .iter()
+            .map(|t| evaluate(f, t, t_p, 1).metrics().ade_1s)
+            .collect()
+    };
+    let thirds = |v: &[f64]| {
+        let th = v.len() / 3;
+        let m = |x: &[f64]| x.iter().sum::<f64>() / x.len().max(1) as f64;
+        (m(&v[1..th]), m(&v[v.len() - th..]))
+    };
+    let mut cvw = WindowCv::fit(&clips.learn.iter().collect::<Vec<_>>(), t_p);
+    let (e, l) = thirds(&per_track(&mut cvw, &clips.learn));
+    eprintln!(
+        "SMOOTH cv_window {}: learning tracks ADE@1s first third {e:.4} last third {l:.4}",
+        cvw.window
+    );
+    for d in list("CITR_ORDERS", "4") {
+        for ridge in list("CITR_RIDGES", "1e-7") {
+            for w in list("CITR_SMOOTH", "1,20,40") {
+                let (d, w) = (d as usize, w as usize);
+                let mut params =
+                    citr_cell_d(clips.ends.0, clips.ends.1, false, GmrFrame::Velocity, d)
+                        .params()
+                        .clone();
+                params.predictor.ridge_m2 = ridge;
+                let cell = params.check().expect("cell");
+                let t_p = cell.params().predictor.t_p_steps;
+                let learn: Vec<Resampled> =
+                    clips.learn.iter().map(|r| smooth_track(r, w)).collect();
+                let test = |f: &mut dyn Forecaster| {
+                    let mut acc = Accuracy::new(t_p, cell.dt_s());
+                    for test in &clips.tests {
+                        acc.merge(&evaluate(f, test, t_p, 1));
+                    }
+                    acc.metrics()
+                };
+                let wrap = |p: &Predictor| SmoothedInput {
+                    inner: moment_matching(p),
+                    w,
+                    raw: Vec::new(),
+                    buf: Vec::new(),
+                };
+                let steps = learn_sequence(
+                    &learn,
+                    &cell,
+                    &LearnSettings {
+                        init_components: 6,
+                        learner: Learner::Robust,
+                        ..LearnSettings::default()
+                    },
+                    RolloutMode::MomentMatching,
+                    5,
+                    &coworker::Quiet,
+                )
+                .expect("learn");
+                let last = steps.last().expect("learned");
+                let m = test(&mut wrap(&last.model));
+                let mut pre = Vec::new();
+                for (i, tr) in clips.learn.iter().enumerate().skip(1) {
+                    let mut f = wrap(&steps[i - 1].model);
+                    pre.push(evaluate(&mut f, tr, t_p, 1).metrics().ade_1s);
+                }
+                pre.insert(0, 0.0);
+                let (e, l) = thirds(&pre);
+                eprintln!(
+                    "SMOOTH d {d} ridge {ridge:e} w {w} robust: units {} ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2} prequential (raw truth) {e:.4}/{l:.4}",
+                    last.model.gmr.components.len(), m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s
+                );
+                let fit = learn_batch(
+                    &learn,
+                    &cell,
+                    &LearnSettings {
+                        init_components: 6,
+                        ..LearnSettings::default()
+                    },
+                    RolloutMode::MomentMatching,
+                    BATCH_FOLDS,
+                )
+                .expect("batch fit");
+                let m = test(&mut wrap(&fit.model));
+                eprintln!(
+                    "SMOOTH d {d} ridge {ridge:e} w {w} batch: ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2}",
+                    m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s
+                );
+            }
         }
     }
 }

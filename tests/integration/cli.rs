@@ -432,7 +432,8 @@ fn check_run_report(out: &Path) {
     ] {
         assert!(rep.join(f).is_file(), "report lacks {f}");
     }
-    // The report says which learner made the models (the main job: Alg. 2).
+    // The report says which learner made the models (the main job: Alg. 2,
+    // the default of `run`).
     let md = std::fs::read_to_string(rep.join("report.md")).expect("report.md");
     assert!(
         md.contains("Models learned: A, B, C, D, E by the paper's Alg. 2."),
@@ -576,7 +577,7 @@ fn check_run_report(out: &Path) {
     );
     std::fs::write(
         &runj,
-        text.replace("\"schema_version\": 3", "\"schema_version\": 99"),
+        text.replace("\"schema_version\": 4", "\"schema_version\": 99"),
     )
     .expect("write");
     let o = run(&["report", out.to_str().expect("utf-8")]);

@@ -142,7 +142,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
             out.join("report/tables/waiting_time.parquet"),
             "report-waiting_time-v1.parquet",
         ),
-        (out.join("models/B/model_trial_02.json"), "model-v5.json"),
+        (out.join("models/B/model_trial_02.json"), "model-v6.json"),
         (
             out.join("models/B/learning_curve.json"),
             "learning-curve-v2.json",
@@ -155,7 +155,7 @@ pub fn assert_run_matches_goldens(out: &Path) {
             out.join("sim/B/test/simulate-summary.json"),
             "simulate-summary-v4.json",
         ),
-        (out.join("run.json"), "run-v3.json"),
+        (out.join("run.json"), "run-v4.json"),
     ] {
         assert_schema_matches_golden(&fresh, golden);
     }

@@ -39,6 +39,7 @@ fn conditional_and_rollout_match_python_gmr() {
     let g = Gmr {
         d,
         frame: GmrFrame::Absolute,
+        smoothing: 1,
         components,
     };
     let mut c = g.compile(0.0).expect("compile");

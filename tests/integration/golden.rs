@@ -51,6 +51,8 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("model-v4.json", "coworker.model", 4),
     ("model-v5.json", "coworker.model", 5),
     ("model-v5-robust.json", "coworker.model", 5),
+    ("model-v6.json", "coworker.model", 6),
+    ("model-v6-robust.json", "coworker.model", 6),
     ("learning-curve-v1.json", "coworker.learning-curve", 1),
     ("learning-curve-v2.json", "coworker.learning-curve", 2),
     ("predict-metrics-v1.json", "coworker.predict-metrics", 1),
@@ -63,6 +65,7 @@ pub const JSON: &[(&str, &str, u64)] = &[
     ("run-v1.json", "coworker.run", 1),
     ("run-v2.json", "coworker.run", 2),
     ("run-v3.json", "coworker.run", 3),
+    ("run-v4.json", "coworker.run", 4),
 ];
 
 #[test]
@@ -118,6 +121,8 @@ fn every_json_golden_keeps_loading_with_its_format_and_version() {
         ("model-v4.json", true),
         ("model-v5.json", true),
         ("model-v5-robust.json", true),
+        ("model-v6.json", true),
+        ("model-v6-robust.json", true),
     ] {
         let p = golden().join(file);
         let m = ModelFile::read(&p).unwrap_or_else(|e| panic!("{e}"));
@@ -127,9 +132,13 @@ fn every_json_golden_keeps_loading_with_its_format_and_version() {
             assert_eq!(c.regions.is_empty(), file < "model-v4.json", "{file}");
         }
         // v5 adds the learner; older files were learned by Alg. 2. The
-        // robust golden was learned by the robust learner and carries its state.
+        // robust goldens were learned by the robust learner (the default of
+        // `learn` from v6 on) and carry its state.
         let robust = m.learn.learner == coworker::predict::model::Learner::Robust;
-        assert_eq!(robust, file == "model-v5-robust.json", "{file}");
+        assert_eq!(robust, file.ends_with("-robust.json"), "{file}");
+        // v6 adds the input smoothing window; older files load with 1.
+        assert_eq!(m.gmr.smoothing, 1, "{file}");
+        assert_eq!(m.predictor.input_smoothing_steps, 1, "{file}");
         assert_eq!(m.robust_state.is_some(), robust, "{file}");
         let text = serde_json::to_string_pretty(&m).expect("ser");
         assert_eq!(ModelFile::parse(&text, &p).expect("again"), m);
@@ -280,10 +289,10 @@ fn regenerate() {
         }
         std::fs::copy(&src, g.join(name)).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
     };
-    // model-v1.json to model-v4.json are frozen; the current one is v5, by
-    // Alg. 2 as the main job learns, and by the robust learner (its state
-    // in the file).
-    copy(out.join("models/B/model_trial_02.json"), "model-v5.json");
+    // model-v1.json to model-v5*.json are frozen; the current one is v6,
+    // by Alg. 2 as the main job learns, and by the robust learner, the
+    // default of `learn` (its state in the file).
+    copy(out.join("models/B/model_trial_02.json"), "model-v6.json");
     let robust = d.path().join("robust");
     run(&[
         "learn",
@@ -292,12 +301,10 @@ fn regenerate() {
         "B",
         "--trials",
         "1-3",
-        "--learner",
-        "robust",
         "--out",
         robust.to_str().expect("utf8"),
     ]);
-    copy(robust.join("B/model_trial_03.json"), "model-v5-robust.json");
+    copy(robust.join("B/model_trial_03.json"), "model-v6-robust.json");
     // learning-curve-v1.json is frozen (before the learner); the current one is v2.
     copy(
         out.join("models/B/learning_curve.json"),
@@ -314,8 +321,8 @@ fn regenerate() {
         "simulate-summary-v4.json",
     );
     copy(find(&plan, "plan-summary.json"), "plan-summary-v1.json");
-    // run-v1.json and -v2.json are frozen; the current one is v3.
-    copy(out.join("run.json"), "run-v3.json");
+    // run-v1.json to -v3.json are frozen; the current one is v4.
+    copy(out.join("run.json"), "run-v4.json");
     copy(ds.join("cell.toml"), "cell-v0.toml");
     // The manifest: the shipped one cut to B's first three trials.
     let text = std::fs::read_to_string(ds.join("manifest.toml")).expect("manifest");

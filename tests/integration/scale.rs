@@ -123,7 +123,7 @@ fn shards_merge_into_the_single_run_and_reruns_do_nothing() {
         e.contains("is not done")
             && e.contains("coworker run")
             && e.contains(&format!(
-                "--shard 0/2 --out {} --seed 1 --sweep 0",
+                "--shard 0/2 --out {} --seed 1 --learner paper --sweep 0",
                 sharded.display()
             )),
         "{e}"

@@ -38,7 +38,7 @@ pub struct LearnArgs {
     /// per far sample, the forgetting blend, deletion) or `robust` (stepwise
     /// EM on sufficient statistics, units born from a buffer of outliers
     /// with a minimum support, merging, a unit budget; docs/model.md).
-    #[arg(long, value_enum, default_value = "paper")]
+    #[arg(long, value_enum, default_value = "robust")]
     pub learner: LearnerArg,
     /// Replace existing snapshots.
     #[arg(long)]

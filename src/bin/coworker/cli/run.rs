@@ -19,6 +19,13 @@ pub struct RunArgs {
     /// Seed of the learning stage.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// The online learner after each participant's first trial: `paper`
+    /// (Alg. 2, the default here) or `robust` (the default of `learn`; see
+    /// `learn --help`). On the shipped cell the robust learner predicts
+    /// better but its closed loop has separation findings Alg. 2's has not
+    /// (docs/findings.md), so the safety evaluation keeps Alg. 2 for now.
+    #[arg(long, value_enum, default_value = "paper")]
+    pub learner: super::learn::LearnerArg,
     /// Weights w of the sweep besides the cell's (comma-separated).
     #[arg(long, default_value = "0,10,50,200")]
     pub sweep: String,

@@ -12,6 +12,7 @@ pub fn run(a: RunArgs) -> Result<Outcome> {
         out: a.out,
         cell: a.cell,
         seed: a.seed,
+        learner: a.learner.into(),
         sweep: a.sweep,
         force: a.force,
         verbose: a.verbose,
