@@ -4,6 +4,7 @@
 use coworker::predict::gmr::{
     joint_samples, EmParams, Gmr, GmrFrame, OnlineParams, RolloutMode, Step,
 };
+use coworker::predict::robust::{self, RobustParams, RobustState};
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{DMatrix, Vector2};
 use rand::{Rng, SeedableRng};
@@ -173,5 +174,45 @@ fn online_update(c: &mut Criterion) {
     grp.finish();
 }
 
-criterion_group!(benches, rollout, online_update);
+/// One update of the robust learner (the default of `learn`) with a
+/// 600-sample trial: on paths it knows (12 and 24 units, the budget), and
+/// on a trial of a new path 5 m away, where the buffer fills and candidate
+/// units are fitted and tested (its worst case).
+fn robust_update(c: &mut Criterion) {
+    let p = RobustParams {
+        ridge: 4e-4,
+        ..RobustParams::default()
+    };
+    let trial = data(9, 11, 4);
+    let mut far = trial.clone();
+    for mut col in far.column_iter_mut() {
+        for (r, v) in col.iter_mut().enumerate() {
+            if r % 2 == 0 {
+                *v += 5.0;
+            }
+        }
+    }
+    let mut grp = c.benchmark_group("learn");
+    grp.sample_size(20);
+    for (m, what, t) in [(12, "known", &trial), (24, "known", &trial), (12, "new_path", &far)] {
+        let (g, x) = model(m);
+        let state = RobustState {
+            n_eff: x.ncols() as f64,
+            buffer: Vec::new(),
+        };
+        grp.bench_function(
+            format!("robust_update_{}_samples_m{m}_d4_{what}", t.ncols()),
+            |b| {
+                b.iter_batched(
+                    || (g.clone(), state.clone()),
+                    |(mut g, mut s)| robust::update(&mut g, &mut s, t, &p).expect("update"),
+                    criterion::BatchSize::SmallInput,
+                )
+            },
+        );
+    }
+    grp.finish();
+}
+
+criterion_group!(benches, rollout, online_update, robust_update);
 criterion_main!(benches);
