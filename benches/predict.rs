@@ -194,7 +194,11 @@ fn robust_update(c: &mut Criterion) {
     }
     let mut grp = c.benchmark_group("learn");
     grp.sample_size(20);
-    for (m, what, t) in [(12, "known", &trial), (24, "known", &trial), (12, "new_path", &far)] {
+    for (m, what, t) in [
+        (12, "known", &trial),
+        (24, "known", &trial),
+        (12, "new_path", &far),
+    ] {
         let (g, x) = model(m);
         let state = RobustState {
             n_eff: x.ncols() as f64,

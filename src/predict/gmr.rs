@@ -161,12 +161,37 @@ pub struct Gmr {
     /// ([`smooth_causal`]; absent in model schema 1-5: 1).
     #[serde(default = "one")]
     pub smoothing: usize,
+    /// Variance per axis of a raw position about its smoothed value, m^2,
+    /// measured on the learned trials (0 without smoothing). The GMR
+    /// predicts smoothed positions; a forecast of the raw one adds this to
+    /// every predicted step's covariance (not to the fed-back history).
+    #[serde(default)]
+    pub smoothing_residual_m2: f64,
     /// Components.
     pub components: Vec<Component>,
 }
 
 fn one() -> usize {
     1
+}
+
+/// Mean squared difference per axis between the raw positions of a run
+/// and their causal least-squares end values over `w` ([`smooth_causal`]),
+/// with the number of positions it is over (0 without full windows).
+pub fn smoothing_residual(points: &[[f64; 2]], w: usize) -> (f64, usize) {
+    let mut sm = Vec::new();
+    smooth_causal(points, w, &mut sm);
+    let raw = &points[points.len() - sm.len()..];
+    let ss: f64 = sm
+        .iter()
+        .zip(raw)
+        .map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))
+        .sum();
+    if sm.is_empty() {
+        (0.0, 0)
+    } else {
+        (ss / (2.0 * sm.len() as f64), sm.len())
+    }
 }
 
 /// Most input smoothing window, samples (2 s at 33 Hz).
@@ -395,6 +420,7 @@ impl Gmr {
             d,
             frame: GmrFrame::Absolute,
             smoothing: 1,
+            smoothing_residual_m2: 0.0,
             components: Vec::new(),
         };
         g.check_data(data)?;
@@ -477,6 +503,7 @@ impl Gmr {
             d,
             frame: GmrFrame::Absolute,
             smoothing: 1,
+            smoothing_residual_m2: 0.0,
             components: comps,
         })
     }
@@ -703,6 +730,14 @@ impl Gmr {
         if !(2..=6).contains(&self.d) {
             return Err(GmrError::UnsupportedOrder { d: self.d });
         }
+        if !(self.smoothing_residual_m2.is_finite() && self.smoothing_residual_m2 >= 0.0) {
+            return Err(GmrError::Shape {
+                what: format!(
+                    "smoothing residual {} m^2 is not a finite variance",
+                    self.smoothing_residual_m2
+                ),
+            });
+        }
         if !(1..=MAX_SMOOTHING).contains(&self.smoothing) {
             return Err(GmrError::Shape {
                 what: format!(
@@ -820,6 +855,9 @@ pub struct CompiledH<const H: usize> {
     frame: GmrFrame,
     /// Input smoothing window ([`Gmr::smoothing`]).
     smoothing: usize,
+    /// Added to every predicted step's covariance diagonal
+    /// ([`Gmr::smoothing_residual_m2`]).
+    residual: f64,
     regs: Vec<Reg<H>>,
     /// Scratch for responsibilities (sized once).
     w: Vec<f64>,
@@ -870,6 +908,11 @@ impl<const H: usize> CompiledH<H> {
         Ok(Self {
             frame: g.frame,
             smoothing: g.smoothing.max(1),
+            residual: if g.smoothing > 1 {
+                g.smoothing_residual_m2
+            } else {
+                0.0
+            },
             regs,
             w,
         })
@@ -939,6 +982,12 @@ impl<const H: usize> CompiledH<H> {
         match self.frame {
             GmrFrame::Absolute => self.rollout_absolute(recent, mode, out),
             GmrFrame::Velocity => self.rollout_velocity(recent, mode, out),
+        }
+        if self.residual > 0.0 {
+            for o in out.iter_mut() {
+                o.cov[(0, 0)] += self.residual;
+                o.cov[(1, 1)] += self.residual;
+            }
         }
     }
 
@@ -1102,6 +1151,7 @@ mod tests {
             d,
             frame: GmrFrame::Absolute,
             smoothing: 1,
+            smoothing_residual_m2: 0.0,
             components: comps
                 .into_iter()
                 .map(|mut c| {
@@ -1209,6 +1259,34 @@ mod tests {
     }
 
     #[test]
+    fn the_smoothing_residual_of_white_noise_is_worked_by_hand() {
+        // x = line + n, n white with variance s2 per axis: x_t minus its end
+        // value is n_t - sum_i c_i n_i, variance s2 (1 - 2 c_{w-1} + sum c_i^2).
+        let w = 12;
+        let c_last = ls_end_weight(w - 1, w);
+        let sum_c2: f64 = (0..w).map(|i| ls_end_weight(i, w).powi(2)).sum();
+        let want_factor = 1.0 - 2.0 * c_last + sum_c2;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let s = 0.01;
+        // Uniform(-a, a) has variance a^2 / 3.
+        let a = s * 3f64.sqrt();
+        let pts: Vec<[f64; 2]> = (0..40_000)
+            .map(|t| {
+                [
+                    0.04 * t as f64 + rng.gen_range(-a..a),
+                    -0.01 * t as f64 + rng.gen_range(-a..a),
+                ]
+            })
+            .collect();
+        let (r, n) = smoothing_residual(&pts, w);
+        assert_eq!(n, 40_000 - (w - 1));
+        let want = s * s * want_factor;
+        assert!((r - want).abs() < 0.03 * want, "{r} vs {want}");
+        assert_eq!(smoothing_residual(&pts[..5], w), (0.0, 0));
+        assert_eq!(smoothing_residual(&pts[..50], 1).0, 0.0);
+    }
+
+    #[test]
     fn a_smoothing_model_rolls_out_from_its_smoothed_history() {
         // The compiled rollout smooths the raw history itself: the same as
         // the model without smoothing fed the smoothed positions.
@@ -1239,13 +1317,28 @@ mod tests {
             let recent_raw: Vec<Vector2<f64>> =
                 raw.iter().rev().map(|p| Vector2::from(*p)).collect();
             let recent_sm: Vec<Vector2<f64>> = sm.iter().rev().map(|p| Vector2::from(*p)).collect();
+            let mut noisy = smooth.clone();
+            noisy.smoothing_residual_m2 = 1e-4;
+            let mut cn = noisy.compile(1e-9).expect("compile");
             for mode in [RolloutMode::Paper, RolloutMode::MomentMatching] {
-                let (mut a, mut b) = ([Step::default(); 12], [Step::default(); 12]);
+                let (mut a, mut b, mut c) = (
+                    [Step::default(); 12],
+                    [Step::default(); 12],
+                    [Step::default(); 12],
+                );
                 cs.rollout(&recent_raw, mode, &mut a);
                 cp.rollout(&recent_sm, mode, &mut b);
-                for (sa, sb) in a.iter().zip(&b) {
+                cn.rollout(&recent_raw, mode, &mut c);
+                for ((sa, sb), sc) in a.iter().zip(&b).zip(&c) {
                     assert!((sa.mean - sb.mean).norm() < 1e-12, "{frame:?} {mode:?}");
                     assert!((sa.cov - sb.cov).norm() < 1e-12, "{frame:?} {mode:?}");
+                    // The residual widens every step and moves no mean.
+                    assert!((sc.mean - sa.mean).norm() < 1e-12, "{frame:?} {mode:?}");
+                    let d = sc.cov - sa.cov;
+                    assert!(
+                        (d - Matrix2::identity() * 1e-4).norm() < 1e-12,
+                        "{frame:?} {mode:?}"
+                    );
                 }
             }
         }
@@ -1513,6 +1606,7 @@ mod tests {
             d: 4,
             frame: GmrFrame::Absolute,
             smoothing: 1,
+            smoothing_residual_m2: 0.0,
             components: vec![g.components[0].clone()],
         };
         g1.components[0].pi = 1.0;

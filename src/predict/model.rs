@@ -22,8 +22,8 @@
 //! ADE@T averages the error over h <= T steps; FDE@T is the error at T.
 
 use super::gmr::{
-    joint_samples, smooth_causal, Compiled, EmParams, Gmr, GmrError, GmrFrame, OnlineParams,
-    RolloutMode, Step,
+    joint_samples, smooth_causal, smoothing_residual, Compiled, EmParams, Gmr, GmrError, GmrFrame,
+    OnlineParams, RolloutMode, Step,
 };
 use super::robust::{RobustParams, RobustState};
 use super::working::{WorkingError, WorkingPositionModel};
@@ -182,6 +182,7 @@ impl Predictor {
                 d: cell.params().predictor.d,
                 frame: cell.params().predictor.gmr_frame,
                 smoothing: cell.params().predictor.input_smoothing_steps,
+                smoothing_residual_m2: 0.0,
                 components: Vec::new(),
             },
             k: 0,
@@ -211,6 +212,26 @@ impl Predictor {
                 (q.gmr.frame, q.gmr.smoothing)
             });
         let data = joint_matrix(track, p.d, frame, smoothing);
+        // This trial's residual of the raw positions about their smoothed
+        // values (their mean over the trials is the model's).
+        let residual = (smoothing > 1).then(|| {
+            let (ss, n) = track
+                .segments
+                .iter()
+                .map(|s| smoothing_residual(&s.points, smoothing))
+                .fold((0.0, 0), |(a, m), (r, k)| (a + r * k as f64, m + k));
+            if n > 0 {
+                ss / n as f64
+            } else {
+                0.0
+            }
+        });
+        // Trial k + 1's residual joins the mean of the k before it.
+        let blend = |g: &mut Gmr, k: u64| {
+            if let Some(r) = residual {
+                g.smoothing_residual_m2 += (r - g.smoothing_residual_m2) / (k + 1) as f64;
+            }
+        };
         let still = stationary(track, p.v_th_m_s, p.speed_window_steps);
         let online = OnlineParams {
             beta: p.beta,
@@ -226,6 +247,7 @@ impl Predictor {
                 let mut gmr = Gmr::init_kmeans(p.d, &data, s.init_components, s.seed, p.ridge_m2)?;
                 gmr.frame = frame;
                 gmr.smoothing = smoothing;
+                blend(&mut gmr, 0);
                 gmr.batch_em(
                     &data,
                     &EmParams {
@@ -272,6 +294,7 @@ impl Predictor {
                 let o = super::robust::update(&mut m.gmr, &mut state, &data, &params)?;
                 m.robust = Some(state);
                 m.working.update(&still)?;
+                blend(&mut m.gmr, m.k);
                 m.k += 1;
                 let stats = LearnStats {
                     joint_samples: data.ncols(),
@@ -287,6 +310,7 @@ impl Predictor {
                 m.robust = None;
                 let o = m.gmr.online_update(&data, m.k, &online)?;
                 m.working.update(&still)?;
+                blend(&mut m.gmr, m.k);
                 m.k += 1;
                 let stats = LearnStats {
                     joint_samples: data.ncols(),

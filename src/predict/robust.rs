@@ -268,6 +268,7 @@ fn to_gmr(template: &Gmr, stats: &[Stats], ridge: f64) -> Result<Gmr, GmrError> 
         d: template.d,
         frame: template.frame,
         smoothing: template.smoothing,
+        smoothing_residual_m2: template.smoothing_residual_m2,
         components: comps,
     };
     g.validate()?;
@@ -460,6 +461,7 @@ pub fn update(
                 d: g.d,
                 frame: g.frame,
                 smoothing: g.smoothing,
+                smoothing_residual_m2: g.smoothing_residual_m2,
                 components: vec![Component {
                     pi: 1.0,
                     ..cand.clone()

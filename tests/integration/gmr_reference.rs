@@ -40,6 +40,7 @@ fn conditional_and_rollout_match_python_gmr() {
         d,
         frame: GmrFrame::Absolute,
         smoothing: 1,
+        smoothing_residual_m2: 0.0,
         components,
     };
     let mut c = g.compile(0.0).expect("compile");

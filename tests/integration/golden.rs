@@ -139,6 +139,7 @@ fn every_json_golden_keeps_loading_with_its_format_and_version() {
         // v6 adds the input smoothing window; older files load with 1.
         assert_eq!(m.gmr.smoothing, 1, "{file}");
         assert_eq!(m.predictor.input_smoothing_steps, 1, "{file}");
+        assert_eq!(m.gmr.smoothing_residual_m2, 0.0, "{file}");
         assert_eq!(m.robust_state.is_some(), robust, "{file}");
         let text = serde_json::to_string_pretty(&m).expect("ser");
         assert_eq!(ModelFile::parse(&text, &p).expect("again"), m);

@@ -361,3 +361,68 @@ fn the_untrained_snapshot_loads_and_only_it_may_have_no_units() {
         "{e}"
     );
 }
+
+/// A cell with input smoothing: `learn` writes the window and the measured
+/// residual into the model, which reads back through the same types, and
+/// `predict` forecasts with the longer history it needs.
+#[test]
+fn learn_with_input_smoothing_records_the_window_and_its_residual() {
+    let d = tempfile::tempdir().expect("tmp");
+    let ds = root().join("datasets/paper-cell");
+    let text = std::fs::read_to_string(ds.join("cell.toml")).expect("cell");
+    assert!(
+        text.contains("\ngmr_frame = "),
+        "the shipped cell sets gmr_frame"
+    );
+    let cell = d.path().join("cell.toml");
+    std::fs::write(
+        &cell,
+        text.replacen(
+            "\ngmr_frame = ",
+            "\ninput_smoothing_steps = 10\ngmr_frame = ",
+            1,
+        ),
+    )
+    .expect("write cell");
+    let out = d.path().join("models");
+    let o = Command::new(BIN)
+        .args([
+            "learn",
+            ds.to_str().expect("utf8"),
+            "--participant",
+            "B",
+            "--trials",
+            "1-3",
+        ])
+        .arg("--cell")
+        .arg(&cell)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run learn");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let path = out.join("B/model_trial_03.json");
+    let m = ModelFile::read(&path).expect("model");
+    assert_eq!(m.predictor.input_smoothing_steps, 10);
+    assert_eq!(m.gmr.smoothing, 10);
+    // The generated tracker noise is 1 cm per axis; white noise alone gives
+    // (1 cm)^2 (1 - 2 c_9 + sum c_i^2) = 0.65e-4 m^2 for w = 10; stops and
+    // turns add the smoothing's bias.
+    let r = m.gmr.smoothing_residual_m2;
+    assert!((3e-5..3e-4).contains(&r), "residual {r}");
+    let text = serde_json::to_string_pretty(&m).expect("ser");
+    assert_eq!(ModelFile::parse(&text, &path).expect("again"), m);
+    let o = Command::new(BIN)
+        .args(["predict", "--model"])
+        .arg(&path)
+        .args(["--dataset", ds.to_str().expect("utf8"), "--trials", "11"])
+        .arg("--cell")
+        .arg(&cell)
+        .arg("--out")
+        .arg(d.path().join("pred"))
+        .output()
+        .expect("run predict");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let metrics = std::fs::read_to_string(d.path().join("pred/metrics.csv")).expect("metrics");
+    assert!(metrics.contains("gmr_Calibrated"), "{metrics}");
+}
