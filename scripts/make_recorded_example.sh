@@ -9,7 +9,7 @@ set -euo pipefail
 B=${1:-target/release/coworker}
 T=target/recorded-example
 rm -rf "$T"
-"$B" learn datasets/paper-cell --participant A --out "$T/models" >/dev/null
+"$B" learn datasets/paper-cell --participant A --learner paper --out "$T/models" >/dev/null
 "$B" simulate --model "$T/models/A/model_trial_09.json" --dataset datasets/paper-cell \
   --trials 10,11 --avoidance predicted --record-hz 125 --out "$T/sim" >/dev/null || test $? -eq 3
 D=datasets/recorded-cell

@@ -347,7 +347,9 @@ pub struct PredictorParams {
     /// forecast's history, is the value at its own time of the
     /// least-squares line through it and the positions before it. Averages
     /// the tracker noise out of the displacements the velocity frame is
-    /// made of (on real walking: docs/findings.md); 1..=67.
+    /// made of (on real walking: docs/findings.md); 1..=67, or 0: the
+    /// window the fair constant velocity (`cv_window`) chooses on the first
+    /// learned trial by its own rule, kept for every later trial.
     pub input_smoothing_steps: usize,
 }
 
@@ -698,11 +700,11 @@ impl CellParams {
                 "autoregression order must be in 2..=6 (d-1 past positions + current)",
             ));
         }
-        if !(1..=crate::predict::gmr::MAX_SMOOTHING).contains(&p.input_smoothing_steps) {
+        if p.input_smoothing_steps > crate::predict::gmr::MAX_SMOOTHING {
             return Err(invalid(
                 "predictor.input_smoothing_steps",
                 format!(
-                    "must be in 1..={} samples (1: no smoothing)",
+                    "must be in 0..={} samples (1: no smoothing; 0: the fair constant velocity's window on the first learned trial)",
                     crate::predict::gmr::MAX_SMOOTHING
                 ),
             ));

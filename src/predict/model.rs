@@ -181,7 +181,8 @@ impl Predictor {
             gmr: Gmr {
                 d: cell.params().predictor.d,
                 frame: cell.params().predictor.gmr_frame,
-                smoothing: cell.params().predictor.input_smoothing_steps,
+                // The window of an automatic choice is made on the first trial.
+                smoothing: cell.params().predictor.input_smoothing_steps.max(1),
                 smoothing_residual_m2: 0.0,
                 components: Vec::new(),
             },
@@ -204,13 +205,21 @@ impl Predictor {
         s: &LearnSettings,
     ) -> Result<(Predictor, LearnStats), ModelError> {
         let p = &cell.params().predictor;
-        // A model keeps the frame and input smoothing it was first learned in.
-        let (frame, smoothing) = prev
-            .as_ref()
-            .filter(|q| !q.is_untrained())
-            .map_or((p.gmr_frame, p.input_smoothing_steps), |q| {
-                (q.gmr.frame, q.gmr.smoothing)
-            });
+        // A model keeps the frame and input smoothing it was first learned
+        // in; `input_smoothing_steps = 0` takes the window the fair constant
+        // velocity chooses on that first trial (its own rule).
+        let (frame, smoothing) = prev.as_ref().filter(|q| !q.is_untrained()).map_or_else(
+            || {
+                let w = match p.input_smoothing_steps {
+                    0 => super::baselines::WindowCv::fit(&[track], p.t_p_steps)
+                        .window
+                        .clamp(1, super::gmr::MAX_SMOOTHING),
+                    w => w,
+                };
+                (p.gmr_frame, w)
+            },
+            |q| (q.gmr.frame, q.gmr.smoothing),
+        );
         let data = joint_matrix(track, p.d, frame, smoothing);
         // This trial's residual of the raw positions about their smoothed
         // values (their mean over the trials is the model's).
@@ -1237,6 +1246,50 @@ mod tests {
                 points: (0..n).map(|i| [v * i as f64 * 0.03, 1.0]).collect(),
             }],
         }
+    }
+
+    #[test]
+    fn automatic_input_smoothing_takes_the_fair_window_of_the_first_trial() {
+        use rand::{Rng, SeedableRng};
+        // Noisy walks back and forth: the fair window's rule picks a long
+        // window on them; `input_smoothing_steps = 0` learns with it, keeps
+        // it for the next trial, and measures the residual.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let mut walk = |n: usize| {
+            let mut tr = line(1.2, n);
+            for (i, p) in tr.segments[0].points.iter_mut().enumerate() {
+                let back = (i / 150) % 2 == 1;
+                let k = (i % 150) as f64;
+                p[0] = if back { 150.0 - k } else { k } * 1.2 * 0.03 + rng.gen_range(-0.017..0.017);
+                p[1] = 1.0 + rng.gen_range(-0.017..0.017);
+            }
+            tr
+        };
+        let (first, second) = (walk(600), walk(600));
+        let mut params = crate::cell::CellParams::default();
+        params.predictor.input_smoothing_steps = 0;
+        let cell = params.check().expect("cell");
+        let want =
+            super::super::baselines::WindowCv::fit(&[&first], cell.params().predictor.t_p_steps)
+                .window;
+        assert!(
+            want > 4,
+            "the rule picks a long window on noisy walks: {want}"
+        );
+        let untrained = Predictor::untrained(&cell).expect("untrained");
+        assert_eq!(untrained.gmr.smoothing, 1);
+        let s = LearnSettings::default();
+        let (m, _) = Predictor::learn(Some(untrained), &first, &cell, &s).expect("learn");
+        assert_eq!(m.gmr.smoothing, want);
+        let r1 = m.gmr.smoothing_residual_m2;
+        assert!(r1 > 0.0);
+        let (m2, _) = Predictor::learn(Some(m), &second, &cell, &s).expect("update");
+        assert_eq!(m2.gmr.smoothing, want);
+        assert!(m2.gmr.smoothing_residual_m2 > 0.0 && m2.gmr.smoothing_residual_m2 != r1);
+        assert_eq!(
+            m2.gmr.compile(1e-9).expect("compile").history_len(),
+            3 + want - 1
+        );
     }
 
     #[test]

@@ -176,7 +176,10 @@ pub struct RobustStats {
     pub mean_log_likelihood: f64,
 }
 
-/// Normalised sufficient statistics of one unit.
+/// Normalised sufficient statistics of one unit, about an origin (the
+/// model's mean within one update: raw second moments of samples far from
+/// zero, say 100 km, would lose the covariance to round-off in
+/// `s2 / s0 - mu mu^T`; about a nearby origin nothing cancels).
 #[derive(Debug, Clone)]
 struct Stats {
     s0: f64,
@@ -194,9 +197,9 @@ impl Stats {
         }
     }
 
-    fn of(c: &Component, ridge: f64) -> Self {
+    fn of(c: &Component, ridge: f64, origin: &DVector<f64>) -> Self {
         let j = c.mean.len();
-        let mu = DVector::from_column_slice(&c.mean);
+        let mu = DVector::from_column_slice(&c.mean) - origin;
         let mut cov = DMatrix::from_row_slice(j, j, &c.cov);
         for i in 0..j {
             cov[(i, i)] -= ridge;
@@ -255,14 +258,19 @@ fn merge_cost(a: &Stats, b: &Stats, ridge: f64) -> Option<f64> {
     Some((0.5 * (lab - (a.s0 * la + b.s0 * lb) / w)).max(0.0))
 }
 
-fn to_gmr(template: &Gmr, stats: &[Stats], ridge: f64) -> Result<Gmr, GmrError> {
+fn to_gmr(
+    template: &Gmr,
+    stats: &[Stats],
+    ridge: f64,
+    origin: &DVector<f64>,
+) -> Result<Gmr, GmrError> {
     let total: f64 = stats.iter().map(|s| s.s0).sum();
     let mut comps = Vec::with_capacity(stats.len());
     for (index, s) in stats.iter().enumerate() {
         let (mu, cov) = s.moments(ridge).ok_or(GmrError::Shape {
             what: format!("unit {index} has no weight"),
         })?;
-        comps.push(Component::from_parts(s.s0 / total, &mu, &cov));
+        comps.push(Component::from_parts(s.s0 / total, &(mu + origin), &cov));
     }
     let g = Gmr {
         d: template.d,
@@ -276,8 +284,13 @@ fn to_gmr(template: &Gmr, stats: &[Stats], ridge: f64) -> Result<Gmr, GmrError> 
 }
 
 /// Responsibility-weighted averages of `data` under `g`: per unit
-/// (sum r / n, sum r z / n, sum r z z^T / n); and the mean log-likelihood.
-fn batch_stats(g: &Gmr, data: &DMatrix<f64>) -> Result<(Vec<Stats>, f64), GmrError> {
+/// (sum r / n, sum r z / n, sum r z z^T / n) with z about `origin`; and the
+/// mean log-likelihood.
+fn batch_stats(
+    g: &Gmr,
+    data: &DMatrix<f64>,
+    origin: &DVector<f64>,
+) -> Result<(Vec<Stats>, f64), GmrError> {
     let (n, m, j) = (data.ncols(), g.components.len(), g.dim());
     let mut r = vec![0.0; n * m];
     g.log_joint(data, &mut r)?;
@@ -290,6 +303,7 @@ fn batch_stats(g: &Gmr, data: &DMatrix<f64>) -> Result<(Vec<Stats>, f64), GmrErr
         let mut s = Stats::zero(j);
         let mut w = data.clone();
         for (l, mut col) in w.column_iter_mut().enumerate() {
+            col -= origin;
             let rl = r[l * m + k];
             s.s0 += rl;
             s.s1 += &col * rl;
@@ -432,8 +446,15 @@ pub fn update(
         state.buffer.drain(..drop);
         earlier.drain(..drop);
     }
-    // 2) Births.
-    let mut stats: Vec<Stats> = g.components.iter().map(|c| Stats::of(c, p.ridge)).collect();
+    // 2) Births. Statistics are about the model's mean (see `Stats`).
+    let origin = g.components.iter().fold(DVector::zeros(j), |a, c| {
+        a + DVector::from_column_slice(&c.mean) * c.pi
+    }) / g.components.iter().map(|c| c.pi).sum::<f64>().max(1e-300);
+    let mut stats: Vec<Stats> = g
+        .components
+        .iter()
+        .map(|c| Stats::of(c, p.ridge, &origin))
+        .collect();
     let mut first: Vec<Option<(Component, usize)>> = vec![None; stats.len()];
     let mut born = 0;
     if state.buffer.len() >= p.min_support {
@@ -483,10 +504,10 @@ pub fn update(
             // (in units of the old memory, which the step then scales).
             let mut s = Stats::zero(j);
             for &i in members.iter().filter(|&&i| earlier[i]) {
-                let z = buf.column(i);
+                let z = buf.column(i) - &origin;
                 s.s0 += 1.0;
-                s.s1 += z;
-                s.s2 += z * z.transpose();
+                s.s1 += &z;
+                s.s2 += &z * z.transpose();
             }
             if prior_n > 0.0 {
                 s = s.scaled(1.0 / prior_n);
@@ -515,7 +536,7 @@ pub fn update(
                 pi: *support as f64 / n_new,
                 ..c.clone()
             },
-            (None, Some((mu, cov))) => Component::from_parts(s.s0, &mu, &cov),
+            (None, Some((mu, cov))) => Component::from_parts(s.s0, &(mu + &origin), &cov),
             (None, None) => g.components[k].clone(),
         };
         cur.components.push(c);
@@ -524,7 +545,7 @@ pub fn update(
     cur.components.iter_mut().for_each(|c| c.pi /= total);
     let mut next = old.clone();
     for _ in 0..p.inner_iterations {
-        let (hat, _) = batch_stats(&cur, data)?;
+        let (hat, _) = batch_stats(&cur, data, &origin)?;
         next = old
             .iter()
             .zip(&hat)
@@ -543,9 +564,11 @@ pub fn update(
             let mut it = keep.iter();
             old.retain(|_| *it.next().unwrap_or(&true));
         }
-        cur = to_gmr(g, &next, p.ridge)?;
+        cur = to_gmr(g, &next, p.ridge, &origin)?;
     }
-    finish(g, state, next, p, n_new, step, outliers, born, before)
+    finish(
+        g, state, next, p, &origin, n_new, step, outliers, born, before,
+    )
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -554,6 +577,7 @@ fn finish(
     state: &mut RobustState,
     mut stats: Vec<Stats>,
     p: &RobustParams,
+    origin: &DVector<f64>,
     n_new: f64,
     step: f64,
     outliers: usize,
@@ -598,7 +622,7 @@ fn finish(
             _ => break,
         }
     }
-    let out = to_gmr(g, &stats, p.ridge)?;
+    let out = to_gmr(g, &stats, p.ridge, origin)?;
     // 6) Buffered samples the new model explains leave the buffer.
     let f = factors(&out)?;
     let a_th = chi2_threshold(out.dim(), p.alpha)
@@ -684,6 +708,57 @@ mod tests {
     /// to the batch fit of all trials at once (held-out likelihood within
     /// 0.01 nats, weights within 0.02, means within 0.02), and the outlier
     /// test's 5 % false alarms never make a unit.
+    #[test]
+    fn an_update_100_km_away_is_the_same_update_moved() {
+        // Raw second moments about zero would cancel there (|mu|^2 ~ 1e10
+        // against variances ~ 1e-4); about the model's mean they do not.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(21);
+        let two: Vec<([f64; J], f64, f64)> = vec![
+            ([0.0, 0.0, 0.1, 0.0], 0.05, 1.0),
+            ([1.0, 0.5, 1.1, 0.5], 0.05, 1.0),
+        ];
+        let first = draw(&mut rng, 400, &two);
+        let second = draw(&mut rng, 400, &two);
+        let off = DVector::from_column_slice(&[-34_844.3, 93_929.3, -34_844.3, 93_929.3]);
+        let moved = |m: &DMatrix<f64>| {
+            let mut m = m.clone();
+            for mut c in m.column_iter_mut() {
+                c += &off;
+            }
+            m
+        };
+        let p = params();
+        let mut near = batch(&first, 2, p.ridge);
+        let mut far = near.clone();
+        for c in &mut far.components {
+            for (v, o) in c.mean.iter_mut().zip(off.iter()) {
+                *v += o;
+            }
+        }
+        let (mut sn, mut sf) = (
+            RobustState {
+                n_eff: 400.0,
+                buffer: Vec::new(),
+            },
+            RobustState {
+                n_eff: 400.0,
+                buffer: Vec::new(),
+            },
+        );
+        update(&mut near, &mut sn, &second, &p).expect("near");
+        update(&mut far, &mut sf, &moved(&second), &p).expect("far: no round-off failure");
+        assert_eq!(near.components.len(), far.components.len());
+        for (a, b) in near.components.iter().zip(&far.components) {
+            assert!((a.pi - b.pi).abs() < 1e-6);
+            for ((x, y), o) in a.mean.iter().zip(&b.mean).zip(off.iter()) {
+                assert!((x + o - y).abs() < 1e-6, "{x} + {o} vs {y}");
+            }
+            for (x, y) in a.cov.iter().zip(&b.cov) {
+                assert!((x - y).abs() < 1e-6 * x.abs().max(1e-4), "{x} vs {y}");
+            }
+        }
+    }
+
     #[test]
     fn stationary_data_approaches_the_batch_fit() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(11);
@@ -802,8 +877,8 @@ mod tests {
         assert_eq!(g.components.len(), 4, "{s:?}");
         assert_eq!(
             merge_cost(
-                &Stats::of(&g.components[0], p.ridge),
-                &Stats::of(&g.components[0], p.ridge),
+                &Stats::of(&g.components[0], p.ridge, &DVector::zeros(J)),
+                &Stats::of(&g.components[0], p.ridge, &DVector::zeros(J)),
                 p.ridge
             )
             .map(|c| c < 1e-12),

@@ -320,7 +320,8 @@ fn run_robust_online(
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let (early, late) = (mean(&pre[..third]), mean(&pre[pre.len() - third..]));
     eprintln!(
-        "robust learner, {frame:?} frame, input smoothing {smoothing}: units per clip {:?}; prequential ADE@1s first third {early:.3}, last third {late:.3}",
+        "robust learner, {frame:?} frame, input smoothing {smoothing} (window {}): units per clip {:?}; prequential ADE@1s first third {early:.3}, last third {late:.3}",
+        mdl.gmr.smoothing,
         steps.iter().map(|s| s.stats.components).collect::<Vec<_>>()
     );
     // The online calibration where it is used: each snapshot's regions
@@ -530,6 +531,16 @@ fn citr_gmr_against_constant_velocity() {
         "{early_sm}/{cv_early} {late_sm}/{cv_late}"
     );
     eprintln!("online calibration on the next trial: {:?}", online_sm.next);
+    // Automatic smoothing (`input_smoothing_steps = 0`): the fair window's
+    // rule on the first learning track alone, as an online learner must.
+    let auto = citr_cell_smoothed(clips.ends.0, clips.ends.1, 0);
+    let (robust_auto, units_auto, online_auto) =
+        run_robust_online(&clips, &auto, RobustParams::default());
+    let ra = &robust_auto[0].1;
+    eprintln!(
+        "automatic input smoothing: robust ADE 1 s {:.4} 2 s {:.4} ({units_auto} units); prequential thirds {:?}",
+        ra.ade_1s, ra.ade_2s, online_auto.thirds
+    );
     eprintln!(
         "GMR (batch, velocity frame) against the best fair baseline: ADE 1 s {:.4} vs {:.4} m, ADE 2 s {:.4} vs {:.4} m",
         vg.ade_1s, best(|m| m.ade_1s), vg.ade_2s, best(|m| m.ade_2s)
@@ -575,176 +586,15 @@ fn citr_robust_sweep() {
     }
 }
 
-/// The autoregression order on CITR (ignored: a measurement, printed).
+/// The velocity frame's inputs on CITR (ignored: a measurement, printed):
+/// autoregression order d, ridge and input smoothing w, for the robust
+/// learner clip by clip and for batch EM, on the test clip. Lists by
+/// environment: `CITR_ORDERS=4 CITR_RIDGES=1e-6 CITR_SMOOTH=1,30,40,50,67
+/// cargo test --release --test integration citr_input_sweep -- --ignored
+/// --nocapture`.
 #[test]
-#[ignore = "an order sweep for the notes"]
-fn citr_order_sweep() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/citr-p2p-uni");
-    if !root.is_dir() {
-        return;
-    }
-    let clips = load_clips(&root);
-    let orders: Vec<usize> = std::env::var("CITR_ORDERS")
-        .unwrap_or_else(|_| "2,3,4,5,6".into())
-        .split(',')
-        .map(|s| {
-            s.trim()
-                .parse()
-                .expect("CITR_ORDERS: comma-separated orders")
-        })
-        .collect();
-    let ridges: Vec<f64> = std::env::var("CITR_RIDGES")
-        .unwrap_or_else(|_| "4e-4".into())
-        .split(',')
-        .map(|s| s.trim().parse().expect("CITR_RIDGES: comma-separated m^2"))
-        .collect();
-    for (d, ridge) in orders
-        .iter()
-        .flat_map(|&d| ridges.iter().map(move |&r| (d, r)))
-    {
-        let mut params = citr_cell_d(clips.ends.0, clips.ends.1, false, GmrFrame::Velocity, d)
-            .params()
-            .clone();
-        params.predictor.ridge_m2 = ridge;
-        let cell = params.check().expect("cell");
-        let t_p = cell.params().predictor.t_p_steps;
-        let steps = learn_sequence(
-            &clips.learn,
-            &cell,
-            &LearnSettings {
-                init_components: 6,
-                learner: Learner::Robust,
-                ..LearnSettings::default()
-            },
-            RolloutMode::MomentMatching,
-            5,
-            &coworker::Quiet,
-        )
-        .expect("learn");
-        let last = steps.last().expect("learned");
-        let pre: Vec<f64> = steps
-            .iter()
-            .filter_map(|s| s.prequential.map(|p| p.ade_1s))
-            .collect();
-        let third = pre.len() / 3;
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-        let (early, late) = (mean(&pre[..third]), mean(&pre[pre.len() - third..]));
-        let test = |f: &mut dyn Forecaster| {
-            let mut acc = Accuracy::new(t_p, cell.dt_s());
-            for test in &clips.tests {
-                acc.merge(&evaluate(f, test, t_p, 1));
-            }
-            acc.metrics()
-        };
-        let m = test(&mut moment_matching(&last.model));
-        let c = test(&mut Calibrated::new(
-            moment_matching(&last.model),
-            last.calibration.as_ref(),
-        ));
-        eprintln!(
-            "ORDER d {d} ridge {ridge:e} robust: units {} ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2} calibrated {:.2}/{:.2}/{:.2} prequential {early:.4}/{late:.4}",
-            last.model.gmr.components.len(), m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s,
-            c.cov50_1s, c.cov90_1s, c.cov95_1s
-        );
-        let fit = learn_batch(
-            &clips.learn,
-            &cell,
-            &LearnSettings {
-                init_components: 6,
-                ..LearnSettings::default()
-            },
-            RolloutMode::MomentMatching,
-            BATCH_FOLDS,
-        )
-        .expect("batch fit");
-        let m = test(&mut moment_matching(&fit.model));
-        let c = test(&mut Calibrated::new(
-            moment_matching(&fit.model),
-            fit.calibration.as_ref(),
-        ));
-        eprintln!(
-            "ORDER d {d} ridge {ridge:e} batch: ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2} calibrated {:.2}/{:.2}/{:.2}",
-            m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s, c.cov50_1s, c.cov90_1s, c.cov95_1s
-        );
-    }
-}
-
-/// The causal least-squares smoothing of a run: each point replaced by the
-/// value at its own time of the line fitted through it and the `w - 1`
-/// points before it (fewer at the run's start).
-fn smooth_points(p: &[[f64; 2]], w: usize) -> Vec<[f64; 2]> {
-    (0..p.len())
-        .map(|t| {
-            let lo = (t + 1).saturating_sub(w);
-            let n = (t + 1 - lo) as f64;
-            if n < 2.0 {
-                return p[t];
-            }
-            let tm = (n - 1.0) / 2.0;
-            let stt: f64 = (0..t + 1 - lo).map(|i| (i as f64 - tm).powi(2)).sum();
-            let mut out = [0.0; 2];
-            for (k, o) in out.iter_mut().enumerate() {
-                let mean = p[lo..=t].iter().map(|q| q[k]).sum::<f64>() / n;
-                let b = p[lo..=t]
-                    .iter()
-                    .enumerate()
-                    .map(|(i, q)| (i as f64 - tm) * (q[k] - mean))
-                    .sum::<f64>()
-                    / stt;
-                *o = mean + b * (n - 1.0 - tm);
-            }
-            out
-        })
-        .collect()
-}
-
-fn smooth_track(r: &Resampled, w: usize) -> Resampled {
-    let mut r = r.clone();
-    for s in &mut r.segments {
-        s.points = smooth_points(&s.points, w);
-    }
-    r
-}
-
-/// A forecaster fed the smoothed history (the last `w` smoothing windows).
-struct SmoothedInput<F> {
-    inner: F,
-    w: usize,
-    raw: Vec<[f64; 2]>,
-    buf: Vec<nalgebra::Vector2<f64>>,
-}
-
-impl<F: Forecaster> Forecaster for SmoothedInput<F> {
-    fn forecast(
-        &mut self,
-        recent: &[nalgebra::Vector2<f64>],
-        out: &mut [coworker::predict::gmr::Step],
-    ) {
-        let need = self.inner.history_len();
-        self.raw.clear();
-        self.raw.extend(recent.iter().rev().map(|v| [v.x, v.y]));
-        let s = smooth_points(&self.raw, self.w);
-        self.buf.clear();
-        self.buf.extend(
-            s.iter()
-                .rev()
-                .take(need)
-                .map(|q| nalgebra::Vector2::new(q[0], q[1])),
-        );
-        self.inner.forecast(&self.buf, out);
-    }
-    fn history_len(&self) -> usize {
-        self.inner.history_len() + self.w - 1
-    }
-    fn regions(&self) -> Option<&[[f64; 3]]> {
-        self.inner.regions()
-    }
-}
-
-/// Input smoothing on CITR (ignored: a measurement, printed).
-#[test]
-#[ignore = "a smoothing sweep for the notes"]
-fn citr_smoothing_sweep() {
+#[ignore = "an input sweep for the notes"]
+fn citr_input_sweep() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/citr-p2p-uni");
     if !root.is_dir() {
         return;
@@ -754,94 +604,41 @@ fn citr_smoothing_sweep() {
         std::env::var(k)
             .unwrap_or_else(|_| def.into())
             .split(',')
-            .map(|s| s.trim().parse().expect("comma-separated numbers"))
+            .map(|s| {
+                s.trim()
+                    .parse()
+                    .unwrap_or_else(|_| panic!("{k}: comma-separated numbers"))
+            })
             .collect()
     };
-    let t_p = 67;
-    let per_track = |f: &mut dyn Forecaster, tracks: &[Resampled]| -> Vec<f64> {
-        tracks
-            .iter()
-            .map(|t| evaluate(f, t, t_p, 1).metrics().ade_1s)
-            .collect()
-    };
-    let thirds = |v: &[f64]| {
-        let th = v.len() / 3;
-        let m = |x: &[f64]| x.iter().sum::<f64>() / x.len().max(1) as f64;
-        (m(&v[1..th]), m(&v[v.len() - th..]))
-    };
-    let mut cvw = WindowCv::fit(&clips.learn.iter().collect::<Vec<_>>(), t_p);
-    let (e, l) = thirds(&per_track(&mut cvw, &clips.learn));
-    eprintln!(
-        "SMOOTH cv_window {}: learning tracks ADE@1s first third {e:.4} last third {l:.4}",
-        cvw.window
-    );
     for d in list("CITR_ORDERS", "4") {
-        for ridge in list("CITR_RIDGES", "1e-7") {
-            for w in list("CITR_SMOOTH", "1,20,40") {
-                let (d, w) = (d as usize, w as usize);
-                let mut params =
-                    citr_cell_d(clips.ends.0, clips.ends.1, false, GmrFrame::Velocity, d)
-                        .params()
-                        .clone();
-                params.predictor.ridge_m2 = ridge;
-                let cell = params.check().expect("cell");
-                let t_p = cell.params().predictor.t_p_steps;
-                let learn: Vec<Resampled> =
-                    clips.learn.iter().map(|r| smooth_track(r, w)).collect();
-                let test = |f: &mut dyn Forecaster| {
-                    let mut acc = Accuracy::new(t_p, cell.dt_s());
-                    for test in &clips.tests {
-                        acc.merge(&evaluate(f, test, t_p, 1));
-                    }
-                    acc.metrics()
-                };
-                let wrap = |p: &Predictor| SmoothedInput {
-                    inner: moment_matching(p),
-                    w,
-                    raw: Vec::new(),
-                    buf: Vec::new(),
-                };
-                let steps = learn_sequence(
-                    &learn,
-                    &cell,
-                    &LearnSettings {
-                        init_components: 6,
-                        learner: Learner::Robust,
-                        ..LearnSettings::default()
-                    },
-                    RolloutMode::MomentMatching,
-                    5,
-                    &coworker::Quiet,
+        for ridge in list("CITR_RIDGES", "1e-6") {
+            for w in list("CITR_SMOOTH", "1,30,40,50,67") {
+                let mut p = citr_cell_d(
+                    clips.ends.0,
+                    clips.ends.1,
+                    false,
+                    GmrFrame::Velocity,
+                    d as usize,
                 )
-                .expect("learn");
-                let last = steps.last().expect("learned");
-                let m = test(&mut wrap(&last.model));
-                let mut pre = Vec::new();
-                for (i, tr) in clips.learn.iter().enumerate().skip(1) {
-                    let mut f = wrap(&steps[i - 1].model);
-                    pre.push(evaluate(&mut f, tr, t_p, 1).metrics().ade_1s);
-                }
-                pre.insert(0, 0.0);
-                let (e, l) = thirds(&pre);
+                .params()
+                .clone();
+                p.predictor.ridge_m2 = ridge;
+                p.predictor.input_smoothing_steps = w as usize;
+                let cell = p.check().expect("cell");
+                let (r, units, o) = run_robust_online(&clips, &cell, RobustParams::default());
+                let b = run_batch_in(&clips, 6, &cell);
                 eprintln!(
-                    "SMOOTH d {d} ridge {ridge:e} w {w} robust: units {} ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2} prequential (raw truth) {e:.4}/{l:.4}",
-                    last.model.gmr.components.len(), m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s
-                );
-                let fit = learn_batch(
-                    &learn,
-                    &cell,
-                    &LearnSettings {
-                        init_components: 6,
-                        ..LearnSettings::default()
-                    },
-                    RolloutMode::MomentMatching,
-                    BATCH_FOLDS,
-                )
-                .expect("batch fit");
-                let m = test(&mut wrap(&fit.model));
-                eprintln!(
-                    "SMOOTH d {d} ridge {ridge:e} w {w} batch: ADE 1 s {:.4} 2 s {:.4} cov50/90/95 {:.2}/{:.2}/{:.2}",
-                    m.ade_1s, m.ade_2s, m.cov50_1s, m.cov90_1s, m.cov95_1s
+                    "INPUT d {d} ridge {ridge:e} w {w}: robust ADE 1 s {:.4} 2 s {:.4} ({units} units), calibrated cov50/90/95 {:.2}/{:.2}/{:.2}, prequential thirds {:.4}/{:.4}; batch ADE 1 s {:.4} 2 s {:.4}",
+                    r[0].1.ade_1s,
+                    r[0].1.ade_2s,
+                    r[1].1.cov50_1s,
+                    r[1].1.cov90_1s,
+                    r[1].1.cov95_1s,
+                    o.thirds.0,
+                    o.thirds.1,
+                    b[0].1.ade_1s,
+                    b[0].1.ade_2s
                 );
             }
         }

@@ -16,7 +16,7 @@ use coworker::plan::Avoidance;
 use coworker::predict::gmr::RolloutMode;
 use coworker::predict::model::{
     evaluate, learn_sequence, Adaptive, Forecaster, GmrForecaster, LearnSettings, LearnStep,
-    Predictor, Untrained,
+    Learner, Predictor, Untrained,
 };
 use coworker::sim::{simulate, SimSettings};
 use coworker::track::{prepare, Resampled};
@@ -56,12 +56,17 @@ fn tracks(
 }
 
 /// `learn` trial by trial (the library's sequence, prequential ADE on every
-/// anchor): one step per track, each with the model after it.
-fn learn(cell: &Cell, tracks: &[Resampled]) -> Vec<LearnStep> {
+/// anchor) with `learner`: one step per track, each with the model after
+/// it. Every learning test runs with both learners: the robust one, the
+/// default of `learn`, and the paper's Alg. 2, the default of `run`.
+fn learn(cell: &Cell, learner: Learner, tracks: &[Resampled]) -> Vec<LearnStep> {
     learn_sequence(
         tracks,
         cell,
-        &LearnSettings::default(),
+        &LearnSettings {
+            learner,
+            ..LearnSettings::default()
+        },
         RolloutMode::MomentMatching,
         1,
         &coworker::Quiet,
@@ -107,8 +112,7 @@ fn paired_means(a: &[Option<f64>], b: &[Option<f64>]) -> (f64, f64, usize) {
     )
 }
 
-#[test]
-fn waiting_of_the_last_regular_trial_is_below_the_untrained_first() {
+fn waiting_of_the_last_regular_trial_is_below_the_untrained_first(learner: Learner) {
     let (root, cell) = dataset();
     let mut fell = 0;
     let mut rows = Vec::new();
@@ -122,7 +126,7 @@ fn waiting_of_the_last_regular_trial_is_below_the_untrained_first() {
             &mut Untrained::from_cell(&cell),
             &trials[0],
         );
-        let steps = learn(&cell, &trials[..9]);
+        let steps = learn(&cell, learner, &trials[..9]);
         let model = &steps[8].model;
         let mut f = Adaptive::new(GmrForecaster {
             compiled: model.gmr.compile(1e-9).expect("compile"),
@@ -178,8 +182,7 @@ fn the_untrained_forecaster_predicts_standing_still_with_the_new_unit_prior() {
     assert_eq!(f.inflation(), 1.0);
 }
 
-#[test]
-fn prediction_error_falls_once_a_trial_is_learned_then_levels() {
+fn prediction_error_falls_once_a_trial_is_learned_then_levels(learner: Learner) {
     // The prequential curve of `learn` from its start: trial 1 predicted by
     // the untrained system, trial k by the model of trials 1..k-1.
     let (root, cell) = dataset();
@@ -189,7 +192,7 @@ fn prediction_error_falls_once_a_trial_is_learned_then_levels() {
         let trials = tracks(&root, &cell, p, 1..=9);
         let untrained = evaluate(&mut Untrained::from_cell(&cell), &trials[0], t_p, 1).ade(1.0);
         // Trials 2-9, each under the model of the trials before it.
-        let learned: Vec<f64> = learn(&cell, &trials)
+        let learned: Vec<f64> = learn(&cell, learner, &trials)
             .iter()
             .filter_map(|st| st.prequential.map(|q| q.ade_1s))
             .collect();
@@ -227,8 +230,7 @@ fn held_out_under(
     evaluate(&mut f, track, t_p, 1)
 }
 
-#[test]
-fn on_the_novice_dataset_prediction_error_falls_as_trials_are_learned() {
+fn on_the_novice_dataset_prediction_error_falls_as_trials_are_learned(learner: Learner) {
     // `datasets/novice-cell`: the same cell, participants and draws as
     // paper-cell, but the workers are new to the task (habituation: trial
     // k's per-trial variation is 1 + 2 exp(-k / 2) times a practised
@@ -242,7 +244,7 @@ fn on_the_novice_dataset_prediction_error_falls_as_trials_are_learned() {
     let mut prequential_fell = 0;
     for p in PARTICIPANTS {
         let trials = tracks(&root, &cell, p, 1..=10);
-        let steps = learn(&cell, &trials[..9]);
+        let steps = learn(&cell, learner, &trials[..9]);
         let ade_under = |k: usize| {
             let a = held_out_under(&steps[k - 1], &trials[9], t_p);
             (a.ade(1.0), a.ade(2.0))
@@ -279,8 +281,7 @@ fn on_the_novice_dataset_prediction_error_falls_as_trials_are_learned() {
     assert_eq!(prequential_fell, 5, "{}", rows.join("\n"));
 }
 
-#[test]
-fn on_the_practised_dataset_one_trial_teaches_the_walks() {
+fn on_the_practised_dataset_one_trial_teaches_the_walks(learner: Learner) {
     // The contrast (paper-cell, practised workers whose walks repeat within a
     // few centimetres): the held-out trial 10 is predicted about as well by
     // the model of trial 1 as by that of trials 1-9 - the learning curve is
@@ -289,10 +290,50 @@ fn on_the_practised_dataset_one_trial_teaches_the_walks() {
     let t_p = cell.params().predictor.t_p_steps;
     for p in PARTICIPANTS {
         let trials = tracks(&root, &cell, p, 1..=10);
-        let steps = learn(&cell, &trials[..9]);
+        let steps = learn(&cell, learner, &trials[..9]);
         let ade = |k: usize| held_out_under(&steps[k - 1], &trials[9], t_p).ade(1.0);
         let (a1, a9) = (ade(1), ade(9));
         eprintln!("{p}: paper-cell trial 10 ADE@1s under snapshot 1 {a1:.3}, 9 {a9:.3}");
         assert!((a9 - a1).abs() < 0.15 * a1, "{p}: {a1} {a9}");
     }
+}
+
+#[test]
+fn waiting_of_the_last_regular_trial_is_below_the_untrained_first_alg2() {
+    waiting_of_the_last_regular_trial_is_below_the_untrained_first(Learner::Paper)
+}
+
+#[test]
+fn waiting_of_the_last_regular_trial_is_below_the_untrained_first_robust() {
+    waiting_of_the_last_regular_trial_is_below_the_untrained_first(Learner::Robust)
+}
+
+#[test]
+fn prediction_error_falls_once_a_trial_is_learned_then_levels_alg2() {
+    prediction_error_falls_once_a_trial_is_learned_then_levels(Learner::Paper)
+}
+
+#[test]
+fn prediction_error_falls_once_a_trial_is_learned_then_levels_robust() {
+    prediction_error_falls_once_a_trial_is_learned_then_levels(Learner::Robust)
+}
+
+#[test]
+fn on_the_novice_dataset_prediction_error_falls_as_trials_are_learned_alg2() {
+    on_the_novice_dataset_prediction_error_falls_as_trials_are_learned(Learner::Paper)
+}
+
+#[test]
+fn on_the_novice_dataset_prediction_error_falls_as_trials_are_learned_robust() {
+    on_the_novice_dataset_prediction_error_falls_as_trials_are_learned(Learner::Robust)
+}
+
+#[test]
+fn on_the_practised_dataset_one_trial_teaches_the_walks_alg2() {
+    on_the_practised_dataset_one_trial_teaches_the_walks(Learner::Paper)
+}
+
+#[test]
+fn on_the_practised_dataset_one_trial_teaches_the_walks_robust() {
+    on_the_practised_dataset_one_trial_teaches_the_walks(Learner::Robust)
 }
