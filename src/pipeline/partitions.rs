@@ -252,7 +252,7 @@ pub fn write_participant(
         let c: LearningCurve = read_json(&curve, CURVE_FORMAT, CURVE_SCHEMA)?;
         for r in &c.rows {
             let cols = vec![
-                Column::new("learner".into(), [learner_name(c.learner)]),
+                Column::new("learner".into(), [c.learner.name()]),
                 Column::new("k".into(), [r.k]),
                 Column::new("components".into(), [r.components as u64]),
                 Column::new("added".into(), [r.added as u64]),
@@ -280,12 +280,5 @@ fn label_name(l: crate::io::manifest::Label) -> &'static str {
     match l {
         crate::io::manifest::Label::Regular => "regular",
         crate::io::manifest::Label::Irregular => "irregular",
-    }
-}
-
-fn learner_name(l: crate::predict::model::Learner) -> &'static str {
-    match l {
-        crate::predict::model::Learner::Paper => "paper",
-        crate::predict::model::Learner::Robust => "robust",
     }
 }

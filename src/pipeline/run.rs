@@ -752,13 +752,7 @@ fn rerun_options(a: &Run) -> String {
     };
     let mut o = vec![
         format!("--seed {}", a.seed),
-        format!(
-            "--learner {}",
-            match a.learner {
-                crate::predict::model::Learner::Paper => "paper",
-                crate::predict::model::Learner::Robust => "robust",
-            }
-        ),
+        format!("--learner {}", a.learner.name()),
         format!("--sweep {}", quote(&a.sweep)),
     ];
     if let Some(c) = &a.cell {

@@ -178,9 +178,9 @@ fn one() -> usize {
 /// Mean squared difference per axis between the raw positions of a run
 /// and their causal least-squares end values over `w` ([`smooth_causal`]),
 /// with the number of positions it is over (0 without full windows).
-pub fn smoothing_residual(points: &[[f64; 2]], w: usize) -> (f64, usize) {
-    let mut sm = Vec::new();
-    smooth_causal(points, w, &mut sm);
+/// `smoothed` is what [`smooth_causal`] made of `points`.
+pub fn smoothing_residual(points: &[[f64; 2]], smoothed: &[[f64; 2]]) -> (f64, usize) {
+    let sm = smoothed;
     let raw = &points[points.len() - sm.len()..];
     let ss: f64 = sm
         .iter()
@@ -218,14 +218,18 @@ pub fn smooth_causal(points: &[[f64; 2]], w: usize, out: &mut Vec<[f64; 2]>) {
         return;
     }
     for t in w - 1..points.len() {
-        let mut v = [0.0; 2];
-        for (i, q) in points[t + 1 - w..=t].iter().enumerate() {
-            let c = ls_end_weight(i, w);
-            v[0] += c * q[0];
-            v[1] += c * q[1];
-        }
-        out.push(v);
+        let v = ls_end_value(points[t + 1 - w..=t].iter().map(|q| Vector2::from(*q)));
+        out.push([v.x, v.y]);
     }
+}
+
+/// The least-squares end value of a window of positions given oldest
+/// first ([`ls_end_weight`]).
+fn ls_end_value(window: impl ExactSizeIterator<Item = Vector2<f64>>) -> Vector2<f64> {
+    let n = window.len();
+    window
+        .enumerate()
+        .fold(Vector2::zeros(), |s, (i, q)| s + q * ls_end_weight(i, n))
 }
 
 /// Per-sample log densities ln N(z_l | mean, cov) for the columns of `data`.
@@ -970,10 +974,8 @@ impl<const H: usize> CompiledH<H> {
         let mut smoothed = [Vector2::zeros(); 6];
         let recent = if w > 1 {
             for (j, s) in smoothed[..n].iter_mut().enumerate() {
-                // recent[j + w - 1] is the oldest of the window (i = 0).
-                for (i, q) in recent[j..j + w].iter().rev().enumerate() {
-                    *s += q * ls_end_weight(i, w);
-                }
+                // recent[j + w - 1] is the oldest of the window.
+                *s = ls_end_value(recent[j..j + w].iter().rev().copied());
             }
             &smoothed[..n]
         } else {
@@ -1278,12 +1280,18 @@ mod tests {
                 ]
             })
             .collect();
-        let (r, n) = smoothing_residual(&pts, w);
+        let mut sm = Vec::new();
+        smooth_causal(&pts, w, &mut sm);
+        let (r, n) = smoothing_residual(&pts, &sm);
         assert_eq!(n, 40_000 - (w - 1));
         let want = s * s * want_factor;
         assert!((r - want).abs() < 0.03 * want, "{r} vs {want}");
-        assert_eq!(smoothing_residual(&pts[..5], w), (0.0, 0));
-        assert_eq!(smoothing_residual(&pts[..50], 1).0, 0.0);
+        sm.clear();
+        smooth_causal(&pts[..5], w, &mut sm);
+        assert_eq!(smoothing_residual(&pts[..5], &sm), (0.0, 0));
+        sm.clear();
+        smooth_causal(&pts[..50], 1, &mut sm);
+        assert_eq!(smoothing_residual(&pts[..50], &sm).0, 0.0);
     }
 
     #[test]

@@ -88,6 +88,14 @@ impl Learner {
     pub fn paper() -> Self {
         Self::Paper
     }
+
+    /// Its name in files and on the command line (`paper`, `robust`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Robust => "robust",
+        }
+    }
 }
 
 impl Default for LearnSettings {
@@ -137,21 +145,32 @@ pub struct LearnStats {
 }
 
 /// The joint samples of a track (every run without tracking loss), its
-/// positions first smoothed with window `smoothing` ([`smooth_causal`]).
-fn joint_matrix(track: &Resampled, d: usize, frame: GmrFrame, smoothing: usize) -> DMatrix<f64> {
+/// positions first smoothed with window `smoothing` ([`smooth_causal`]);
+/// with smoothing, also the mean squared residual per axis of the raw
+/// positions about their smoothed values ([`smoothing_residual`]).
+fn joint_matrix(
+    track: &Resampled,
+    d: usize,
+    frame: GmrFrame,
+    smoothing: usize,
+) -> (DMatrix<f64>, Option<f64>) {
     let mut flat = Vec::new();
     let mut smoothed = Vec::new();
-    let mut n = 0;
+    let (mut n, mut ss, mut m) = (0, 0.0, 0);
     for s in &track.segments {
         if smoothing > 1 {
             smoothed.clear();
             smooth_causal(&s.points, smoothing, &mut smoothed);
             n += joint_samples(&smoothed, d, frame, &mut flat);
+            let (r, k) = smoothing_residual(&s.points, &smoothed);
+            ss += r * k as f64;
+            m += k;
         } else {
             n += joint_samples(&s.points, d, frame, &mut flat);
         }
     }
-    DMatrix::from_column_slice(2 * d, n, &flat)
+    let residual = (smoothing > 1).then(|| if m > 0 { ss / m as f64 } else { 0.0 });
+    (DMatrix::from_column_slice(2 * d, n, &flat), residual)
 }
 
 /// Samples whose speed over `window` steps is below v_th (Sec. III-A step 2).
@@ -220,21 +239,9 @@ impl Predictor {
             },
             |q| (q.gmr.frame, q.gmr.smoothing),
         );
-        let data = joint_matrix(track, p.d, frame, smoothing);
-        // This trial's residual of the raw positions about their smoothed
-        // values (their mean over the trials is the model's).
-        let residual = (smoothing > 1).then(|| {
-            let (ss, n) = track
-                .segments
-                .iter()
-                .map(|s| smoothing_residual(&s.points, smoothing))
-                .fold((0.0, 0), |(a, m), (r, k)| (a + r * k as f64, m + k));
-            if n > 0 {
-                ss / n as f64
-            } else {
-                0.0
-            }
-        });
+        // With smoothing, this trial's residual of the raw positions about
+        // their smoothed values (their mean over the trials is the model's).
+        let (data, residual) = joint_matrix(track, p.d, frame, smoothing);
         // Trial k + 1's residual joins the mean of the k before it.
         let blend = |g: &mut Gmr, k: u64| {
             if let Some(r) = residual {
@@ -488,7 +495,7 @@ fn learn_one(
                     mode,
                 };
                 let a = evaluate(&mut f, tr, t_p, stride);
-                let data = joint_matrix(tr, m.gmr.d, m.gmr.frame, m.gmr.smoothing);
+                let (data, _) = joint_matrix(tr, m.gmr.d, m.gmr.frame, m.gmr.smoothing);
                 let p = Prequential {
                     joint_log_likelihood: m.gmr.mean_log_likelihood(&data)?,
                     ade_1s: a.ade(1.0),

@@ -262,14 +262,12 @@ fn run_robust_with(
     frame: GmrFrame,
     robust: RobustParams,
 ) -> (Vec<(&'static str, Metrics)>, usize, f64, f64) {
-    run_robust_in(
-        clips,
-        &citr_cell(clips.ends.0, clips.ends.1, false, frame),
-        robust,
-    )
+    let cell = citr_cell(clips.ends.0, clips.ends.1, false, frame);
+    let (m, units, o) = run_robust_online(clips, &cell, robust);
+    (m, units, o.thirds.0, o.thirds.1)
 }
 
-/// What [`run_robust_in`] measured besides the test-clip table.
+/// What [`run_robust_online`] measured besides the test-clip table.
 struct Online {
     /// Prequential ADE@1 s of the first and last thirds of the clips.
     thirds: (f64, f64),
@@ -277,15 +275,6 @@ struct Online {
     cv_thirds: (f64, f64),
     /// Each snapshot's calibrated regions on the next trial.
     next: Metrics,
-}
-
-fn run_robust_in(
-    clips: &Clips,
-    cell: &Cell,
-    robust: RobustParams,
-) -> (Vec<(&'static str, Metrics)>, usize, f64, f64) {
-    let (m, units, o) = run_robust_online(clips, cell, robust);
-    (m, units, o.thirds.0, o.thirds.1)
 }
 
 fn run_robust_online(
