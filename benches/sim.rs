@@ -1,6 +1,6 @@
 //! Closed-loop speed on one core: participant B's regular test trial
 //! (trial_10, 15.9 s of walking at 33 Hz) simulated with the model learned
-//! from B's trials 1-9 - the predictor online (adaptive rollout), a planner
+//! from B's trials 1-9 by Alg. 2 (as `run` learns it) - the predictor online (adaptive rollout), a planner
 //! solve every sensor step (30 ms), the 1 kHz control and RK4 dynamics.
 //! Real-time factor = 15.9 s / the time per iteration. Variants: the basin
 //! guard every 5 sensor steps (the default), every 20, and off.
@@ -10,7 +10,7 @@ use coworker::plan::receding::Planner;
 use coworker::plan::solver::SolveOptions;
 use coworker::plan::Avoidance;
 use coworker::predict::gmr::RolloutMode;
-use coworker::predict::model::{Adaptive, GmrForecaster, LearnSettings, Predictor};
+use coworker::predict::model::{Adaptive, GmrForecaster, LearnSettings, Learner, Predictor};
 use coworker::sim::{simulate, SimSettings};
 use coworker::track::{prepare, Resampled};
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -26,7 +26,11 @@ fn bench(c: &mut Criterion) {
         let w = read_worker(&root.join(format!("B/trial_{i:02}")), &opts).expect("trial");
         prepare(&w.samples, s.dt_s, s.max_gap_periods).0
     };
-    let settings = LearnSettings::default();
+    // Alg. 2, the learner of `run` (the main job), not `learn`'s default.
+    let settings = LearnSettings {
+        learner: Learner::Paper,
+        ..LearnSettings::default()
+    };
     let mut model: Option<Predictor> = None;
     for i in 1..=9 {
         model = Some(

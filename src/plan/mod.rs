@@ -409,10 +409,38 @@ impl<'a> Problem<'a> {
         &self,
         a: &[Vector2<f64>],
         x: &[State],
-        mut trig: Option<&mut [Trig]>,
+        trig: Option<&mut [Trig]>,
     ) -> CostParts {
+        self.cost_of_acc_below(a, x, trig, f64::INFINITY)
+            .expect("no bound")
+    }
+
+    /// [`Self::cost_of_acc_trig`], or None as soon as J is known to exceed
+    /// `bound` (the line search's Armijo threshold: a candidate above it is
+    /// rejected whatever the rest of the horizon adds; the check runs per
+    /// step, so Some may still be above `bound`). Exact: with every
+    /// weight non-negative each term is, and a floating-point sum of
+    /// non-negative terms never decreases, so a partial total above `bound`
+    /// means the whole one is; a J at or below `bound` is summed in the same
+    /// order as without the bound, to the same bits. `trig` is then only
+    /// partly filled.
+    pub(crate) fn cost_of_acc_below(
+        &self,
+        a: &[Vector2<f64>],
+        x: &[State],
+        mut trig: Option<&mut [Trig]>,
+        bound: f64,
+    ) -> Option<CostParts> {
         let n = a.len();
         let c = self.cost;
+        let bound = if c.w >= 0.0
+            && c.r_joint.iter().chain(&c.r_terminal).all(|r| *r >= 0.0)
+            && c.separation.is_none_or(|s| s.weight >= 0.0)
+        {
+            bound
+        } else {
+            f64::INFINITY
+        };
         let mut parts = CostParts::default();
         let mut states = |k: usize, parts: &mut CostParts| {
             let t = self.trig(&x[k]);
@@ -428,10 +456,13 @@ impl<'a> Problem<'a> {
             if k >= 1 {
                 states(k, &mut parts);
             }
+            if parts.total() > bound {
+                return None;
+            }
         }
         states(n, &mut parts);
         parts.terminal = self.terminal(&x[n], None);
-        parts
+        Some(parts)
     }
 
     /// Acceleration penalty of the step after (x_k, u_k), with derivatives.
@@ -964,6 +995,43 @@ pub(crate) mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
+        /// The line search's bounded J: None only when the whole J is above
+        /// the bound, and otherwise the unbounded J to the bit.
+        #[test]
+        fn bounded_cost_is_exact(
+            t1 in -2.5..2.5f64, t2 in 0.3..2.4f64, seed in 0u64..1000, n in 1usize..25,
+            w in prop_oneof![Just(0.0), Just(100.0)], sep in any::<bool>(),
+            factor in prop_oneof![Just(0.0), Just(1.0), 0.01..2.0f64],
+        ) {
+            let (arm, mut cost, pts) = setup();
+            cost.w = w;
+            cost.separation = sep.then_some(Separation { distance_m: 0.9, weight: 1e3 });
+            let dt = 0.03;
+            let worker = walking_worker(n, dt);
+            let p = Problem { arm: &arm, cost: &cost, dt, q0: State::new(t1, t2, 0.0, 0.0),
+                target: Vector2::new(0.6, 0.45), worker: &worker, points: &pts };
+            let mut s = seed;
+            let mut rnd = || { s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0 };
+            let a: Vec<Vector2<f64>> = (0..n).map(|_| Vector2::new(8.0 * rnd(), 8.0 * rnd())).collect();
+            let mut x = vec![State::zeros(); n + 1];
+            p.rollout_acc(&a, &mut x);
+            let mut t_full = vec![Trig::default(); n + 1];
+            let full = p.cost_of_acc_trig(&a, &x, Some(&mut t_full));
+            let bound = factor * full.total();
+            let mut t_b = vec![Trig::default(); n + 1];
+            match p.cost_of_acc_below(&a, &x, Some(&mut t_b), bound) {
+                // (Not cut does not mean below: the terminal cost is added
+                // after the last check; the caller compares the total.)
+                Some(b) => {
+                    prop_assert_eq!(b, full);
+                    prop_assert_eq!(&t_b, &t_full);
+                }
+                None => prop_assert!(full.total() > bound, "{} <= {bound} but cut", full.total()),
+            }
+            // A bound at the whole J itself never cuts.
+            prop_assert_eq!(p.cost_of_acc_below(&a, &x, None, full.total()), Some(full));
+        }
+
         #[test]
         fn adjoint_gradient_matches_central_differences(
             t1 in -2.5..2.5f64, t2 in 0.3..2.4f64, d1 in -2.0..2.0f64, d2 in -2.0..2.0f64,

@@ -600,9 +600,10 @@ pub fn newton(
                 *a_new = a + alpha * da;
             }
             p.rollout_acc(&ws.a_new, &mut ws.x_new);
-            let cand = p.cost_of_acc_trig(&ws.a_new, &ws.x_new, Some(&mut ws.trig_new));
+            let armijo = j + 1e-4 * alpha * dd;
+            let cand = p.cost_of_acc_below(&ws.a_new, &ws.x_new, Some(&mut ws.trig_new), armijo);
             evaluations += 1;
-            if cand.total().is_finite() && cand.total() <= j + 1e-4 * alpha * dd {
+            if let Some(cand) = cand.filter(|c| c.total().is_finite() && c.total() <= armijo) {
                 accepted = Some(cand);
                 break;
             }

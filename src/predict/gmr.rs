@@ -865,6 +865,8 @@ pub struct CompiledH<const H: usize> {
     regs: Vec<Reg<H>>,
     /// Scratch for responsibilities (sized once).
     w: Vec<f64>,
+    /// Scratch for the components' conditional means (sized once).
+    means: Vec<Vector2<f64>>,
 }
 
 impl<const H: usize> CompiledH<H> {
@@ -909,7 +911,9 @@ impl<const H: usize> CompiledH<H> {
             });
         }
         let w = vec![0.0; regs.len()];
+        let means = vec![Vector2::zeros(); regs.len()];
         Ok(Self {
+            means,
             frame: g.frame,
             smoothing: g.smoothing.max(1),
             residual: if g.smoothing > 1 {
@@ -934,19 +938,27 @@ impl<const H: usize> CompiledH<H> {
             *w = r.log_pi + r.hist.log_pdf(h);
         }
         responsibilities(&mut self.w);
+        // Each component's conditional mean, kept for the covariance below
+        // (the same values, computed once). A component without a share
+        // (exactly 0: far below the best, see `responsibilities`) adds a
+        // zero to the mean and is skipped: the sum is the same to the bit.
         let mut mean = Vector2::zeros();
-        for (w, r) in self.w.iter().zip(&self.regs) {
-            mean += (r.a * h + r.b) * *w;
+        for ((w, r), m) in self.w.iter().zip(&self.regs).zip(self.means.iter_mut()) {
+            if *w == 0.0 {
+                continue;
+            }
+            *m = r.a * h + r.b;
+            mean += *m * *w;
         }
         let mut cov = Matrix2::zeros();
         let mut cross = SMatrix::<f64, 2, H>::zeros();
         // sum w A, the step's linear map (with `p` only).
         let mut abar = SMatrix::<f64, 2, H>::zeros();
-        for (w, r) in self.w.iter().zip(&self.regs) {
+        for ((w, r), m) in self.w.iter().zip(&self.regs).zip(&self.means) {
             if *w < 1e-12 {
                 continue;
             }
-            let dm = r.a * h + r.b - mean;
+            let dm = m - mean;
             let mut c = r.cov + dm * dm.transpose();
             if let Some(p) = p {
                 let ap = r.a * p;
