@@ -632,12 +632,15 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         todo.len() - predicting
     ));
     let (total, done) = (todo.len() as u64, std::sync::atomic::AtomicU64::new(0));
+    // One trial's forecasts with one snapshot are the same in every
+    // simulation stage (test, sweep, safe stop, ...): computed once, replayed.
+    let forecasts = simulate::ForecastCache::new(simulate::FORECAST_CACHE_BYTES);
     let outcomes: Vec<Result<Outcome>> = todo
         .into_par_iter()
         .map(|(unit, k, w)| {
             let o = match &w {
                 Work::Predict(pa) => super::predict::run(pa),
-                Work::Simulate(s) => simulate::run(s, &Quiet),
+                Work::Simulate(s) => simulate::run_with(s, &Quiet, &forecasts),
             }
             .and_then(|o| stages.finish(&unit, &k, o).map(|()| o));
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;

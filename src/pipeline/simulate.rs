@@ -15,13 +15,16 @@ use crate::plan::receding::Planner;
 use crate::plan::solver::SolveOptions;
 use crate::plan::{Avoidance, Separation};
 use crate::predict::model::{median_predicted_std, Predictor};
+use crate::predict::tape::{Recorder, Replayer, Tape};
 use crate::sim::{simulate, SafeStopParams, SimRun, SimSettings};
 use crate::track::Resampled;
 use anyhow::{bail, Context, Result};
 use polars::prelude::Column;
 use rayon::prelude::*;
+use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 
 /// Schema version of `coworker.sim` Parquet files.
 const SIM_SCHEMA: u32 = 1;
@@ -98,8 +101,84 @@ pub struct Simulate {
     pub force: bool,
 }
 
+/// Largest memory [`ForecastCache::new`] lets its tapes hold: about 140
+/// trials of the shipped cell's length (1.8 MB each), far more than the
+/// handful a run works on at once.
+pub const FORECAST_CACHE_BYTES: usize = 256 << 20;
+
+/// The worker forecasts of each (model, rollout mode, recording) simulated,
+/// kept so that the other simulations of that trial with that model (other
+/// avoidance modes, w, planner options) replay them instead of rolling the
+/// mixture out again ([`crate::predict::tape`]: replay is exact, call by
+/// call). A cache serves one cell. The oldest tapes are dropped once the
+/// tapes held exceed the cap. Simulations with `learn_online` (the model
+/// changes between trials) neither use nor fill it.
+#[derive(Debug)]
+pub struct ForecastCache {
+    cap_bytes: usize,
+    inner: Mutex<CacheInner>,
+}
+
+#[derive(Debug, Default)]
+struct CacheInner {
+    tapes: HashMap<String, Arc<Tape>>,
+    order: VecDeque<String>,
+    bytes: usize,
+    hits: u64,
+}
+
+impl ForecastCache {
+    /// An empty cache holding at most `cap_bytes` of tapes.
+    pub fn new(cap_bytes: usize) -> Self {
+        Self {
+            cap_bytes,
+            inner: Mutex::new(CacheInner::default()),
+        }
+    }
+
+    fn get(&self, key: &str) -> Option<Arc<Tape>> {
+        let mut c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let t = c.tapes.get(key).cloned();
+        c.hits += u64::from(t.is_some());
+        t
+    }
+
+    fn put(&self, key: String, tape: Tape) {
+        let size = tape.bytes();
+        if size > self.cap_bytes {
+            return;
+        }
+        let mut c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        if c.tapes.contains_key(&key) {
+            return;
+        }
+        while c.bytes + size > self.cap_bytes {
+            let Some(old) = c.order.pop_front() else {
+                break;
+            };
+            if let Some(t) = c.tapes.remove(&old) {
+                c.bytes -= t.bytes();
+            }
+        }
+        c.bytes += size;
+        c.order.push_back(key.clone());
+        c.tapes.insert(key, Arc::new(tape));
+    }
+
+    /// Simulations that replayed a tape so far.
+    pub fn hits(&self) -> u64 {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner()).hits
+    }
+}
+
 /// Simulates the closed loop over the selected trials, per mode and w.
 pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
+    run_with(a, bar, &ForecastCache::new(FORECAST_CACHE_BYTES))
+}
+
+/// [`run`] with the forecasts shared through `cache` (one per cell: `coworker
+/// run` shares one across its simulation stages).
+pub fn run_with(a: &Simulate, bar: Progress, cache: &ForecastCache) -> Result<Outcome> {
     let inp = ModelInputs::load(&a.run)?;
     let cell_w = inp.cell.params().planner.w;
     let ws: Vec<f64> = match &a.w {
@@ -207,14 +286,46 @@ pub fn run(a: &Simulate, bar: Progress) -> Result<Outcome> {
         planner.set_guard_every(a.guard_every);
         planner.set_sigma_const(sigma_const);
         let mut f = super::forecaster(predictor, inp.model.calibration.as_ref(), mode, &inp.cell)?;
-        let r = simulate(
-            predictor,
-            f.as_mut(),
-            &track,
-            &inp.cell,
-            &mut planner,
-            &settings,
-        )
+        // The forecasts depend on the model, the rollout mode and the track
+        // only; the replay checks the track call by call.
+        let key = format!(
+            "{}\u{0}{mode:?}\u{0}{}",
+            model_ref.sha256,
+            inp.root.join(&t.path).display()
+        );
+        let tape = if a.learn_online {
+            None
+        } else {
+            cache.get(&key)
+        };
+        let r = match &tape {
+            Some(tape) => {
+                let mut rp = Replayer::new(f.as_mut(), tape);
+                simulate(
+                    predictor,
+                    &mut rp,
+                    &track,
+                    &inp.cell,
+                    &mut planner,
+                    &settings,
+                )
+            }
+            None => {
+                let mut rec = Recorder::new(f.as_mut());
+                let r = simulate(
+                    predictor,
+                    &mut rec,
+                    &track,
+                    &inp.cell,
+                    &mut planner,
+                    &settings,
+                );
+                if !a.learn_online && r.is_ok() {
+                    cache.put(key, rec.into_tape());
+                }
+                r
+            }
+        }
         .with_context(|| format!("simulating {}", t.path))?;
         let prov = serde_json::json!({
             "command": "coworker simulate",

@@ -8,6 +8,7 @@ pub mod gmr;
 pub mod model;
 pub mod online;
 pub mod robust;
+pub mod tape;
 pub mod working;
 
 pub use gmr::{Compiled, Gmr, RolloutMode, Step};

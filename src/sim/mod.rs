@@ -1304,6 +1304,69 @@ mod tests {
         assert_eq!(s.cause, Some(Cause::WorkerLeftEarly), "{s:?}");
     }
 
+    /// The forecasts of one trial recorded in one simulation and replayed
+    /// in others (other avoidance modes, the safe stop) give those
+    /// simulations exactly what their own forecaster gives, with a stateful
+    /// (adaptive) forecaster; a tape of another track is left at once.
+    #[test]
+    fn replayed_forecasts_give_the_same_closed_loop() {
+        use crate::predict::model::Adaptive;
+        use crate::predict::model::Forecaster;
+        use crate::predict::tape::{Recorder, Replayer};
+        let (cell, tr, pred, _) = crate::predict::online::walk_fixture(40);
+        let fresh = || {
+            Adaptive::new(crate::predict::model::GmrForecaster {
+                compiled: pred.gmr.compile(1e-9).expect("compile"),
+                mode: crate::predict::gmr::RolloutMode::MomentMatching,
+            })
+        };
+        let run =
+            |f: &mut dyn Forecaster, av: Avoidance, settings: &SimSettings, tr: &Resampled| {
+                let mut planner = Planner::new(&cell, av, SolveOptions::closed_loop(), 0);
+                let mut r =
+                    simulate(&pred, f, tr, &cell, &mut planner, settings).expect("simulate");
+                // Wall times are not part of the result.
+                (r.solver.wall_total_s, r.solver.wall_max_s) = (0.0, 0.0);
+                format!("{r:?}")
+            };
+        let plain = SimSettings::default();
+        let mut inner = fresh();
+        let mut rec = Recorder::new(&mut inner);
+        let first = run(&mut rec, Avoidance::Predicted, &plain, &tr);
+        let tape = rec.into_tape();
+        assert!(tape.len() > 30, "{} forecasts recorded", tape.len());
+        assert_eq!(first, run(&mut fresh(), Avoidance::Predicted, &plain, &tr));
+        let safe = SimSettings {
+            safe_stop: Some(SafeStopParams::from_cell(&cell).expect("safe stop")),
+            ..SimSettings::default()
+        };
+        for (av, settings) in [
+            (Avoidance::ConstantVariance, &plain),
+            (Avoidance::None, &plain),
+            (Avoidance::Predicted, &safe),
+        ] {
+            let mut inner = fresh();
+            let mut rp = Replayer::new(&mut inner, &tape);
+            let replayed = run(&mut rp, av, settings, &tr);
+            assert!(!rp.diverged());
+            assert_eq!(rp.replayed(), tape.len());
+            assert_eq!(replayed, run(&mut fresh(), av, settings, &tr), "{av:?}");
+        }
+        // Another track: the tape is left at its first forecast.
+        let mut moved = tr.clone();
+        for p in &mut moved.segments[0].points {
+            p[1] += 0.01;
+        }
+        let mut inner = fresh();
+        let mut rp = Replayer::new(&mut inner, &tape);
+        let replayed = run(&mut rp, Avoidance::Predicted, &plain, &moved);
+        assert!(rp.diverged() && rp.replayed() == 0);
+        assert_eq!(
+            replayed,
+            run(&mut fresh(), Avoidance::Predicted, &plain, &moved)
+        );
+    }
+
     #[test]
     fn delivers_to_task_1_and_measures_waiting_and_distance() {
         let (cell, tr, pred, mut f) = crate::predict::online::walk_fixture(40);
