@@ -169,10 +169,19 @@ fn yes() -> bool {
 
 impl SolveOptions {
     /// The defaults for the closed loop: no final gradient (nothing in the
-    /// loop reads it), otherwise [`SolveOptions::default`].
+    /// loop reads it) and the Newton decrement to 1e-6 |J| (the basin
+    /// guard's first pass already stopped there), otherwise
+    /// [`SolveOptions::default`]. A re-plan every sensor period starts from
+    /// the last plan, so digits beyond 1e-6 |J| (sub-millimetre changes of
+    /// a plan the 1 kHz loop follows only for one period, against a tracker
+    /// noise of 1 cm) are recomputed 30 ms later anyway; they cost 17 % of
+    /// the closed loop's instructions. The main job's figures moved within
+    /// the band that any perturbation of the solver moves them
+    /// (docs/findings.md, "How much of the count is the solver's noise").
     pub fn closed_loop() -> Self {
         Self {
             final_gradient: false,
+            tolerance: 1e-6,
             ..Self::default()
         }
     }
@@ -853,7 +862,18 @@ mod tests {
         with.resize(n);
         let mut without = with.clone();
         let s1 = newton(&p, &mut with, &SolveOptions::default(), &Unlimited);
-        let s2 = newton(&p, &mut without, &SolveOptions::closed_loop(), &Unlimited);
+        let off = SolveOptions {
+            final_gradient: false,
+            ..SolveOptions::default()
+        };
+        assert_eq!(
+            SolveOptions::closed_loop(),
+            SolveOptions {
+                tolerance: 1e-6,
+                ..off
+            }
+        );
+        let s2 = newton(&p, &mut without, &off, &Unlimited);
         assert!(s1.gradient_l1.is_finite() && s1.gradient_l1 >= 0.0);
         assert!(s2.gradient_l1.is_nan());
         assert_eq!(with.u, without.u, "same torques, bit for bit");
