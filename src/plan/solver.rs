@@ -426,6 +426,15 @@ pub fn steepest_descent(
 /// missed ones (180) stayed as they were.
 const LINE_SEARCH_TRIALS: usize = 9;
 
+/// A full Newton step whose J exceeds this multiple of the current J is not
+/// searched along at all: the LQ model is far off there (every such step
+/// seen had J(1) 1e3 to 1e9 times J, and a third of the closed loop's cost
+/// evaluations were the halvings after it, nearly all ending in the raise
+/// of mu anyway), so mu is raised at once. 7 % fewer closed-loop
+/// instructions (2026-12-22); the figures moved within the solver-noise band
+/// (docs/findings.md).
+const FAIL_FAST_FACTOR: f64 = 10.0;
+
 fn chol2_inv(m: &Matrix2<f64>) -> Option<Matrix2<f64>> {
     let a = m[(0, 0)];
     let b = 0.5 * (m[(0, 1)] + m[(1, 0)]);
@@ -604,15 +613,29 @@ pub fn newton(
         }
         let mut alpha = 1.0;
         let mut accepted = None;
-        for _ in 0..LINE_SEARCH_TRIALS {
+        for trial in 0..LINE_SEARCH_TRIALS {
             for ((a_new, a), da) in ws.a_new.iter_mut().zip(&ws.a).zip(&ws.da) {
                 *a_new = a + alpha * da;
             }
             p.rollout_acc(&ws.a_new, &mut ws.x_new);
             let armijo = j + 1e-4 * alpha * dd;
-            let cand = p.cost_of_acc_below(&ws.a_new, &ws.x_new, Some(&mut ws.trig_new), armijo);
+            // The full step is summed up to FAIL_FAST_FACTOR |J| (the
+            // bounded sum stops there): beyond it the search gives up at once.
+            let bound = if trial == 0 {
+                FAIL_FAST_FACTOR * j.abs()
+            } else {
+                armijo
+            };
+            let cand = p.cost_of_acc_below(&ws.a_new, &ws.x_new, Some(&mut ws.trig_new), bound);
             evaluations += 1;
-            if let Some(cand) = cand.filter(|c| c.total().is_finite() && c.total() <= armijo) {
+            let Some(cand) = cand.filter(|c| c.total().is_finite()) else {
+                if trial == 0 {
+                    break;
+                }
+                alpha *= 0.5;
+                continue;
+            };
+            if cand.total() <= armijo {
                 accepted = Some(cand);
                 break;
             }
