@@ -248,8 +248,9 @@ fn readme_commands_work() {
     // in run.log.
     let printed = String::from_utf8_lossy(&o.stdout).lines().count()
         + String::from_utf8_lossy(&o.stderr).lines().count();
-    // The verdict, the requirements and the headline (about 30 lines).
-    assert!(printed <= 32, "the main job printed {printed} lines");
+    // The verdict, the requirements and the headline (about 35 lines, not
+    // the stages' hundreds).
+    assert!(printed <= 36, "the main job printed {printed} lines");
     assert!(String::from_utf8_lossy(&o.stdout).starts_with("Overall: "));
     let log = std::fs::read_to_string(out.join("run.log")).expect("run.log");
     assert!(

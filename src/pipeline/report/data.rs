@@ -315,6 +315,17 @@ pub fn headline(run: &Run) -> Headline {
         .filter(main)
         .map(|r| r.segments.iter().filter(|g| g.waiting_s.is_none()).count())
         .sum::<usize>();
+    let (after_first, finished, in_time) = regular_after_first(run);
+    let max_wait = run.cell.params().task.max_waiting_s;
+    let share = |k: usize, n: usize| (n > 0).then(|| k as f64 / n as f64);
+    let (cv_n, cv_done) = run
+        .sims
+        .iter()
+        .filter(|r| r.group == "test" && r.avoidance == "constant-variance" && r.w == w)
+        .flat_map(|r| &r.segments)
+        .fold((0, 0), |(n, d), g| {
+            (n + 1, d + usize::from(g.waiting_s.is_some()))
+        });
     let irr = |av: &str| {
         run.sims
             .iter()
@@ -385,6 +396,23 @@ pub fn headline(run: &Run) -> Headline {
             (
                 "missed or unfinished deliveries".into(),
                 Some(missed as f64),
+            ),
+            (
+                "regular deliveries after each participant's first trial (predicted, cell w)"
+                    .into(),
+                Some(after_first as f64),
+            ),
+            (
+                "of those, finished".into(),
+                share(finished, after_first),
+            ),
+            (
+                format!("of those, finished with waiting <= {max_wait} s"),
+                share(in_time, after_first),
+            ),
+            (
+                "test deliveries finished, constant variance (cell Sigma_const)".into(),
+                share(cv_done, cv_n),
             ),
             (
                 "min end-point distance, irregular, predicted variance (m)".into(),
@@ -458,6 +486,52 @@ pub fn headline(run: &Run) -> Headline {
             ("separation findings (predicted, cell w)".into(), None),
         ],
     }
+}
+
+/// The regular deliveries of the configured system (predicted variance, the
+/// cell's w) after each participant's first learning trial (which runs on
+/// the untrained system): the learning trials from the second on, and the
+/// regular test trials not already among them (the last learning snapshot's
+/// trial is simulated in both groups). Returns (deliveries, finished,
+/// finished within `task.max_waiting_s`).
+fn regular_after_first(run: &Run) -> (usize, usize, usize) {
+    let w = run.cell.params().planner.w;
+    let max_wait = run.cell.params().task.max_waiting_s;
+    let main = |r: &&SimRow| r.avoidance == "predicted" && r.w == w && !r.irregular;
+    let mut first: BTreeMap<&str, u64> = BTreeMap::new();
+    for r in run
+        .sims
+        .iter()
+        .filter(main)
+        .filter(|r| r.group == "learning")
+    {
+        let e = first.entry(r.participant.as_str()).or_insert(r.trial);
+        *e = (*e).min(r.trial);
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    let mut out = (0, 0, 0);
+    let learning = run
+        .sims
+        .iter()
+        .filter(main)
+        .filter(|r| r.group == "learning");
+    let test = run.sims.iter().filter(main).filter(|r| r.group == "test");
+    for r in learning.chain(test) {
+        if r.group == "learning" && first.get(r.participant.as_str()) == Some(&r.trial) {
+            continue;
+        }
+        if !seen.insert((r.participant.as_str(), r.trial)) {
+            continue;
+        }
+        for g in &r.segments {
+            out.0 += 1;
+            if let Some(wt) = g.waiting_s {
+                out.1 += 1;
+                out.2 += usize::from(wt <= max_wait);
+            }
+        }
+    }
+    out
 }
 
 /// (participant, trial, predicted min, constant min) of irregular test trials.
