@@ -471,7 +471,16 @@ fn the_robot_from_tf_link_frames_matches_the_joints() {
         // origins along the chord: under 0.1 mm at 125 Hz.
         assert!((sep(rx) - sep(ry)).abs() < 1e-4, "{rx} vs {ry}");
         assert_eq!(rx["samples"], ry["samples"]);
-        assert_eq!(rx["findings"], ry["findings"], "{rx} vs {ry}");
+        // The findings are SSM intervals (separation against a protective
+        // distance that grows with the robot's speed, here from TF positions
+        // or from the joints): an interval that grazes its threshold within
+        // that difference can split in two. The time below the separation
+        // agrees to a sample, the count to one interval.
+        let below = |r: &Value| r["time_below_min_separation_s"].as_f64().expect("below");
+        assert!((below(rx) - below(ry)).abs() <= 0.0101, "{rx} vs {ry}");
+        let n = |r: &Value| r["findings"].as_i64().expect("findings");
+        assert!((n(rx) - n(ry)).abs() <= 1, "{rx} vs {ry}");
+        assert!(n(rx) > 0, "the close pass is a finding either way: {rx}");
         assert!(rx["robot_messages"].as_u64().expect("n") > 1500);
     }
     let broken = cell(r#""arm_base", "gripper""#);
