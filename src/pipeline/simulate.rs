@@ -14,7 +14,7 @@ use crate::io::viz_mcap::write_viz;
 use crate::plan::receding::Planner;
 use crate::plan::solver::SolveOptions;
 use crate::plan::{Avoidance, Separation};
-use crate::predict::model::{median_predicted_std, Predictor};
+use crate::predict::model::{median_predicted_std, Forecaster, Predictor};
 use crate::predict::tape::{Recorder, Replayer, Tape};
 use crate::sim::{simulate, SafeStopParams, SimRun, SimSettings};
 use crate::track::Resampled;
@@ -124,7 +124,6 @@ struct CacheInner {
     tapes: HashMap<String, Arc<Tape>>,
     order: VecDeque<String>,
     bytes: usize,
-    hits: u64,
 }
 
 impl ForecastCache {
@@ -137,10 +136,31 @@ impl ForecastCache {
     }
 
     fn get(&self, key: &str) -> Option<Arc<Tape>> {
-        let mut c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-        let t = c.tapes.get(key).cloned();
-        c.hits += u64::from(t.is_some());
-        t
+        let c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        c.tapes.get(key).cloned()
+    }
+
+    /// Runs `sim` with `f`'s forecasts replayed from the tape of `key` when
+    /// there is one, and otherwise recorded into one for the next
+    /// simulation (kept only when `sim` succeeds). Without a key, `f` alone.
+    fn with_forecasts<T, E>(
+        &self,
+        key: Option<String>,
+        f: &mut dyn Forecaster,
+        sim: impl FnOnce(&mut dyn Forecaster) -> Result<T, E>,
+    ) -> Result<T, E> {
+        let Some(key) = key else {
+            return sim(f);
+        };
+        if let Some(tape) = self.get(&key) {
+            return sim(&mut Replayer::new(f, &tape));
+        }
+        let mut rec = Recorder::new(f);
+        let r = sim(&mut rec);
+        if r.is_ok() {
+            self.put(key, rec.into_tape());
+        }
+        r
     }
 
     fn put(&self, key: String, tape: Tape) {
@@ -163,11 +183,6 @@ impl ForecastCache {
         c.bytes += size;
         c.order.push_back(key.clone());
         c.tapes.insert(key, Arc::new(tape));
-    }
-
-    /// Simulations that replayed a tape so far.
-    pub fn hits(&self) -> u64 {
-        self.inner.lock().unwrap_or_else(|e| e.into_inner()).hits
     }
 }
 
@@ -287,46 +302,20 @@ pub fn run_with(a: &Simulate, bar: Progress, cache: &ForecastCache) -> Result<Ou
         planner.set_sigma_const(sigma_const);
         let mut f = super::forecaster(predictor, inp.model.calibration.as_ref(), mode, &inp.cell)?;
         // The forecasts depend on the model, the rollout mode and the track
-        // only; the replay checks the track call by call.
-        let key = format!(
-            "{}\u{0}{mode:?}\u{0}{}",
-            model_ref.sha256,
-            inp.root.join(&t.path).display()
-        );
-        let tape = if a.learn_online {
-            None
-        } else {
-            cache.get(&key)
-        };
-        let r = match &tape {
-            Some(tape) => {
-                let mut rp = Replayer::new(f.as_mut(), tape);
-                simulate(
-                    predictor,
-                    &mut rp,
-                    &track,
-                    &inp.cell,
-                    &mut planner,
-                    &settings,
-                )
-            }
-            None => {
-                let mut rec = Recorder::new(f.as_mut());
-                let r = simulate(
-                    predictor,
-                    &mut rec,
-                    &track,
-                    &inp.cell,
-                    &mut planner,
-                    &settings,
-                );
-                if !a.learn_online && r.is_ok() {
-                    cache.put(key, rec.into_tape());
-                }
-                r
-            }
-        }
-        .with_context(|| format!("simulating {}", t.path))?;
+        // only (the replay checks the track call by call); with
+        // --learn-online the model changes between trials.
+        let key = (!a.learn_online).then(|| {
+            format!(
+                "{}\u{0}{mode:?}\u{0}{}",
+                model_ref.sha256,
+                inp.root.join(&t.path).display()
+            )
+        });
+        let r = cache
+            .with_forecasts(key, f.as_mut(), |f| {
+                simulate(predictor, f, &track, &inp.cell, &mut planner, &settings)
+            })
+            .with_context(|| format!("simulating {}", t.path))?;
         let prov = serde_json::json!({
             "command": "coworker simulate",
             "model": model_ref,

@@ -993,6 +993,18 @@ pub(crate) mod tests {
         assert!(p.check(6).is_err());
     }
 
+    /// Uniform numbers in [-1, 1) from a 64-bit LCG seeded with `seed` (the
+    /// property tests' controls, reproducible from the case's seed).
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
         /// The line search's bounded J: None only when the whole J is above
@@ -1010,8 +1022,7 @@ pub(crate) mod tests {
             let worker = walking_worker(n, dt);
             let p = Problem { arm: &arm, cost: &cost, dt, q0: State::new(t1, t2, 0.0, 0.0),
                 target: Vector2::new(0.6, 0.45), worker: &worker, points: &pts };
-            let mut s = seed;
-            let mut rnd = || { s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0 };
+            let mut rnd = uniform(seed);
             let a: Vec<Vector2<f64>> = (0..n).map(|_| Vector2::new(8.0 * rnd(), 8.0 * rnd())).collect();
             let mut x = vec![State::zeros(); n + 1];
             p.rollout_acc(&a, &mut x);
@@ -1047,8 +1058,7 @@ pub(crate) mod tests {
             let p = Problem { arm: &arm, cost: &cost, dt, q0: State::new(t1, t2, d1, d2),
                 target: Vector2::new(0.6, 0.45), worker: &worker, points: &pts };
             // Torques large enough to make the speed and acceleration hinges active.
-            let mut s = seed;
-            let mut rnd = || { s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0 };
+            let mut rnd = uniform(seed);
             let u: Vec<Vector2<f64>> = (0..n).map(|_| Vector2::new(6.0 * rnd(), 3.0 * rnd())).collect();
             let mut x = vec![State::zeros(); n + 1];
             p.rollout(&u, &mut x);

@@ -20,42 +20,50 @@ use super::gmr::Step;
 use super::model::Forecaster;
 use nalgebra::Vector2;
 
-/// One recorded call: the history asked about, the answer and the
-/// forecaster's inflation after it.
-#[derive(Debug, Clone, PartialEq)]
-struct Call {
-    recent: Vec<Vector2<f64>>,
-    out: Vec<Step>,
-    inflation: f64,
-}
-
-/// The calls of one run, in order.
+/// The calls of one run, in order, in flat buffers (recording a call
+/// appends to them; nothing is allocated per call once they have grown).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Tape {
-    calls: Vec<Call>,
+    /// Every call's history, one after another.
+    recent: Vec<Vector2<f64>>,
+    /// Every call's answer, one after another.
+    out: Vec<Step>,
+    /// Per call: where its history and its answer end in the buffers.
+    ends: Vec<(usize, usize)>,
+    /// Per call: the forecaster's inflation after it.
+    inflation: Vec<f64>,
 }
 
 impl Tape {
     /// Calls recorded.
     pub fn len(&self) -> usize {
-        self.calls.len()
+        self.ends.len()
     }
 
     /// True when nothing was recorded.
     pub fn is_empty(&self) -> bool {
-        self.calls.is_empty()
+        self.ends.is_empty()
     }
 
     /// Approximate memory held, bytes.
     pub fn bytes(&self) -> usize {
-        self.calls
-            .iter()
-            .map(|c| {
-                std::mem::size_of::<Call>()
-                    + c.recent.len() * std::mem::size_of::<Vector2<f64>>()
-                    + c.out.len() * std::mem::size_of::<Step>()
-            })
-            .sum()
+        self.recent.len() * std::mem::size_of::<Vector2<f64>>()
+            + self.out.len() * std::mem::size_of::<Step>()
+            + self.ends.len() * (std::mem::size_of::<(usize, usize)>() + std::mem::size_of::<f64>())
+    }
+
+    /// Call `i`: (history, answer).
+    fn call(&self, i: usize) -> (&[Vector2<f64>], &[Step]) {
+        let (r0, o0) = i.checked_sub(1).map_or((0, 0), |j| self.ends[j]);
+        let (r1, o1) = self.ends[i];
+        (&self.recent[r0..r1], &self.out[o0..o1])
+    }
+
+    fn push(&mut self, recent: &[Vector2<f64>], out: &[Step], inflation: f64) {
+        self.recent.extend_from_slice(recent);
+        self.out.extend_from_slice(out);
+        self.ends.push((self.recent.len(), self.out.len()));
+        self.inflation.push(inflation);
     }
 }
 
@@ -83,11 +91,7 @@ impl<'a> Recorder<'a> {
 impl Forecaster for Recorder<'_> {
     fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
         self.inner.forecast(recent, out);
-        self.tape.calls.push(Call {
-            recent: recent.to_vec(),
-            out: out.to_vec(),
-            inflation: self.inner.inflation(),
-        });
+        self.tape.push(recent, out, self.inner.inflation());
     }
     fn history_len(&self) -> usize {
         self.inner.history_len()
@@ -136,10 +140,11 @@ impl<'a> Replayer<'a> {
 
     fn hand_over(&mut self) {
         let mut scratch = Vec::new();
-        for c in &self.tape.calls[..self.pos] {
+        for i in 0..self.pos {
+            let (recent, out) = self.tape.call(i);
             scratch.clear();
-            scratch.resize(c.out.len(), Step::default());
-            self.inner.forecast(&c.recent, &mut scratch);
+            scratch.resize(out.len(), Step::default());
+            self.inner.forecast(recent, &mut scratch);
         }
         self.live = true;
     }
@@ -148,14 +153,15 @@ impl<'a> Replayer<'a> {
 impl Forecaster for Replayer<'_> {
     fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
         if !self.live {
-            match self.tape.calls.get(self.pos) {
-                Some(c) if c.recent == recent && c.out.len() == out.len() => {
-                    out.copy_from_slice(&c.out);
+            if self.pos < self.tape.len() {
+                let (r, o) = self.tape.call(self.pos);
+                if r == recent && o.len() == out.len() {
+                    out.copy_from_slice(o);
                     self.pos += 1;
                     return;
                 }
-                _ => self.hand_over(),
             }
+            self.hand_over();
         }
         self.inner.forecast(recent, out);
     }
@@ -164,7 +170,7 @@ impl Forecaster for Replayer<'_> {
     }
     fn inflation(&self) -> f64 {
         match self.pos.checked_sub(1) {
-            Some(last) if !self.live => self.tape.calls[last].inflation,
+            Some(last) if !self.live => self.tape.inflation[last],
             _ => self.inner.inflation(),
         }
     }
