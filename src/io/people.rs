@@ -164,6 +164,18 @@ pub struct Collector {
     without_id: usize,
 }
 
+/// The index of frame `f` (without a leading '/') in `names`, added when new.
+fn frame_ix(names: &mut Vec<String>, f: &str) -> u32 {
+    let f = f.trim_start_matches('/');
+    match names.iter().position(|n| n == f) {
+        Some(i) => i as u32,
+        None => {
+            names.push(f.to_string());
+            (names.len() - 1) as u32
+        }
+    }
+}
+
 /// Dynamic transforms are used up to this far outside their samples.
 pub const TF_TOLERANCE_NS: i64 = 200_000_000;
 
@@ -196,16 +208,6 @@ impl Collector {
         topic == self.topic() || is_tf(topic)
     }
 
-    fn frame_ix(&mut self, f: &str) -> u32 {
-        let f = f.trim_start_matches('/');
-        match self.frame_names.iter().position(|n| n == f) {
-            Some(i) => i as u32,
-            None => {
-                self.frame_names.push(f.to_string());
-                (self.frame_names.len() - 1) as u32
-            }
-        }
-    }
 
     fn push(&mut self, id: Option<PersonId>, index: usize, p: Point, frame: u32) {
         let t = self.tracks.entry(id).or_default();
@@ -283,7 +285,7 @@ impl Collector {
             let index = self.times.len();
             self.times.push(matched[0].2);
             for (id, child, stamp) in matched {
-                let f = self.frame_ix(&child);
+                let f = frame_ix(&mut self.frame_names, &child);
                 let p = Point {
                     log_ns,
                     stamp_ns: Some(stamp).filter(|s| *s != 0),
@@ -359,17 +361,19 @@ impl Collector {
                 ),
             });
         }
-        let frame = self.buf.frame_id.clone().unwrap_or_default();
-        let f = self.frame_ix(&frame);
-        let items = std::mem::take(&mut self.buf.items);
-        for (id, xyz) in &items {
+        let f = frame_ix(
+            &mut self.frame_names,
+            self.buf.frame_id.as_deref().unwrap_or_default(),
+        );
+        let mut items = std::mem::take(&mut self.buf.items);
+        for (id, xyz) in items.drain(..) {
             self.push(
-                id.clone(),
+                id,
                 index,
                 Point {
                     log_ns,
                     stamp_ns: stamp,
-                    xyz: *xyz,
+                    xyz,
                 },
                 f,
             );

@@ -419,3 +419,44 @@ fn wrong_profile_type_schema_and_encoding_are_clear_errors() {
     assert!(matches!(e, RecordingError::NotMcap { .. }), "{e}");
     assert!(e.to_string().contains("model-v1.json"), "{e}");
 }
+
+/// Allocations per message of a read, from two lengths of the same
+/// recording (what does not grow with the messages cancels).
+fn allocations_per_message(read: impl Fn(&Path) -> usize) -> f64 {
+    let d = tempfile::tempdir().expect("tmp");
+    let mut counts = Vec::new();
+    for n in [500usize, 5000] {
+        let b = bag(&d.path().join(n.to_string()), n, |_, _, _| {});
+        let file = b.join("bag_0.mcap");
+        let before = super::alloc_count::this_thread();
+        assert_eq!(read(&file), n);
+        counts.push(super::alloc_count::this_thread() - before);
+    }
+    (counts[1] as f64 - counts[0] as f64) / 4500.0
+}
+
+/// Neither the hand-written PointStamped path nor the schema-driven
+/// decoder (a Foxglove message path on the same topic) allocates per
+/// message: the decoded tree, its strings and the item list are reused.
+/// (Before the reuse the schema-driven path made 8 per message.)
+#[test]
+fn the_read_paths_allocate_nothing_per_message() {
+    use coworker::io::msg::{path::MessagePath, Selector};
+    use coworker::io::people::Source;
+    let point = allocations_per_message(|f| read_worker(f, &opts()).expect("read").samples.len());
+    let sel = Selector {
+        worker: MessagePath::parse("/worker/position.point").expect("path"),
+        person_id: None,
+        person_id_divisor: None,
+    };
+    let dynamic = allocations_per_message(|f| {
+        let (people, issues, _) =
+            coworker::io::recording::read_people(f, &opts(), &Source::Path(sel.clone()))
+                .expect("read");
+        assert!(issues.is_empty(), "{issues:?}");
+        people.tracks[0].points.len()
+    });
+    eprintln!("allocations per message: point {point}, schema-driven {dynamic}");
+    assert!(point < 0.05, "point path: {point} allocations per message");
+    assert!(dynamic < 0.05, "schema-driven path: {dynamic} allocations per message");
+}

@@ -31,9 +31,10 @@ impl Wire {
 }
 
 /// A decoded value; a field nobody needed is [`Value::Skipped`].
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub enum Value {
     /// Not decoded.
+    #[default]
     Skipped,
     /// `bool`.
     Bool(bool),
@@ -216,6 +217,16 @@ impl Decoder {
 
     /// Decodes one payload: the root message with its needed fields.
     pub fn decode(&self, payload: &[u8]) -> Result<Value, DecodeError> {
+        let mut v = Value::Skipped;
+        self.decode_into(payload, &mut v)?;
+        Ok(v)
+    }
+
+    /// [`Decoder::decode`] into `out`, reusing the vectors and strings of
+    /// the value already there: a channel whose messages keep their shape
+    /// (the same array lengths, strings no longer than before) decodes
+    /// without allocating. On an error `out` holds a partial value.
+    pub fn decode_into(&self, payload: &[u8], out: &mut Value) -> Result<(), DecodeError> {
         let mut c = match self.wire {
             Wire::Ros1 => Cursor {
                 buf: payload,
@@ -254,31 +265,44 @@ impl Decoder {
                 }
             }
         };
-        self.message(&mut c, Schema::ROOT, true)
+        self.message(&mut c, Schema::ROOT, true, out)
     }
 
-    fn message(&self, c: &mut Cursor<'_>, ty: usize, keep: bool) -> Result<Value, DecodeError> {
+    /// Decodes a message of type `ty` into `slot` (kept) or past it.
+    fn message(
+        &self,
+        c: &mut Cursor<'_>,
+        ty: usize,
+        keep: bool,
+        slot: &mut Value,
+    ) -> Result<(), DecodeError> {
         let def = &self.schema.types[ty];
         // ROS 2 gives an empty type one `uint8` member that its definition
         // text does not list (rosidl's structure_needs_at_least_one_member).
         if def.fields.is_empty() && self.wire == Wire::Cdr {
             c.take(1)?;
         }
-        let mut out = Vec::with_capacity(if keep { def.fields.len() } else { 0 });
-        for (i, f) in def.fields.iter().enumerate() {
-            let want = keep && self.need.0[ty][i];
-            let v = self
-                .field(c, f.elem, f.arity, want)
-                .map_err(|e| e.within(&f.name))?;
-            if keep {
-                out.push(v);
+        if !keep {
+            let mut skipped = Value::Skipped;
+            for f in &def.fields {
+                self.field(c, f.elem, f.arity, false, &mut skipped)
+                    .map_err(|e| e.within(&f.name))?;
             }
+            *slot = Value::Skipped;
+            return Ok(());
         }
-        Ok(if keep {
-            Value::Msg(out)
-        } else {
-            Value::Skipped
-        })
+        let mut out = match std::mem::take(slot) {
+            Value::Msg(v) => v,
+            _ => Vec::with_capacity(def.fields.len()),
+        };
+        out.resize_with(def.fields.len(), Value::default);
+        for ((i, f), v) in def.fields.iter().enumerate().zip(out.iter_mut()) {
+            let want = self.need.0[ty][i];
+            self.field(c, f.elem, f.arity, want, v)
+                .map_err(|e| e.within(&f.name))?;
+        }
+        *slot = Value::Msg(out);
+        Ok(())
     }
 
     fn field(
@@ -287,9 +311,10 @@ impl Decoder {
         elem: Elem,
         arity: Arity,
         keep: bool,
-    ) -> Result<Value, DecodeError> {
+        slot: &mut Value,
+    ) -> Result<(), DecodeError> {
         let n = match arity {
-            Arity::One => return self.element(c, elem, keep),
+            Arity::One => return self.element(c, elem, keep, slot),
             Arity::Fixed(n) => n,
             Arity::Seq(bound) => {
                 let at = c.base + c.pos;
@@ -341,35 +366,55 @@ impl Decoder {
                     c.align_to(size.min(8))?;
                     c.take(n * size)?;
                 }
-                return Ok(Value::Skipped);
+                *slot = Value::Skipped;
+                return Ok(());
             }
         }
-        let mut v = Vec::with_capacity(if keep { n } else { 0 });
-        for i in 0..n {
-            let e = self
-                .element(c, elem, keep)
+        if !keep {
+            let mut skipped = Value::Skipped;
+            for i in 0..n {
+                self.element(c, elem, false, &mut skipped)
+                    .map_err(|e| e.within(&format!("[{i}]")))?;
+            }
+            *slot = Value::Skipped;
+            return Ok(());
+        }
+        let mut v = match std::mem::take(slot) {
+            Value::Array(v) => v,
+            _ => Vec::with_capacity(n),
+        };
+        v.resize_with(n, Value::default);
+        for (i, e) in v.iter_mut().enumerate() {
+            self.element(c, elem, true, e)
                 .map_err(|e| e.within(&format!("[{i}]")))?;
-            if keep {
-                v.push(e);
-            }
         }
-        Ok(if keep {
-            Value::Array(v)
-        } else {
-            Value::Skipped
-        })
+        *slot = Value::Array(v);
+        Ok(())
     }
 
-    fn element(&self, c: &mut Cursor<'_>, elem: Elem, keep: bool) -> Result<Value, DecodeError> {
+    fn element(
+        &self,
+        c: &mut Cursor<'_>,
+        elem: Elem,
+        keep: bool,
+        slot: &mut Value,
+    ) -> Result<(), DecodeError> {
         match elem {
-            Elem::Msg(t) => self.message(c, t, keep),
-            Elem::Prim(p) => prim(c, p, self.wire, keep),
+            Elem::Msg(t) => self.message(c, t, keep, slot),
+            Elem::Prim(p) => prim(c, p, self.wire, keep, slot),
         }
     }
 }
 
-fn prim(c: &mut Cursor<'_>, p: Prim, wire: Wire, keep: bool) -> Result<Value, DecodeError> {
-    Ok(match p {
+/// Decodes a primitive into `slot` (a string reuses the one there).
+fn prim(
+    c: &mut Cursor<'_>,
+    p: Prim,
+    wire: Wire,
+    keep: bool,
+    slot: &mut Value,
+) -> Result<(), DecodeError> {
+    let v = match p {
         Prim::Bool => Value::Bool(c.bytes::<1>()?[0] != 0),
         Prim::I8 => Value::Int(c.bytes::<1>()?[0] as i8 as i64),
         Prim::U8 => Value::UInt(c.bytes::<1>()?[0] as u64),
@@ -409,7 +454,8 @@ fn prim(c: &mut Cursor<'_>, p: Prim, wire: Wire, keep: bool) -> Result<Value, De
             }
             let raw = c.take(n)?;
             if !keep {
-                return Ok(Value::Skipped);
+                *slot = Value::Skipped;
+                return Ok(());
             }
             // CDR strings end with a NUL that the length counts; ROS 1's do not.
             let body = match wire {
@@ -426,10 +472,19 @@ fn prim(c: &mut Cursor<'_>, p: Prim, wire: Wire, keep: bool) -> Result<Value, De
                 },
                 Wire::Ros1 => raw,
             };
-            Value::Str(String::from_utf8_lossy(body).into_owned())
+            let text = String::from_utf8_lossy(body);
+            match slot {
+                Value::Str(s) => {
+                    s.clear();
+                    s.push_str(&text);
+                }
+                other => *other = Value::Str(text.into_owned()),
+            }
+            return Ok(());
         }
-    })
-    .map(|v| if keep { v } else { Value::Skipped })
+    };
+    *slot = if keep { v } else { Value::Skipped };
+    Ok(())
 }
 
 #[cfg(test)]
@@ -619,7 +674,77 @@ mod tests {
         assert!(e.reason.contains("XCDR2"), "{e}");
     }
 
+    type Msg = (Vec<(f64, String, Vec<i8>)>, Vec<String>, [f32; 3]);
+
+    /// `p/E[] items, string[] names, float32[3] v` on the ROS 1 wire.
+    fn ros1_bytes((items, names, v): &Msg) -> Vec<u8> {
+        let mut w = Vec::new();
+        let s = |w: &mut Vec<u8>, t: &str| {
+            w.extend_from_slice(&(t.len() as u32).to_le_bytes());
+            w.extend_from_slice(t.as_bytes());
+        };
+        w.extend_from_slice(&(items.len() as u32).to_le_bytes());
+        for (x, n, k) in items {
+            w.extend_from_slice(&x.to_le_bytes());
+            s(&mut w, n);
+            w.extend_from_slice(&(k.len() as u32).to_le_bytes());
+            w.extend(k.iter().map(|b| *b as u8));
+        }
+        w.extend_from_slice(&(names.len() as u32).to_le_bytes());
+        for n in names {
+            s(&mut w, n);
+        }
+        for x in v {
+            w.extend_from_slice(&x.to_le_bytes());
+        }
+        w
+    }
+
+    fn msg() -> impl proptest::strategy::Strategy<Value = Msg> {
+        use proptest::prelude::*;
+        (
+            proptest::collection::vec(
+                (any::<f64>(), "[a-z]{0,6}", proptest::collection::vec(any::<i8>(), 0..4)),
+                0..4,
+            ),
+            proptest::collection::vec("[a-zA-Z/_]{0,9}", 0..3),
+            any::<[f32; 3]>(),
+        )
+    }
+
     proptest::proptest! {
+        /// Decoding into a reused value (of another shape: arrays longer
+        /// and shorter, strings shorter and longer) gives what a fresh
+        /// decode gives, whatever fields are needed.
+        #[test]
+        fn decoding_into_a_reused_value_equals_a_fresh_decode(ms in proptest::collection::vec(msg(), 1..5), only_names in proptest::bool::ANY) {
+            let s = Schema::parse("p/T", "p/E[] items\nstring[] names\nfloat32[3] v\n===\nMSG: p/E\nfloat64 x\nstring n\nint8[] k\n").expect("s");
+            let need = if only_names {
+                let mut n = Need::none(&s);
+                n.mark(Schema::ROOT, 1);
+                n
+            } else {
+                Need::all(&s)
+            };
+            let d = Decoder::new(s.clone(), need, Wire::Ros1, 1000);
+            let mut slot = Value::Skipped;
+            for m in &ms {
+                let b = ros1_bytes(m);
+                let fresh = d.decode(&b).expect("fresh");
+                d.decode_into(&b, &mut slot).expect("reused");
+                // Bitwise, so NaN floats compare too.
+                proptest::prop_assert_eq!(format!("{slot:?}"), format!("{fresh:?}"));
+                let Value::Msg(f) = &fresh else { panic!() };
+                let Value::Array(names) = &f[1] else { panic!() };
+                proptest::prop_assert_eq!(names.len(), m.1.len());
+            }
+            // A payload that fails leaves a value the next decode repairs.
+            let b = ros1_bytes(&ms[0]);
+            proptest::prop_assert!(d.decode_into(&b[..b.len() - 1], &mut slot).is_err());
+            d.decode_into(&b, &mut slot).expect("again");
+            proptest::prop_assert_eq!(format!("{slot:?}"), format!("{:?}", d.decode(&b).expect("fresh")));
+        }
+
         #[test]
         fn arbitrary_bytes_never_panic(b in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..300)) {
             let s = Schema::parse("p/T", "p/E[] items\nstring[] names\nfloat32[3] v\n===\nMSG: p/E\nfloat64 x\nstring n\nint8[] k\n").expect("s");

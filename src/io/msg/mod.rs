@@ -84,6 +84,8 @@ pub struct Positions {
     pub items: Vec<(Option<PersonId>, [f64; 3])>,
     /// Positions whose id path yielded no id (skipped).
     pub without_id: usize,
+    /// The last decoded message, kept for its buffers.
+    tree: Value,
 }
 
 impl Extract {
@@ -201,50 +203,62 @@ impl Extract {
         Ok((stamp, out))
     }
 
-    /// Decodes one payload into `out` (cleared first).
+    /// Decodes one payload into `out` (cleared first). The decoded tree,
+    /// the frame id and the list of items are reused from the last call,
+    /// so a channel of same-shaped messages decodes without allocating.
     pub fn extract(&self, payload: &[u8], out: &mut Positions) -> Result<(), decode::DecodeError> {
-        out.items.clear();
-        out.without_id = 0;
-        let v = self.decoder.decode(payload)?;
-        out.stamp_ns = self.stamp.and_then(|(h, st)| stamp_of(&v, h, st));
-        out.frame_id = self.frame.and_then(|(h, fi)| match &v {
+        let Positions {
+            stamp_ns,
+            frame_id,
+            items,
+            without_id,
+            tree,
+        } = out;
+        items.clear();
+        *without_id = 0;
+        self.decoder.decode_into(payload, tree)?;
+        let v: &Value = tree;
+        *stamp_ns = self.stamp.and_then(|(h, st)| stamp_of(v, h, st));
+        let frame = self.frame.and_then(|(h, fi)| match v {
             Value::Msg(f) => match f.get(h) {
                 Some(Value::Msg(hf)) => match hf.get(fi) {
-                    Some(Value::Str(s)) => Some(s.clone()),
+                    Some(Value::Str(s)) => Some(s.as_str()),
                     _ => None,
                 },
                 _ => None,
             },
             _ => None,
         });
-        let mut hits = Vec::new();
-        self.worker.eval(&v, &mut hits);
-        if out.stamp_ns.is_none() {
-            if let (Some((h, st)), Some((_, anchor))) = (self.element_stamp, hits.first()) {
-                out.stamp_ns = stamp_of(anchor, h, st);
+        match (frame, frame_id.as_mut()) {
+            (Some(s), Some(f)) => {
+                f.clear();
+                f.push_str(s);
             }
+            (Some(s), None) => *frame_id = Some(s.to_owned()),
+            (None, _) => *frame_id = None,
         }
-        let mut ids = Vec::new();
-        for (pos, anchor) in hits {
+        let mut first = true;
+        self.worker.for_each(v, &mut |pos, anchor| {
+            if std::mem::take(&mut first) && stamp_ns.is_none() {
+                if let Some((h, st)) = self.element_stamp {
+                    *stamp_ns = stamp_of(anchor, h, st);
+                }
+            }
             let Some(p) = self.worker.position(pos) else {
-                continue;
+                return;
             };
             let id = match &self.id {
                 None => None,
-                Some(c) => {
-                    ids.clear();
-                    c.eval(anchor, &mut ids);
-                    match ids.first().and_then(|(v, _)| c.person_id(v, self.divisor)) {
-                        Some(id) => Some(id),
-                        None => {
-                            out.without_id += 1;
-                            continue;
-                        }
+                Some(c) => match c.first(anchor).and_then(|x| c.person_id(x, self.divisor)) {
+                    Some(id) => Some(id),
+                    None => {
+                        *without_id += 1;
+                        return;
                     }
-                }
+                },
             };
-            out.items.push((id, p));
-        }
+            items.push((id, p));
+        });
         Ok(())
     }
 }

@@ -569,7 +569,22 @@ impl Checked {
     /// Every value the path reaches in `v`, each with its anchor (the
     /// element of the last slice, or `v`).
     pub fn eval<'v>(&self, v: &'v Value, out: &mut Vec<(&'v Value, &'v Value)>) {
-        walk(&self.steps, v, v, out);
+        self.for_each(v, &mut |x, anchor| out.push((x, anchor)));
+    }
+
+    /// Calls `f` with every value the path reaches in `v` and its anchor,
+    /// in order, without collecting them.
+    pub fn for_each<'v>(&self, v: &'v Value, f: &mut impl FnMut(&'v Value, &'v Value)) {
+        walk(&self.steps, v, v, f);
+    }
+
+    /// The first value the path reaches in `v`.
+    pub fn first<'v>(&self, v: &'v Value) -> Option<&'v Value> {
+        let mut first = None;
+        self.for_each(v, &mut |x, _| {
+            first.get_or_insert(x);
+        });
+        first
     }
 
     /// A position from a value this path reached.
@@ -605,10 +620,10 @@ fn walk<'v>(
     steps: &[CStep],
     v: &'v Value,
     anchor: &'v Value,
-    out: &mut Vec<(&'v Value, &'v Value)>,
+    out: &mut impl FnMut(&'v Value, &'v Value),
 ) {
     let Some((st, rest)) = steps.split_first() else {
-        out.push((v, anchor));
+        out(v, anchor);
         return;
     };
     match (st, v) {
