@@ -208,7 +208,6 @@ impl Collector {
         topic == self.topic() || is_tf(topic)
     }
 
-
     fn push(&mut self, id: Option<PersonId>, index: usize, p: Point, frame: u32) {
         let t = self.tracks.entry(id).or_default();
         // One position per person and message: several (the joints of a

@@ -6,7 +6,7 @@
 
 use super::atomic;
 use crate::sim::viz::{
-    json_schema, log, nanos, scene_update, VizEvent, VizFrame, LOG, SCENE_UPDATE,
+    json_schema, log, nanos, scene_update, SceneUpdate, VizEvent, VizFrame, LOG, SCENE_UPDATE,
 };
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -34,18 +34,20 @@ pub fn write_viz(
     events: &[VizEvent],
     body_radius_m: f64,
 ) -> Result<(), VizError> {
-    let scenes: Vec<(f64, serde_json::Value)> = frames
-        .iter()
-        .map(|f| (f.t_s, scene_update(f, body_radius_m)))
-        .collect();
-    write_scenes(path, &scenes, events)
+    write_scenes(
+        path,
+        frames
+            .iter()
+            .map(|f| (f.t_s, scene_update(f, body_radius_m))),
+        events,
+    )
 }
 
 /// Writes `foxglove.SceneUpdate` messages ((time s, message), in time
 /// order) and the events to `path`.
 pub fn write_scenes(
     path: &Path,
-    scenes: &[(f64, serde_json::Value)],
+    scenes: impl IntoIterator<Item = (f64, SceneUpdate)>,
     events: &[VizEvent],
 ) -> Result<(), VizError> {
     let e = |m: String| VizError {
@@ -80,7 +82,9 @@ pub fn write_scenes(
             .map_err(|x| e(x.to_string()))?;
         // Messages in log-time order: frames and events merged.
         let mut seq = 0u32;
-        let mut put = |channel_id: u16, t_s: f64, msg: serde_json::Value| {
+        // One buffer for the JSON text of every message.
+        let mut text = Vec::new();
+        let mut put = |channel_id: u16, t_s: f64, msg: &dyn erased::Json| {
             let t = nanos(t_s);
             let h = mcap::records::MessageHeader {
                 channel_id,
@@ -89,20 +93,35 @@ pub fn write_scenes(
                 publish_time: t,
             };
             seq += 1;
-            w.write_to_known_channel(&h, msg.to_string().as_bytes())
+            text.clear();
+            msg.write(&mut text).map_err(|x| e(x.to_string()))?;
+            w.write_to_known_channel(&h, &text)
                 .map_err(|x| e(x.to_string()))
         };
         let mut ev = events.iter().peekable();
         for (t_s, scene) in scenes {
-            while let Some(x) = ev.next_if(|x| x.t_s <= *t_s) {
-                put(c2, x.t_s, log(x))?;
+            while let Some(x) = ev.next_if(|x| x.t_s <= t_s) {
+                put(c2, x.t_s, &log(x))?;
             }
-            put(c1, *t_s, scene.clone())?;
+            put(c1, t_s, &scene)?;
         }
         for x in ev {
-            put(c2, x.t_s, log(x))?;
+            put(c2, x.t_s, &log(x))?;
         }
         w.finish().map_err(|x| e(x.to_string()))?;
     }
     atomic::write_file(path, &buf.into_inner()).map_err(|x| e(x.to_string()))
+}
+
+mod erased {
+    /// A message written as JSON text into a buffer.
+    pub trait Json {
+        fn write(&self, out: &mut Vec<u8>) -> serde_json::Result<()>;
+    }
+
+    impl<T: serde::Serialize> Json for T {
+        fn write(&self, out: &mut Vec<u8>) -> serde_json::Result<()> {
+            serde_json::to_writer(out, self)
+        }
+    }
 }

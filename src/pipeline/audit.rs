@@ -699,7 +699,7 @@ fn audit_one(
     if viz {
         let dir = crate::io::untrusted::out_path(&out.join("viz"), &rel)?;
         let (scenes, events) = replay(a, &robot, &rows, &found, &served, &stops, origin, setup);
-        crate::io::viz_mcap::write_scenes(&dir.join("audit.viz.mcap"), &scenes, &events)?;
+        crate::io::viz_mcap::write_scenes(&dir.join("audit.viz.mcap"), scenes, &events)?;
     }
     let waits: Vec<f64> = served.iter().filter_map(|d| d.waiting_s).collect();
     Ok(RecordingAudit {
@@ -774,7 +774,7 @@ fn replay(
     origin: i64,
     setup: &Setup,
 ) -> (
-    Vec<(f64, serde_json::Value)>,
+    Vec<(f64, crate::sim::viz::SceneUpdate)>,
     Vec<crate::sim::viz::VizEvent>,
 ) {
     use crate::sim::viz::{audit_scene, AuditPerson, VizEvent};

@@ -5,7 +5,8 @@
 //! [`crate::io::viz_mcap`].
 
 use nalgebra::{Matrix2, Vector2};
-use serde_json::{json, Value};
+use serde::Serialize;
+use serde_json::json;
 
 /// One sensor step of a run.
 #[derive(Debug, Clone, PartialEq)]
@@ -79,38 +80,218 @@ pub fn nanos(t_s: f64) -> u64 {
     (t_s.max(0.0) * 1e9).round() as u64
 }
 
-fn stamp(t_s: f64) -> Value {
+// The messages as typed values, serialised straight to JSON text (no tree
+// of maps per message). Fields are declared in alphabetical order: the
+// files have always been written with sorted keys, and stay byte-identical.
+
+/// `foxglove.Time`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Stamp {
+    nsec: u64,
+    sec: u64,
+}
+
+fn stamp(t_s: f64) -> Stamp {
     let ns = nanos(t_s);
-    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+    Stamp {
+        nsec: ns % 1_000_000_000,
+        sec: ns / 1_000_000_000,
+    }
 }
 
-fn point(p: &Vector2<f64>) -> Value {
-    json!({"x": p.x, "y": p.y, "z": 0.0})
+/// `foxglove.Vector3` / `Point3`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Vec3 {
+    x: f64,
+    y: f64,
+    z: f64,
 }
 
-fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
-    json!({"r": r, "g": g, "b": b, "a": a})
+fn point(p: &Vector2<f64>) -> Vec3 {
+    Vec3 {
+        x: p.x,
+        y: p.y,
+        z: 0.0,
+    }
 }
 
-fn pose(p: &Vector2<f64>, yaw: f64) -> Value {
-    json!({"position": point(p), "orientation": {"x": 0.0, "y": 0.0, "z": (yaw / 2.0).sin(), "w": (yaw / 2.0).cos()}})
+/// `foxglove.Quaternion`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Quat {
+    w: f64,
+    x: f64,
+    y: f64,
+    z: f64,
 }
 
-fn entity(t_s: f64, id: &str, spheres: Vec<Value>, lines: Vec<Value>, texts: Vec<Value>) -> Value {
-    json!({
-        "timestamp": stamp(t_s), "frame_id": "cell", "id": id,
-        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
-        "arrows": [], "cubes": [], "spheres": spheres, "cylinders": [], "lines": lines,
-        "triangles": [], "texts": texts, "models": []
-    })
+/// `foxglove.Color`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Color {
+    a: f64,
+    b: f64,
+    g: f64,
+    r: f64,
 }
 
-fn line(points: &[Vector2<f64>], thickness: f64, c: Value) -> Value {
-    json!({
-        "type": 0, "pose": pose(&Vector2::zeros(), 0.0), "thickness": thickness,
-        "scale_invariant": false, "points": points.iter().map(point).collect::<Vec<_>>(),
-        "color": c, "colors": [], "indices": []
-    })
+fn color(r: f64, g: f64, b: f64, a: f64) -> Color {
+    Color { a, b, g, r }
+}
+
+/// `foxglove.Pose`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Pose {
+    orientation: Quat,
+    position: Vec3,
+}
+
+fn pose(p: &Vector2<f64>, yaw: f64) -> Pose {
+    Pose {
+        orientation: Quat {
+            w: (yaw / 2.0).cos(),
+            x: 0.0,
+            y: 0.0,
+            z: (yaw / 2.0).sin(),
+        },
+        position: point(p),
+    }
+}
+
+/// `foxglove.SpherePrimitive`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Sphere {
+    color: Color,
+    pose: Pose,
+    size: Vec3,
+}
+
+fn sphere(p: Pose, x: f64, y: f64, z: f64, color: Color) -> Sphere {
+    Sphere {
+        color,
+        pose: p,
+        size: Vec3 { x, y, z },
+    }
+}
+
+/// An empty array field.
+type None0 = [u8; 0];
+
+/// `foxglove.LinePrimitive` (a line strip, one colour).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Line {
+    color: Color,
+    colors: None0,
+    indices: None0,
+    points: Vec<Vec3>,
+    pose: Pose,
+    scale_invariant: bool,
+    thickness: f64,
+    r#type: u8,
+}
+
+fn line(points: &[Vector2<f64>], thickness: f64, c: Color) -> Line {
+    Line {
+        color: c,
+        colors: [],
+        indices: [],
+        points: points.iter().map(point).collect(),
+        pose: pose(&Vector2::zeros(), 0.0),
+        scale_invariant: false,
+        thickness,
+        r#type: 0,
+    }
+}
+
+/// `foxglove.TextPrimitive`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Text {
+    billboard: bool,
+    color: Color,
+    font_size: f64,
+    pose: Pose,
+    scale_invariant: bool,
+    text: String,
+}
+
+fn text(at: &Vector2<f64>, font_size: f64, text: String) -> Text {
+    Text {
+        billboard: true,
+        color: color(0.1, 0.1, 0.1, 1.0),
+        font_size,
+        pose: pose(at, 0.0),
+        scale_invariant: true,
+        text,
+    }
+}
+
+/// `foxglove.SceneEntity` with the primitives these replays use.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Entity {
+    arrows: None0,
+    cubes: None0,
+    cylinders: None0,
+    frame_id: &'static str,
+    frame_locked: bool,
+    /// The entity's id.
+    pub id: String,
+    lifetime: Stamp,
+    lines: Vec<Line>,
+    metadata: None0,
+    models: None0,
+    /// Its spheres.
+    pub spheres: Vec<Sphere>,
+    /// Its texts.
+    pub texts: Vec<Text>,
+    /// Its time.
+    pub timestamp: Stamp,
+    triangles: None0,
+}
+
+fn entity(t_s: f64, id: &str, spheres: Vec<Sphere>, lines: Vec<Line>, texts: Vec<Text>) -> Entity {
+    Entity {
+        arrows: [],
+        cubes: [],
+        cylinders: [],
+        frame_id: "cell",
+        frame_locked: false,
+        id: id.to_owned(),
+        lifetime: Stamp { nsec: 0, sec: 0 },
+        lines,
+        metadata: [],
+        models: [],
+        spheres,
+        texts,
+        timestamp: stamp(t_s),
+        triangles: [],
+    }
+}
+
+/// `foxglove.SceneEntityDeletion` (by id).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Deletion {
+    /// The deleted entity.
+    pub id: &'static str,
+    timestamp: Stamp,
+    r#type: u8,
+}
+
+/// `foxglove.SceneUpdate`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SceneUpdate {
+    /// Entities deleted at this time.
+    pub deletions: Vec<Deletion>,
+    /// Entities added or replaced.
+    pub entities: Vec<Entity>,
+}
+
+/// `foxglove.Log`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Log<'a> {
+    file: &'static str,
+    level: u8,
+    line: u32,
+    message: &'a str,
+    name: &'static str,
+    timestamp: Stamp,
 }
 
 /// The 2-sigma ellipse of a covariance as (semi-axes, yaw of the first).
@@ -134,17 +315,18 @@ pub fn ellipse(cov: &Matrix2<f64>) -> (Vector2<f64>, f64) {
 /// The scene at a frame: worker (body radius), predicted 2-sigma ellipses
 /// (flattened spheres, fading with the horizon), planned end-point path,
 /// the arm's links, the target and a status text.
-pub fn scene_update(f: &VizFrame, body_radius_m: f64) -> Value {
-    let worker = json!({"pose": pose(&f.worker, 0.0), "size": {"x": 2.0 * body_radius_m, "y": 2.0 * body_radius_m, "z": 0.02}, "color": color(0.2, 0.6, 0.2, 0.6)});
+pub fn scene_update(f: &VizFrame, body_radius_m: f64) -> SceneUpdate {
+    let d = 2.0 * body_radius_m;
+    let worker = sphere(pose(&f.worker, 0.0), d, d, 0.02, color(0.2, 0.6, 0.2, 0.6));
     let n = f.prediction.len().max(1) as f64;
-    let ellipses: Vec<Value> = f
+    let ellipses: Vec<Sphere> = f
         .prediction
         .iter()
         .enumerate()
         .map(|(k, (m, c))| {
             let (axes, yaw) = ellipse(c);
-            json!({"pose": pose(m, yaw), "size": {"x": 2.0 * axes.x, "y": 2.0 * axes.y, "z": 0.01},
-                   "color": color(0.9, 0.5, 0.1, 0.45 * (1.0 - k as f64 / n) + 0.05)})
+            let c = color(0.9, 0.5, 0.1, 0.45 * (1.0 - k as f64 / n) + 0.05);
+            sphere(pose(m, yaw), 2.0 * axes.x, 2.0 * axes.y, 0.01, c)
         })
         .collect();
     let arm_c = if f.safe_stop {
@@ -152,6 +334,12 @@ pub fn scene_update(f: &VizFrame, body_radius_m: f64) -> Value {
     } else {
         color(0.15, 0.3, 0.8, 1.0)
     };
+    let status = format!(
+        "{:.2} s  {}{}",
+        f.t_s,
+        f.state,
+        if f.safe_stop { "  SAFE STOP" } else { "" }
+    );
     let mut entities = vec![
         entity(f.t_s, "worker", vec![worker], vec![], vec![]),
         entity(f.t_s, "prediction", ellipses, vec![], vec![]),
@@ -160,11 +348,7 @@ pub fn scene_update(f: &VizFrame, body_radius_m: f64) -> Value {
             "arm",
             vec![],
             vec![line(&f.arm, 0.05, arm_c)],
-            vec![json!({
-                "pose": pose(&(f.arm[0] + Vector2::new(0.0, -0.25)), 0.0), "billboard": true, "font_size": 14.0,
-                "scale_invariant": true, "color": color(0.1, 0.1, 0.1, 1.0),
-                "text": format!("{:.2} s  {}{}", f.t_s, f.state, if f.safe_stop { "  SAFE STOP" } else { "" })
-            })],
+            vec![text(&(f.arm[0] + Vector2::new(0.0, -0.25)), 14.0, status)],
         ),
     ];
     if !f.plan.is_empty() {
@@ -177,16 +361,30 @@ pub fn scene_update(f: &VizFrame, body_radius_m: f64) -> Value {
         ));
     }
     if let Some(t) = f.target {
-        entities.push(entity(f.t_s, "target", vec![json!({"pose": pose(&t, 0.0), "size": {"x": 0.06, "y": 0.06, "z": 0.06}, "color": color(0.9, 0.1, 0.6, 0.9)})], vec![], vec![]));
+        let c = color(0.9, 0.1, 0.6, 0.9);
+        entities.push(entity(
+            f.t_s,
+            "target",
+            vec![sphere(pose(&t, 0.0), 0.06, 0.06, 0.06, c)],
+            vec![],
+            vec![],
+        ));
     }
     // Entities absent from this frame (no plan, no target) are deleted.
     let mut deletions = Vec::new();
     for id in ["plan", "target"] {
-        if !entities.iter().any(|e| e["id"] == id) {
-            deletions.push(json!({"timestamp": stamp(f.t_s), "type": 0, "id": id}));
+        if !entities.iter().any(|e| e.id == id) {
+            deletions.push(Deletion {
+                id,
+                timestamp: stamp(f.t_s),
+                r#type: 0,
+            });
         }
     }
-    json!({"deletions": deletions, "entities": entities})
+    SceneUpdate {
+        deletions,
+        entities,
+    }
 }
 
 /// One person in an audit replay frame.
@@ -212,7 +410,7 @@ pub fn audit_scene(
     tool_radius_m: f64,
     body_radius_m: f64,
     persons: &[AuditPerson],
-) -> Value {
+) -> SceneUpdate {
     let mut entities = vec![entity(
         t_s,
         "robot",
@@ -222,34 +420,49 @@ pub fn audit_scene(
             (2.0 * tool_radius_m).max(0.03),
             color(0.15, 0.3, 0.8, 0.9),
         )],
-        vec![json!({
-            "pose": pose(&(links[0] + Vector2::new(0.0, -0.25)), 0.0), "billboard": true, "font_size": 14.0,
-            "scale_invariant": true, "color": color(0.1, 0.1, 0.1, 1.0), "text": format!("{t_s:.2} s")
-        })],
+        vec![text(
+            &(links[0] + Vector2::new(0.0, -0.25)),
+            14.0,
+            format!("{t_s:.2} s"),
+        )],
     )];
     for p in persons {
         let (r, g) = if p.violation { (0.85, 0.1) } else { (0.2, 0.6) };
         let d = 2.0 * body_radius_m.max(0.02);
+        let guard = 2.0 * p.guard_m;
         entities.push(entity(
             t_s,
             &format!("person/{}", p.id),
             vec![
-                json!({"pose": pose(&p.xy, 0.0), "size": {"x": d, "y": d, "z": 0.02}, "color": color(0.2, 0.6, 0.2, 0.7)}),
-                json!({"pose": pose(&p.xy, 0.0), "size": {"x": 2.0 * p.guard_m, "y": 2.0 * p.guard_m, "z": 0.005}, "color": color(r, g, 0.1, 0.25)}),
+                sphere(pose(&p.xy, 0.0), d, d, 0.02, color(0.2, 0.6, 0.2, 0.7)),
+                sphere(
+                    pose(&p.xy, 0.0),
+                    guard,
+                    guard,
+                    0.005,
+                    color(r, g, 0.1, 0.25),
+                ),
             ],
             vec![],
-            vec![json!({
-                "pose": pose(&(p.xy + Vector2::new(0.0, 0.3)), 0.0), "billboard": true, "font_size": 12.0,
-                "scale_invariant": true, "color": color(0.1, 0.1, 0.1, 1.0), "text": p.id
-            })],
+            vec![text(&(p.xy + Vector2::new(0.0, 0.3)), 12.0, p.id.clone())],
         ));
     }
-    json!({"deletions": [], "entities": entities})
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities,
+    }
 }
 
 /// A foxglove.Log message.
-pub fn log(e: &VizEvent) -> Value {
-    json!({"timestamp": stamp(e.t_s), "level": e.level, "message": e.message, "name": "coworker", "file": "", "line": 0})
+pub fn log(e: &VizEvent) -> Log<'_> {
+    Log {
+        file: "",
+        level: e.level,
+        line: 0,
+        message: &e.message,
+        name: "coworker",
+        timestamp: stamp(e.t_s),
+    }
 }
 
 #[cfg(test)]
@@ -286,7 +499,7 @@ mod tests {
             state: "idle",
             safe_stop: true,
         };
-        let s = scene_update(&f, 0.2);
+        let s = serde_json::to_value(scene_update(&f, 0.2)).expect("json");
         let ids: Vec<&str> = s["entities"]
             .as_array()
             .expect("entities")
@@ -310,6 +523,6 @@ mod tests {
             .as_str()
             .expect("text")
             .contains("SAFE STOP"));
-        assert!(serde_json::from_str::<Value>(&json_schema(SCENE_UPDATE)).is_ok());
+        assert!(serde_json::from_str::<serde_json::Value>(&json_schema(SCENE_UPDATE)).is_ok());
     }
 }

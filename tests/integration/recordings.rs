@@ -458,5 +458,8 @@ fn the_read_paths_allocate_nothing_per_message() {
     });
     eprintln!("allocations per message: point {point}, schema-driven {dynamic}");
     assert!(point < 0.05, "point path: {point} allocations per message");
-    assert!(dynamic < 0.05, "schema-driven path: {dynamic} allocations per message");
+    assert!(
+        dynamic < 0.05,
+        "schema-driven path: {dynamic} allocations per message"
+    );
 }

@@ -704,7 +704,11 @@ mod tests {
         use proptest::prelude::*;
         (
             proptest::collection::vec(
-                (any::<f64>(), "[a-z]{0,6}", proptest::collection::vec(any::<i8>(), 0..4)),
+                (
+                    any::<f64>(),
+                    "[a-z]{0,6}",
+                    proptest::collection::vec(any::<i8>(), 0..4),
+                ),
                 0..4,
             ),
             proptest::collection::vec("[a-zA-Z/_]{0,9}", 0..3),
