@@ -241,6 +241,9 @@ pub struct Workspace {
     side_v: Vec<[i8; 2]>,
     /// Sides of the joint-position limits at x_k.
     side_p: Vec<[i8; 2]>,
+    /// The sides (a, v, p) before each LQ solve of one Newton iteration's
+    /// inner loop, one after the other, for its cycle check.
+    side_hist: Vec<[i8; 2]>,
     /// The trigonometry of x_k (and of x_new): the line search's cost
     /// evaluation of the accepted step leaves it for the next derivatives.
     trig: Vec<Trig>,
@@ -267,6 +270,7 @@ impl Workspace {
             side_a: Vec::with_capacity(capacity),
             side_v: Vec::with_capacity(capacity + 1),
             side_p: Vec::with_capacity(capacity + 1),
+            side_hist: Vec::with_capacity(INNER_SOLVES * (3 * capacity + 2)),
             trig: Vec::with_capacity(capacity + 1),
             trig_new: Vec::with_capacity(capacity + 1),
         }
@@ -537,7 +541,9 @@ pub fn newton(
         }
         // Inner loop: LQ solve at fixed hinge sides until the sides settle.
         let mut solved = false;
-        for _ in 0..12 {
+        ws.side_hist.clear();
+        save_sides(ws);
+        for solves in 1..=INNER_SOLVES {
             if !lq_step(p, ws, mu) {
                 break;
             }
@@ -568,7 +574,23 @@ pub fn newton(
                     *side_p = sp;
                 }
             }
-            if !changed {
+            if !changed || solves == INNER_SOLVES {
+                break;
+            }
+            // Sides that repeat an earlier set (not the last) cycle from
+            // here on: the loop's last solve, INNER_SOLVES - solves solves
+            // on, would use a set already seen. Solve at that set at once
+            // (the same step, bit for bit) instead of going round.
+            let m = ws.side_hist.len() / solves;
+            save_sides(ws);
+            let (seen, now) = ws.side_hist.split_at(solves * m);
+            if let Some(j) = (0..solves - 1).find(|&j| seen[j * m..(j + 1) * m] == *now) {
+                let last = j + (INNER_SOLVES - 1 - j) % (solves - j);
+                if last != solves - 1 {
+                    restore_sides(ws, last);
+                    let again = lq_step(p, ws, mu);
+                    debug_assert!(again, "the same LQ problem solved before");
+                }
                 break;
             }
         }
@@ -680,6 +702,26 @@ pub fn newton(
         termination,
         gradient_l1,
     }
+}
+
+/// LQ solves per Newton iteration at most while the hinge sides settle.
+const INNER_SOLVES: usize = 12;
+
+/// Appends the current hinge sides (a, v, p) to `ws.side_hist`.
+fn save_sides(ws: &mut Workspace) {
+    ws.side_hist.extend_from_slice(&ws.side_a);
+    ws.side_hist.extend_from_slice(&ws.side_v);
+    ws.side_hist.extend_from_slice(&ws.side_p);
+}
+
+/// Sets the hinge sides to the `slot`-th set in `ws.side_hist`.
+fn restore_sides(ws: &mut Workspace, slot: usize) {
+    let (na, nv) = (ws.side_a.len(), ws.side_v.len());
+    let m = na + 2 * nv;
+    let h = &ws.side_hist[slot * m..(slot + 1) * m];
+    ws.side_a.copy_from_slice(&h[..na]);
+    ws.side_v.copy_from_slice(&h[na..na + nv]);
+    ws.side_p.copy_from_slice(&h[na + nv..]);
 }
 
 /// One LQ solve of the Newton model at the current hinge sides: Riccati
