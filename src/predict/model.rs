@@ -645,9 +645,10 @@ impl Accuracy {
         if self.nll_all.is_empty() {
             return f64::NAN;
         }
+        // The (n/2)-th smallest, found without sorting (the same value).
         let mut v = self.nll_all.clone();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
+        let k = v.len() / 2;
+        *v.select_nth_unstable_by(k, f64::total_cmp).1
     }
 
     /// Fraction of truths inside the ellipse of level index `k` (0: 50 %, 1: 90 %, 2: 95 %) at `horizon_s`.
@@ -1105,12 +1106,15 @@ pub fn median_predicted_std(
     if stds.is_empty() {
         return None;
     }
-    stds.sort_by(f64::total_cmp);
+    // The middle order statistics, found without sorting (the same values).
     let n = stds.len();
+    let (below, mid, _) = stds.select_nth_unstable_by(n / 2, f64::total_cmp);
+    let mid = *mid;
     Some(if n % 2 == 1 {
-        stds[n / 2]
+        mid
     } else {
-        0.5 * (stds[n / 2 - 1] + stds[n / 2])
+        let lower = below.iter().copied().max_by(f64::total_cmp).unwrap_or(mid);
+        0.5 * (lower + mid)
     })
 }
 
