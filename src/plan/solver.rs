@@ -774,55 +774,103 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
         }
         (q, qq)
     };
-    let (mut vx, mut vxx) = state_q(n);
+    // The backward pass in scalars (V as a symmetric 4x4 array): the same
+    // operations in the same order as the matrix form kept in the tests
+    // (`lq_backward_reference`), so the same bits, at about half the
+    // instructions of nalgebra's generic small-matrix code.
+    let (lx, lxx) = state_q(n);
+    let mut vx: [f64; 4] = lx.into();
+    let mut vxx: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| lxx[(i, j)]));
     for k in (0..n).rev() {
         // A = [[I, dt I], [0, I]], B = [0; dt I], written out.
-        let mut va = vxx; // V A: columns 2, 3 gain dt * columns 0, 1.
+        // V A: columns 2, 3 gain dt * columns 0, 1.
+        let mut va = vxx;
         for r in 0..4 {
-            va[(r, 2)] += dt * vxx[(r, 0)];
-            va[(r, 3)] += dt * vxx[(r, 1)];
+            va[r][2] += dt * vxx[r][0];
+            va[r][3] += dt * vxx[r][1];
         }
-        let mut qa = dt * Vector2::new(vx[2], vx[3]);
-        let mut qaa: Matrix2<f64> = dt * dt * vxx.fixed_view::<2, 2>(2, 2).into_owned();
+        let mut qa = [dt * vx[2], dt * vx[3]];
+        let dt2 = dt * dt;
+        let mut qaa = [
+            [dt2 * vxx[2][2], dt2 * vxx[2][3]],
+            [dt2 * vxx[3][2], dt2 * vxx[3][3]],
+        ];
         for i in 0..2 {
-            qaa[(i, i)] += mu;
+            qaa[i][i] += mu;
             let s = side_a[k][i];
             if s != 0 {
                 qa[i] += c.r_joint[i] * (a[k][i] - f64::from(s) * c.max_acceleration[i]);
-                qaa[(i, i)] += c.r_joint[i];
+                qaa[i][i] += c.r_joint[i];
             }
         }
-        let qax: Matrix2x4<f64> = dt * va.fixed_view::<2, 4>(2, 0).into_owned();
-        let Some(inv) = chol2_inv(&qaa) else {
+        let qax: [[f64; 4]; 2] = [
+            [dt * va[2][0], dt * va[2][1], dt * va[2][2], dt * va[2][3]],
+            [dt * va[3][0], dt * va[3][1], dt * va[3][2], dt * va[3][3]],
+        ];
+        let Some(inv) = chol2_inv(&Matrix2::new(qaa[0][0], qaa[0][1], qaa[1][0], qaa[1][1])) else {
             return false;
         };
-        let kff = -inv * qa;
-        let kfb = -inv * qax;
-        kff_all[k] = kff;
-        kfb_all[k] = kfb;
-        let (lx, lxx) = state_q(k);
-        let atv = Vector4::new(vx[0], vx[1], dt * vx[0] + vx[2], dt * vx[1] + vx[3]);
-        vx = lx + atv + qax.transpose() * kff;
+        let ni = [[-inv[(0, 0)], -inv[(0, 1)]], [-inv[(1, 0)], -inv[(1, 1)]]];
+        let kff = [
+            ni[0][0] * qa[0] + ni[0][1] * qa[1],
+            ni[1][0] * qa[0] + ni[1][1] * qa[1],
+        ];
+        let kfb: [[f64; 4]; 2] = std::array::from_fn(|i| {
+            std::array::from_fn(|j| ni[i][0] * qax[0][j] + ni[i][1] * qax[1][j])
+        });
+        kff_all[k] = Vector2::new(kff[0], kff[1]);
+        kfb_all[k] = Matrix2x4::new(
+            kfb[0][0], kfb[0][1], kfb[0][2], kfb[0][3], //
+            kfb[1][0], kfb[1][1], kfb[1][2], kfb[1][3],
+        );
+        // The state terms at k: the smooth part plus the hinges on their
+        // sides (speed and joint limits, from step 1).
+        let mut lx: [f64; 4] = sx[k].into();
+        let mut ld = [
+            sxx[k][(0, 0)],
+            sxx[k][(1, 1)],
+            sxx[k][(2, 2)],
+            sxx[k][(3, 3)],
+        ];
+        if k >= 1 {
+            for i in 0..2 {
+                let s = side_v[k][i];
+                if s != 0 {
+                    let m = c.max_velocity[i];
+                    lx[2 + i] += c.r_joint[i] * (x[k][2 + i] - f64::from(s) * m);
+                    ld[2 + i] += c.r_joint[i];
+                }
+                if let (Some([lo, hi]), sp) = (c.joint_limits, side_p[k][i]) {
+                    if sp != 0 {
+                        let bound = if sp > 0 { hi[i] } else { lo[i] };
+                        lx[i] += c.r_joint[i] * (x[k][i] - bound);
+                        ld[i] += c.r_joint[i];
+                    }
+                }
+            }
+        }
+        let atv = [vx[0], vx[1], dt * vx[0] + vx[2], dt * vx[1] + vx[3]];
+        vx = std::array::from_fn(|i| lx[i] + atv[i] + (qax[0][i] * kff[0] + qax[1][i] * kff[1]));
         // V <- l_xx + A^T V A + Q_ax^T K_fb, symmetric: the upper triangle,
         // mirrored (A^T V A: rows 2, 3 of V A gain dt * rows 0, 1).
-        // Written out over the ten (i, j) with constant indices (a loop
-        // kept its bounds checks).
+        let sk = &sxx[k];
         let entry = |i: usize, j: usize| {
-            let mut ava = va[(i, j)];
+            let mut ava = va[i][j];
             if i >= 2 {
-                ava += dt * va[(i - 2, j)];
+                ava += dt * va[i - 2][j];
             }
-            lxx[(i, j)] + ava + (qax[(0, i)] * kfb[(0, j)] + qax[(1, i)] * kfb[(1, j)])
+            let l = if i == j { ld[i] } else { sk[(i, j)] };
+            l + ava + (qax[0][i] * kfb[0][j] + qax[1][i] * kfb[1][j])
         };
         let (e00, e01, e02, e03) = (entry(0, 0), entry(0, 1), entry(0, 2), entry(0, 3));
         let (e11, e12, e13) = (entry(1, 1), entry(1, 2), entry(1, 3));
         let (e22, e23, e33) = (entry(2, 2), entry(2, 3), entry(3, 3));
-        vxx = Matrix4::new(
-            e00, e01, e02, e03, //
-            e01, e11, e12, e13, //
-            e02, e12, e22, e23, //
-            e03, e13, e23, e33,
-        );
+        vxx = [
+            [e00, e01, e02, e03],
+            [e01, e11, e12, e13],
+            [e02, e12, e22, e23],
+            [e03, e13, e23, e33],
+        ];
     }
     dx_all[0] = State::zeros();
     for k in 0..n {
@@ -841,6 +889,172 @@ mod tests {
 
     fn home(arm: &crate::arm::Arm) -> State {
         State::new(arm.home().x, arm.home().y, 0.0, 0.0)
+    }
+
+    /// The LQ step in nalgebra's matrix form (the form the scalar one was
+    /// written from), for the bit-for-bit comparison below.
+    fn lq_backward_reference(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
+        let n = ws.len();
+        let dt = p.dt;
+        let c = p.cost;
+        // The buffers as slices of their exact lengths, so that the loops below
+        // index them without bounds checks.
+        let Workspace {
+            x,
+            a,
+            sx,
+            sxx,
+            side_a,
+            side_v,
+            side_p,
+            kff: kff_all,
+            kfb: kfb_all,
+            da: da_all,
+            dx: dx_all,
+            ..
+        } = ws;
+        let (x, a, sx, sxx) = (&x[..=n], &a[..n], &sx[..=n], &sxx[..=n]);
+        let (side_a, side_v, side_p) = (&side_a[..n], &side_v[..=n], &side_p[..=n]);
+        let (kff_all, kfb_all) = (&mut kff_all[..n], &mut kfb_all[..n]);
+        let (da_all, dx_all) = (&mut da_all[..n], &mut dx_all[..=n]);
+        // State terms at k: smooth part plus the speed hinges on their sides.
+        let state_q = |k: usize| -> (Vector4<f64>, Matrix4<f64>) {
+            let mut q = sx[k];
+            let mut qq = sxx[k];
+            if k >= 1 {
+                for i in 0..2 {
+                    let s = side_v[k][i];
+                    if s != 0 {
+                        let m = c.max_velocity[i];
+                        q[2 + i] += c.r_joint[i] * (x[k][2 + i] - f64::from(s) * m);
+                        qq[(2 + i, 2 + i)] += c.r_joint[i];
+                    }
+                    if let (Some([lo, hi]), sp) = (c.joint_limits, side_p[k][i]) {
+                        if sp != 0 {
+                            let bound = if sp > 0 { hi[i] } else { lo[i] };
+                            q[i] += c.r_joint[i] * (x[k][i] - bound);
+                            qq[(i, i)] += c.r_joint[i];
+                        }
+                    }
+                }
+            }
+            (q, qq)
+        };
+        let (mut vx, mut vxx) = state_q(n);
+        for k in (0..n).rev() {
+            // A = [[I, dt I], [0, I]], B = [0; dt I], written out.
+            let mut va = vxx; // V A: columns 2, 3 gain dt * columns 0, 1.
+            for r in 0..4 {
+                va[(r, 2)] += dt * vxx[(r, 0)];
+                va[(r, 3)] += dt * vxx[(r, 1)];
+            }
+            let mut qa = dt * Vector2::new(vx[2], vx[3]);
+            let mut qaa: Matrix2<f64> = dt * dt * vxx.fixed_view::<2, 2>(2, 2).into_owned();
+            for i in 0..2 {
+                qaa[(i, i)] += mu;
+                let s = side_a[k][i];
+                if s != 0 {
+                    qa[i] += c.r_joint[i] * (a[k][i] - f64::from(s) * c.max_acceleration[i]);
+                    qaa[(i, i)] += c.r_joint[i];
+                }
+            }
+            let qax: Matrix2x4<f64> = dt * va.fixed_view::<2, 4>(2, 0).into_owned();
+            let Some(inv) = chol2_inv(&qaa) else {
+                return false;
+            };
+            let kff = -inv * qa;
+            let kfb = -inv * qax;
+            kff_all[k] = kff;
+            kfb_all[k] = kfb;
+            let (lx, lxx) = state_q(k);
+            let atv = Vector4::new(vx[0], vx[1], dt * vx[0] + vx[2], dt * vx[1] + vx[3]);
+            vx = lx + atv + qax.transpose() * kff;
+            // V <- l_xx + A^T V A + Q_ax^T K_fb, symmetric: the upper triangle,
+            // mirrored (A^T V A: rows 2, 3 of V A gain dt * rows 0, 1).
+            // Written out over the ten (i, j) with constant indices (a loop
+            // kept its bounds checks).
+            let entry = |i: usize, j: usize| {
+                let mut ava = va[(i, j)];
+                if i >= 2 {
+                    ava += dt * va[(i - 2, j)];
+                }
+                lxx[(i, j)] + ava + (qax[(0, i)] * kfb[(0, j)] + qax[(1, i)] * kfb[(1, j)])
+            };
+            let (e00, e01, e02, e03) = (entry(0, 0), entry(0, 1), entry(0, 2), entry(0, 3));
+            let (e11, e12, e13) = (entry(1, 1), entry(1, 2), entry(1, 3));
+            let (e22, e23, e33) = (entry(2, 2), entry(2, 3), entry(3, 3));
+            vxx = Matrix4::new(
+                e00, e01, e02, e03, //
+                e01, e11, e12, e13, //
+                e02, e12, e22, e23, //
+                e03, e13, e23, e33,
+            );
+        }
+        dx_all[0] = State::zeros();
+        for k in 0..n {
+            let d = dx_all[k];
+            let da = kff_all[k] + kfb_all[k] * d;
+            da_all[k] = da;
+            dx_all[k + 1] = d + dt * Vector4::new(d[2], d[3], da.x, da.y);
+        }
+        true
+    }
+
+    proptest::proptest! {
+        /// The scalar Riccati pass gives the matrix form's gains and step
+        /// to the bit, on random states, derivatives, sides and mu.
+        #[test]
+        fn the_scalar_lq_step_equals_the_matrix_form(
+            seed in 0u64..u64::MAX,
+            n in 1usize..30,
+            mu in 1e-6f64..10.0,
+        ) {
+            let (arm, cost, pts) = setup();
+            let worker = walking_worker(n, 0.03);
+            let p = Problem {
+                arm: &arm,
+                cost: &cost,
+                dt: 0.03,
+                q0: home(&arm),
+                target: Vector2::new(0.6, 0.45),
+                worker: &worker,
+                points: &pts,
+            };
+            let mut r = seed;
+            let mut u = move || {
+                r = r.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((r >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+            };
+            let mut ws = Workspace::new(n);
+            ws.resize(n);
+            for k in 0..=n {
+                ws.x[k] = State::from_fn(|_, _| u());
+                ws.sx[k] = Vector4::from_fn(|_, _| u());
+                // A positive-definite Hessian (so the pass goes through).
+                let m = Matrix4::from_fn(|_, _| u());
+                ws.sxx[k] = m * m.transpose() + Matrix4::identity() * 0.1;
+                ws.side_v[k] = [(u() * 1.5) as i8, (u() * 1.5) as i8];
+                ws.side_p[k] = [(u() * 1.5) as i8, (u() * 1.5) as i8];
+            }
+            for k in 0..n {
+                ws.a[k] = Vector2::new(u() * 5.0, u() * 5.0);
+                ws.side_a[k] = [(u() * 1.5) as i8, (u() * 1.5) as i8];
+            }
+            let mut reference = ws.clone();
+            let ok = lq_step(&p, &mut ws, mu);
+            let ok_ref = lq_backward_reference(&p, &mut reference, mu);
+            proptest::prop_assert_eq!(ok, ok_ref);
+            proptest::prop_assert!(ok);
+            let bits = |w: &Workspace| -> Vec<u64> {
+                w.kff.iter().flat_map(|v| v.iter().copied())
+                    .chain(w.kfb.iter().flat_map(|m| m.iter().copied()))
+                    .chain(w.da.iter().flat_map(|v| v.iter().copied()))
+                    .chain(w.dx.iter().flat_map(|v| v.iter().copied()))
+                    .map(f64::to_bits)
+                    .collect()
+            };
+            proptest::prop_assert_eq!(bits(&ws), bits(&reference));
+        }
     }
 
     #[test]
