@@ -454,25 +454,16 @@ fn chol2_inv(m: &Matrix2<f64>) -> Option<Matrix2<f64>> {
 }
 
 /// The side of a hinge max(|v| - m, 0)^2 that v is on: -1, 0 or 1.
+/// (Branch-free: the sides flip unpredictably in the inner loop.)
+#[inline]
 fn side(v: f64, m: f64) -> i8 {
-    if v > m {
-        1
-    } else if v < -m {
-        -1
-    } else {
-        0
-    }
+    i8::from(v > m) - i8::from(v < -m)
 }
 
 /// The side of the joint-position limit interval [lo, hi] that v is on.
+#[inline]
 fn limit_side(v: f64, lo: f64, hi: f64) -> i8 {
-    if v > hi {
-        1
-    } else if v < lo {
-        -1
-    } else {
-        0
-    }
+    i8::from(v > hi) - i8::from(v < lo)
 }
 
 /// The Riccati-structured semi-smooth Newton method of the module docs.
@@ -554,7 +545,7 @@ pub fn newton(
                     side(a.x + da.x, c.max_acceleration[0]),
                     side(a.y + da.y, c.max_acceleration[1]),
                 ];
-                changed |= s != *side_a;
+                changed |= (s[0] != side_a[0]) | (s[1] != side_a[1]);
                 *side_a = s;
             }
             let sides = ws.side_v.iter_mut().zip(ws.side_p.iter_mut());
@@ -563,14 +554,14 @@ pub fn newton(
                     side(x[2] + dx[2], c.max_velocity[0]),
                     side(x[3] + dx[3], c.max_velocity[1]),
                 ];
-                changed |= s != *side_v;
+                changed |= (s[0] != side_v[0]) | (s[1] != side_v[1]);
                 *side_v = s;
                 if let Some([lo, hi]) = c.joint_limits {
                     let sp = [
                         limit_side(x[0] + dx[0], lo[0], hi[0]),
                         limit_side(x[1] + dx[1], lo[1], hi[1]),
                     ];
-                    changed |= sp != *side_p;
+                    changed |= (sp[0] != side_p[0]) | (sp[1] != side_p[1]);
                     *side_p = sp;
                 }
             }
