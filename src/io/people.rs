@@ -263,10 +263,15 @@ impl Collector {
                 })?;
         let is_static = ch.topic == "/tf_static";
         let mut matched = Vec::new();
-        for (parent, child, stamp, tf) in tfs {
+        for it in tfs {
+            let (parent, child, tf) = (&it.parent, &it.child, it.tf);
             // A zero stamp means "now" (tf2: latest): the log time.
-            let stamp = if stamp == 0 { log_ns as i64 } else { stamp };
-            self.tf.add(&parent, &child, stamp, tf, is_static);
+            let stamp = if it.stamp_ns == 0 {
+                log_ns as i64
+            } else {
+                it.stamp_ns
+            };
+            self.tf.add(parent, child, stamp, tf, is_static);
             if let (Source::Tf { prefix, suffix }, false) = (&self.source, is_static) {
                 let c = child.trim_start_matches('/');
                 if let Some(id) = c

@@ -89,6 +89,7 @@ pub fn read_joints(
     let mut skews: Vec<i64> = Vec::new();
     let mut topics: Vec<String> = Vec::new();
     let mut messages = 0usize;
+    let mut tree = Value::Skipped;
     let issues = recording::scan(path, opts, |ch, log_ns, data| {
         if ch.topic != topic {
             if !topics.contains(&ch.topic) {
@@ -106,9 +107,10 @@ pub fn read_joints(
             path: path.to_owned(),
             reason: format!("{topic}: message {messages} (log time {log_ns} ns): {reason}"),
         };
-        let v = l
-            .decoder
-            .decode(data)
+        // Decoded into the tree of the message before (its vectors and
+        // strings reused): no allocation per message.
+        l.decoder
+            .decode_into(data, &mut tree)
             .map_err(|source| RecordingError::BadDynamic {
                 path: path.to_owned(),
                 topic: topic.to_string(),
@@ -116,52 +118,56 @@ pub fn read_joints(
                 log_time_ns: log_ns,
                 source: Box::new(source),
             })?;
-        let Value::Msg(f) = &v else {
+        let v = &tree;
+        let Value::Msg(f) = v else {
             return Ok(());
         };
-        let strings = |i: usize| -> Vec<&str> {
+        // The elements of an array field (empty when absent): names are
+        // strings, positions and velocities numbers, all of one kind.
+        let array = |i: usize| -> &[Value] {
             match f.get(i) {
-                Some(Value::Array(a)) => a
-                    .iter()
-                    .filter_map(|x| match x {
-                        Value::Str(s) => Some(s.as_str()),
-                        _ => None,
-                    })
-                    .collect(),
-                _ => Vec::new(),
+                Some(Value::Array(a)) => a.as_slice(),
+                _ => &[],
             }
         };
-        let floats = |i: usize| -> Vec<f64> {
-            match f.get(i) {
-                Some(Value::Array(a)) => a.iter().filter_map(Value::as_f64).collect(),
-                _ => Vec::new(),
+        fn name_at(a: &[Value], i: usize) -> Option<&str> {
+            match a.get(i) {
+                Some(Value::Str(s)) => Some(s.as_str()),
+                _ => None,
             }
-        };
-        let msg_names = strings(l.name);
+        }
+        let msg_names = array(l.name);
         let pick = match ix {
             Some(p)
-                if msg_names.get(p[0]) == Some(&names[0].as_str())
-                    && msg_names.get(p[1]) == Some(&names[1].as_str()) =>
+                if name_at(msg_names, p[0]) == Some(names[0].as_str())
+                    && name_at(msg_names, p[1]) == Some(names[1].as_str()) =>
             {
                 p
             }
             _ => {
-                let find = |n: &str| msg_names.iter().position(|m| *m == n);
+                let find = |n: &str| {
+                    msg_names
+                        .iter()
+                        .position(|m| matches!(m, Value::Str(s) if s == n))
+                };
                 match (find(&names[0]), find(&names[1])) {
                     (Some(a), Some(b)) => [a, b],
                     _ => {
+                        let listed: Vec<&str> = (0..msg_names.len())
+                            .filter_map(|i| name_at(msg_names, i))
+                            .collect();
                         return Err(bad(format!(
                             "joints {:?} and {:?} ([arm] joint_names) not both in the message, which names [{}]",
                             names[0],
                             names[1],
-                            msg_names.join(", ")
-                        )))
+                            listed.join(", ")
+                        )));
                     }
                 }
             }
         };
         ix = Some(pick);
-        let pos = floats(l.position);
+        let pos = array(l.position);
         if pos.len() != msg_names.len() {
             return Err(bad(format!(
                 "{} positions for {} joint names (JointState without positions?)",
@@ -169,17 +175,25 @@ pub fn read_joints(
                 msg_names.len()
             )));
         }
-        let q = [pos[pick[0]], pos[pick[1]]];
+        let num = |a: &[Value], i: usize| a[i].as_f64().unwrap_or(f64::NAN);
+        let q = [num(pos, pick[0]), num(pos, pick[1])];
         if !(q[0].is_finite() && q[1].is_finite()) {
             return Err(bad(format!("joint position {q:?} is not finite")));
         }
-        let qd = l.velocity.map(floats).and_then(|v| {
-            (v.len() == msg_names.len() && v[pick[0]].is_finite() && v[pick[1]].is_finite())
-                .then(|| [v[pick[0]], v[pick[1]]])
+        let qd = l.velocity.map(array).and_then(|v| {
+            let qd = [pick[0], pick[1]].map(|i| v.get(i).and_then(Value::as_f64));
+            match qd {
+                [Some(a), Some(b)]
+                    if v.len() == msg_names.len() && a.is_finite() && b.is_finite() =>
+                {
+                    Some([a, b])
+                }
+                _ => None,
+            }
         });
         let stamp = l
             .stamp
-            .and_then(|(h, st)| super::msg::stamp_of(&v, h, st))
+            .and_then(|(h, st)| super::msg::stamp_of(v, h, st))
             .filter(|&s| s != 0)
             .unwrap_or(log_ns as i64);
         skews.push(stamp - log_ns as i64);
@@ -288,7 +302,8 @@ pub fn read_frames(
                 source: Box::new(source),
             })?;
         let is_static = ch.topic == "/tf_static";
-        for (parent, child, stamp, tf) in tfs {
+        for it in tfs {
+            let (parent, child, stamp, tf) = (&it.parent, &it.child, it.stamp_ns, it.tf);
             let finite = tf.t.iter().chain(&tf.q).all(|v| v.is_finite());
             if !finite {
                 return Err(RecordingError::Person {
@@ -300,12 +315,15 @@ pub fn read_frames(
                 });
             }
             let stamp = if stamp == 0 { log_ns as i64 } else { stamp };
-            buf.add(&parent, &child, stamp, tf, is_static);
+            buf.add(parent, child, stamp, tf, is_static);
             if !is_static {
-                stamps
-                    .entry(child.trim_start_matches('/').to_string())
-                    .or_default()
-                    .push((stamp, log_ns as i64));
+                let c = child.trim_start_matches('/');
+                match stamps.get_mut(c) {
+                    Some(v) => v.push((stamp, log_ns as i64)),
+                    None => {
+                        stamps.insert(c.to_string(), vec![(stamp, log_ns as i64)]);
+                    }
+                }
             }
         }
         messages += 1;

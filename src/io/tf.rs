@@ -163,8 +163,19 @@ impl Buffer {
         tf: Transform,
         is_static: bool,
     ) {
-        let e = self.edges.entry(clean(child).to_string()).or_default();
-        e.parent = clean(parent).to_string();
+        // An edge seen before is updated in place (no allocation per sample).
+        let child = clean(child);
+        if !self.edges.contains_key(child) {
+            self.edges.insert(child.to_string(), Default::default());
+        }
+        let Some(e) = self.edges.get_mut(child) else {
+            return;
+        };
+        let parent = clean(parent);
+        if e.parent != parent {
+            e.parent.clear();
+            e.parent.push_str(parent);
+        }
         // A frame republished the other way (static <-> dynamic) starts over.
         if e.is_static != is_static {
             e.samples.clear();
@@ -276,9 +287,112 @@ impl Buffer {
 }
 
 /// Decodes `tf2_msgs/TFMessage` payloads into (parent, child, stamp ns, transform).
+///
+/// The field layout is resolved once per channel; each payload is decoded
+/// into the tree of the one before and its transforms into the items of
+/// the one before (their strings reused), so a steady stream of transforms
+/// decodes without allocating.
 #[derive(Debug, Clone)]
 pub struct TfDecoder {
     decoder: Decoder,
+    /// The layout, or the first field it lacks (reported per message).
+    layout: Result<TfLayout, &'static str>,
+    /// The `transforms` field (also when an inner field is missing).
+    transforms: Option<usize>,
+    tree: Value,
+    items: Vec<TfItem>,
+    len: usize,
+}
+
+/// One transform of a message.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TfItem {
+    /// `header.frame_id`.
+    pub parent: String,
+    /// `child_frame_id`.
+    pub child: String,
+    /// `header.stamp`, ns.
+    pub stamp_ns: i64,
+    /// The transform.
+    pub tf: Transform,
+}
+
+impl Default for Transform {
+    fn default() -> Self {
+        Self {
+            t: [0.0; 3],
+            q: [0.0, 0.0, 0.0, 1.0],
+        }
+    }
+}
+
+/// Field indices of a TFMessage's types.
+#[derive(Debug, Clone, Copy)]
+struct TfLayout {
+    transforms: usize,
+    header: usize,
+    child: usize,
+    transform: usize,
+    stamp: usize,
+    frame_id: usize,
+    /// `sec` and `nanosec` (or ROS 1's `nsec`) of a stamp message; None for
+    /// ROS 1's `time`.
+    sec: Option<usize>,
+    nsec: Option<usize>,
+    translation: usize,
+    rotation: usize,
+    xyz: [Option<usize>; 3],
+    xyzw: [Option<usize>; 4],
+}
+
+impl TfLayout {
+    fn of(s: &Schema) -> Result<Self, &'static str> {
+        use super::msg::schema::Elem;
+        let msg =
+            |ty: usize, name: &str, what: &'static str| -> Result<(usize, usize), &'static str> {
+                let (i, f) = s.types[ty].field(name).ok_or(what)?;
+                match f.elem {
+                    Elem::Msg(m) => Ok((i, m)),
+                    Elem::Prim(_) => Ok((i, usize::MAX)),
+                }
+            };
+        let index = |ty: usize, name: &str| {
+            (ty != usize::MAX)
+                .then(|| s.types[ty].field(name).map(|(i, _)| i))
+                .flatten()
+        };
+        let (transforms, tst) = msg(Schema::ROOT, "transforms", "transforms")?;
+        if tst == usize::MAX {
+            return Err("transforms");
+        }
+        let (header, ht) = msg(tst, "header", "header")?;
+        if ht == usize::MAX {
+            return Err("header");
+        }
+        let (stamp, stt) = msg(ht, "stamp", "header.stamp")?;
+        let (frame_id, _) = msg(ht, "frame_id", "header.frame_id")?;
+        let (child, _) = msg(tst, "child_frame_id", "child_frame_id")?;
+        let (transform, tft) = msg(tst, "transform", "transform")?;
+        if tft == usize::MAX {
+            return Err("transform");
+        }
+        let (translation, trt) = msg(tft, "translation", "transform.translation")?;
+        let (rotation, rot) = msg(tft, "rotation", "transform.rotation")?;
+        Ok(Self {
+            transforms,
+            header,
+            child,
+            transform,
+            stamp,
+            frame_id,
+            sec: index(stt, "sec"),
+            nsec: index(stt, "nanosec").or_else(|| index(stt, "nsec")),
+            translation,
+            rotation,
+            xyz: ["x", "y", "z"].map(|n| index(trt, n)),
+            xyzw: ["x", "y", "z", "w"].map(|n| index(rot, n)),
+        })
+    }
 }
 
 impl TfDecoder {
@@ -290,66 +404,98 @@ impl TfDecoder {
     ) -> Result<Self, super::msg::schema::SchemaError> {
         let s = Schema::parse_dialect(type_name, text, wire.dialect())?;
         let need = Need::all(&s);
+        let layout = TfLayout::of(&s);
+        let transforms = match s.root().field("transforms") {
+            Some((i, f)) if matches!(f.elem, super::msg::schema::Elem::Msg(_)) => Some(i),
+            _ => None,
+        };
         Ok(Self {
             decoder: Decoder::new(s, need, wire, 10_000),
+            layout,
+            transforms,
+            tree: Value::Skipped,
+            items: Vec::new(),
+            len: 0,
         })
     }
 
-    /// The transforms of one message.
-    pub fn decode(
-        &self,
-        payload: &[u8],
-    ) -> Result<Vec<(String, String, i64, Transform)>, super::msg::decode::DecodeError> {
-        let s = self.decoder.schema();
-        let v = self.decoder.decode(payload)?;
+    /// The transforms of one message (valid until the next call).
+    pub fn decode(&mut self, payload: &[u8]) -> Result<&[TfItem], super::msg::decode::DecodeError> {
+        self.decoder.decode_into(payload, &mut self.tree)?;
         let bad = |what: &str| super::msg::decode::DecodeError {
             offset: 0,
             field: what.to_string(),
             reason: "not a tf2_msgs/TFMessage field layout".into(),
         };
-        let field = |v: &Value, ty: usize, name: &str| -> Option<(Value, usize)> {
-            let (i, f) = s.types[ty].field(name)?;
-            let Value::Msg(fs) = v else { return None };
-            let t = match f.elem {
-                super::msg::schema::Elem::Msg(m) => m,
-                super::msg::schema::Elem::Prim(_) => usize::MAX,
-            };
-            Some((fs.get(i)?.clone(), t))
+        fn msg(v: &Value) -> Option<&[Value]> {
+            match v {
+                Value::Msg(f) => Some(f.as_slice()),
+                _ => None,
+            }
+        }
+        let num = |f: &[Value], i: Option<usize>| i.and_then(|i| f.get(i)?.as_f64());
+        let transforms = match &self.layout {
+            Ok(l) => Some(l.transforms),
+            Err(_) => self.transforms,
         };
-        let num =
-            |v: &Value, ty: usize, name: &str| field(v, ty, name).and_then(|(x, _)| x.as_f64());
-        let (arr, tst) = field(&v, Schema::ROOT, "transforms").ok_or_else(|| bad("transforms"))?;
-        let Value::Array(items) = arr else {
-            return Err(bad("transforms"));
+        let items = match transforms.and_then(|t| msg(&self.tree)?.get(t)) {
+            Some(Value::Array(items)) => items,
+            _ => return Err(bad("transforms")),
         };
-        let mut out = Vec::with_capacity(items.len());
-        for it in &items {
-            let (h, ht) = field(it, tst, "header").ok_or_else(|| bad("header"))?;
-            let (stamp, stt) = field(&h, ht, "stamp").ok_or_else(|| bad("header.stamp"))?;
-            let ns = match &stamp {
-                Value::Nanos(n) => *n,
-                _ => {
-                    (num(&stamp, stt, "sec").unwrap_or(0.0) as i64) * 1_000_000_000
-                        + num(&stamp, stt, "nanosec")
-                            .or_else(|| num(&stamp, stt, "nsec"))
-                            .unwrap_or(0.0) as i64
+        self.len = 0;
+        if items.is_empty() {
+            return Ok(&[]);
+        }
+        // A layout without one of the inner fields fails on the first transform.
+        let l = self.layout.map_err(bad)?;
+        for it in items {
+            let it = msg(it).ok_or_else(|| bad("header"))?;
+            let h = it
+                .get(l.header)
+                .and_then(msg)
+                .ok_or_else(|| bad("header"))?;
+            let stamp_ns = match h.get(l.stamp) {
+                Some(Value::Nanos(n)) => *n,
+                Some(Value::Msg(st)) => {
+                    (num(st, l.sec).unwrap_or(0.0) as i64) * 1_000_000_000
+                        + num(st, l.nsec).unwrap_or(0.0) as i64
                 }
+                Some(_) => 0,
+                None => return Err(bad("header.stamp")),
             };
-            let Some((Value::Str(parent), _)) = field(&h, ht, "frame_id") else {
+            let Some(Value::Str(parent)) = h.get(l.frame_id) else {
                 return Err(bad("header.frame_id"));
             };
-            let Some((Value::Str(child), _)) = field(it, tst, "child_frame_id") else {
+            let Some(Value::Str(child)) = it.get(l.child) else {
                 return Err(bad("child_frame_id"));
             };
-            let (tf, tft) = field(it, tst, "transform").ok_or_else(|| bad("transform"))?;
-            let (tr, trt) =
-                field(&tf, tft, "translation").ok_or_else(|| bad("transform.translation"))?;
-            let (ro, rot) = field(&tf, tft, "rotation").ok_or_else(|| bad("transform.rotation"))?;
-            let t = ["x", "y", "z"].map(|n| num(&tr, trt, n).unwrap_or(f64::NAN));
-            let q = ["x", "y", "z", "w"].map(|n| num(&ro, rot, n).unwrap_or(f64::NAN));
-            out.push((parent, child, ns, Transform::new(t, q)));
+            let tf = it
+                .get(l.transform)
+                .and_then(msg)
+                .ok_or_else(|| bad("transform"))?;
+            let tr = tf
+                .get(l.translation)
+                .and_then(msg)
+                .ok_or_else(|| bad("transform.translation"))?;
+            let ro = tf
+                .get(l.rotation)
+                .and_then(msg)
+                .ok_or_else(|| bad("transform.rotation"))?;
+            let t = l.xyz.map(|i| num(tr, i).unwrap_or(f64::NAN));
+            let q = l.xyzw.map(|i| num(ro, i).unwrap_or(f64::NAN));
+            if self.items.len() == self.len {
+                self.items.push(TfItem::default());
+            }
+            let out = &mut self.items[self.len];
+            out.parent.clear();
+            out.parent.push_str(parent);
+            out.child.clear();
+            out.child.push_str(child);
+            out.stamp_ns = stamp_ns;
+            out.tf = Transform::new(t, q);
+            self.len += 1;
         }
-        Ok(out)
+        Ok(&self.items[..self.len])
     }
 }
 

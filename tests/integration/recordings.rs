@@ -463,3 +463,39 @@ fn the_read_paths_allocate_nothing_per_message() {
         "schema-driven path: {dynamic} allocations per message"
     );
 }
+
+/// The TF decoder decodes a steady stream of transforms (the shipped
+/// recorded cell's /tf, four frames at 125 Hz) without allocating: each
+/// message goes into the tree and the items of the one before.
+#[test]
+fn tf_messages_decode_without_allocating() {
+    use coworker::io::msg::decode::Wire;
+    use coworker::io::tf::TfDecoder;
+    let file = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("datasets/recorded-cell/A/trial_10.record/trial_10.record_0.mcap");
+    let mut payloads: Vec<Vec<u8>> = Vec::new();
+    let mut schema = None;
+    coworker::io::recording::for_each_topic_message(&file, 1 << 30, |ch, _, data| {
+        if ch.topic == "/tf" {
+            schema.get_or_insert_with(|| (ch.schema_name.clone(), ch.schema_text.clone()));
+            payloads.push(data.to_vec());
+        }
+        Ok(())
+    })
+    .expect("read");
+    let (name, text) = schema.expect("a /tf channel");
+    assert!(payloads.len() > 1000, "{} /tf messages", payloads.len());
+    let mut d = TfDecoder::new(&name, &text, Wire::Cdr).expect("decoder");
+    let first = d.decode(&payloads[0]).expect("decodes").to_vec();
+    assert!(!first.is_empty() && !first[0].child.is_empty(), "{first:?}");
+    let before = super::alloc_count::this_thread();
+    let mut transforms = 0;
+    for p in &payloads[1..] {
+        let items = d.decode(p).expect("decodes");
+        transforms += items.len();
+        assert!(items.iter().all(|it| it.tf.t.iter().all(|v| v.is_finite())));
+    }
+    let per = (super::alloc_count::this_thread() - before) as f64 / (payloads.len() - 1) as f64;
+    assert!(transforms >= payloads.len() - 1);
+    assert!(per < 0.01, "{per} allocations per /tf message");
+}
