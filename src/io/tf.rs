@@ -234,24 +234,29 @@ impl Buffer {
         }
     }
 
-    /// `frame` and its ancestors up to the tree's root.
-    fn ancestors(&self, frame: &str) -> Vec<String> {
-        let mut v = vec![clean(frame).to_string()];
-        while v.len() < 64 {
-            match self.edges.get(v.last().expect("non-empty")) {
-                Some(e) => v.push(e.parent.clone()),
+    /// `frame` and its ancestors up to the tree's root (at most 64), into
+    /// `out` (no allocation: a lookup at every stamp stays cheap); their count.
+    fn ancestors<'a>(&'a self, frame: &'a str, out: &mut [&'a str; 64]) -> usize {
+        out[0] = clean(frame);
+        let mut n = 1;
+        while n < out.len() {
+            match self.edges.get(out[n - 1]) {
+                Some(e) => {
+                    out[n] = e.parent.as_str();
+                    n += 1;
+                }
                 None => break,
             }
         }
-        v
+        n
     }
 
     /// `frame` -> `up` (an ancestor of it) at `t_ns`, composing only the
     /// edges between them.
-    fn up_to(&self, chain: &[String], up: &str, t_ns: i64) -> Result<Transform, TfError> {
+    fn up_to(&self, chain: &[&str], up: &str, t_ns: i64) -> Result<Transform, TfError> {
         let mut acc = Transform::IDENTITY;
-        for f in chain.iter().take_while(|f| f.as_str() != up) {
-            let e = &self.edges[f];
+        for f in chain.iter().take_while(|f| **f != up) {
+            let e = &self.edges[*f];
             acc = self.edge_at(f, e, t_ns)?.then(&acc);
         }
         Ok(acc)
@@ -263,7 +268,10 @@ impl Buffer {
         if clean(to) == clean(from) {
             return Ok(Transform::IDENTITY);
         }
-        let (ca, cb) = (self.ancestors(from), self.ancestors(to));
+        let (mut ba, mut bb) = ([""; 64], [""; 64]);
+        let na = self.ancestors(from, &mut ba);
+        let nb = self.ancestors(to, &mut bb);
+        let (ca, cb) = (&ba[..na], &bb[..nb]);
         let known = |f: &str| {
             self.edges.contains_key(clean(f)) || self.edges.values().any(|e| e.parent == clean(f))
         };
@@ -280,8 +288,8 @@ impl Buffer {
                 },
             });
         };
-        let a = self.up_to(&ca, common, t_ns)?;
-        let b = self.up_to(&cb, common, t_ns)?;
+        let a = self.up_to(ca, common, t_ns)?;
+        let b = self.up_to(cb, common, t_ns)?;
         Ok(b.inverse().then(&a))
     }
 }
