@@ -327,10 +327,7 @@ pub struct TfItem {
 
 impl Default for Transform {
     fn default() -> Self {
-        Self {
-            t: [0.0; 3],
-            q: [0.0, 0.0, 0.0, 1.0],
-        }
+        Self::IDENTITY
     }
 }
 
