@@ -3,7 +3,7 @@
 //! from B's trials 1-9 by Alg. 2 (as `run` learns it) - the predictor online (adaptive rollout), a planner
 //! solve every sensor step (30 ms), the 1 kHz control and RK4 dynamics.
 //! Real-time factor = 15.9 s / the time per iteration. Variants: the basin
-//! guard every 5 sensor steps (the default), every 20, and off.
+//! guard every 5 sensor steps, every 10 (the default), every 20, and off.
 
 use coworker::io::recording::{read_worker, ReadOptions};
 use coworker::plan::receding::Planner;
@@ -47,6 +47,7 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     for (name, guard, every) in [
         ("guard_every_5", true, 5),
+        ("guard_every_10", true, 10),
         ("guard_every_20", true, 20),
         ("no_basin_guard", false, 5),
     ] {

@@ -487,7 +487,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
                 learn_online: false,
                 separation_m: None,
                 sigma_const_m: None,
-                guard_every: 5,
+                guard_every: crate::plan::receding::DEFAULT_GUARD_EVERY,
                 timings: false,
                 force: true,
             };

@@ -19,6 +19,12 @@ use crate::cell::Cell;
 use crate::predict::gmr::Step;
 use nalgebra::Vector2;
 
+/// The basin guard's period in sensor steps in `simulate` and `run` (0.3 s
+/// at 33 Hz): every 10 steps gives the main job's deliveries, distances and
+/// findings within the solver's noise band of every 5 (docs/findings.md, "How
+/// much of the count is the solver's noise") at 15 % fewer instructions.
+pub const DEFAULT_GUARD_EVERY: usize = 10;
+
 /// Decrement tolerance (relative to |J|) of the basin guard's candidate
 /// solves before the winner is polished.
 const GUARD_TOLERANCE: f64 = 1e-6;

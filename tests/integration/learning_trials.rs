@@ -82,7 +82,7 @@ fn waiting(
     track: &Resampled,
 ) -> Vec<Option<f64>> {
     let mut planner = Planner::new(cell, Avoidance::Predicted, SolveOptions::closed_loop(), 0);
-    planner.set_guard_every(5);
+    planner.set_guard_every(coworker::plan::receding::DEFAULT_GUARD_EVERY);
     let run = simulate(
         predictor,
         f,

@@ -41,7 +41,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub learn_online: bool,
     /// Run the basin guard's extra starts every N sensor steps (and on a new target, a non-converged warm solve or an active joint limit).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = coworker::plan::receding::DEFAULT_GUARD_EVERY)]
     pub guard_every: usize,
     /// Record solve wall times in simulate-summary.json (output then differs run to run).
     #[arg(long)]
