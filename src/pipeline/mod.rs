@@ -289,8 +289,13 @@ pub fn load_cell(path: Option<&Path>) -> Result<Cell> {
 #[derive(Debug, Clone, Default)]
 pub struct Lines {
     log: Option<std::sync::Arc<std::sync::Mutex<std::fs::File>>>,
+    /// Lines held back for [`Lines::release`] (a unit run in parallel with
+    /// others keeps its lines together), each with whether it is a note.
+    held: Option<HeldLines>,
     verbose: bool,
 }
+
+type HeldLines = std::sync::Arc<std::sync::Mutex<Vec<(bool, String)>>>;
 
 impl Lines {
     /// Lines appended to `path` (created if missing, so a rerun or a
@@ -303,8 +308,45 @@ impl Lines {
             .with_context(|| format!("opening {}", path.display()))?;
         Ok(Self {
             log: Some(std::sync::Arc::new(std::sync::Mutex::new(f))),
+            held: None,
             verbose,
         })
+    }
+
+    /// Lines that are held until [`Lines::release`] writes them, in order,
+    /// to `self`'s destination.
+    pub fn held(&self) -> Self {
+        Self {
+            log: None,
+            held: Some(Default::default()),
+            verbose: false,
+        }
+    }
+
+    /// Writes the lines `held` has held (see [`Lines::held`]) through `self`.
+    pub fn release(&self, held: &Lines) {
+        let lines = held
+            .held
+            .as_ref()
+            .and_then(|h| h.lock().ok().map(|mut v| std::mem::take(&mut *v)))
+            .unwrap_or_default();
+        for (note, s) in lines {
+            if note {
+                self.err(&s);
+            } else {
+                self.out(&s);
+            }
+        }
+    }
+
+    fn hold(&self, note: bool, s: &str) -> bool {
+        let Some(h) = &self.held else {
+            return false;
+        };
+        if let Ok(mut v) = h.lock() {
+            v.push((note, s.to_string()));
+        }
+        true
     }
 
     fn logged(&self, s: &str) -> bool {
@@ -323,14 +365,14 @@ impl Lines {
 
     /// A result line (stdout when run alone).
     pub fn out(&self, s: &str) {
-        if !self.logged(s) {
+        if !self.hold(false, s) && !self.logged(s) {
             println!("{s}");
         }
     }
 
     /// A note or warning (stderr when run alone).
     pub fn err(&self, s: &str) {
-        if !self.logged(s) {
+        if !self.hold(true, s) && !self.logged(s) {
             eprintln!("{s}");
         }
     }

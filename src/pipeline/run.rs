@@ -381,6 +381,9 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
     let mut all_keys: Vec<String> = Vec::new();
 
     stage("learn");
+    // The participants not up to date learn in parallel, each unit's lines
+    // held and written in participant order.
+    let mut learning = Vec::new();
     for p in &mine {
         let (unit, k) = (format!("{p}/learn"), key(p, "learn"));
         all_keys.push(k.clone());
@@ -399,26 +402,36 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             continue;
         }
         stages.start(&unit)?;
-        let o = super::learn::run(
-            &Learn {
-                dataset: a.dataset.clone(),
-                participant: Some(p.clone()),
-                trials: None,
-                out: out.join("models"),
-                cell: Some(cell_path.clone()),
-                seed: a.seed,
-                init_components: 12,
-                learner: a.learner,
-                batch: false,
-                force: true,
-                allow_outside_paths: a.allow_outside_paths,
-                worker: a.worker.clone(),
-                lines: lines.clone(),
-            },
-            &Quiet,
-        )?;
+        learning.push((unit, k, p.clone(), lines.held()));
+    }
+    let learned: Vec<Result<Outcome>> = learning
+        .par_iter()
+        .map(|(_, _, p, held)| {
+            super::learn::run(
+                &Learn {
+                    dataset: a.dataset.clone(),
+                    participant: Some(p.clone()),
+                    trials: None,
+                    out: out.join("models"),
+                    cell: Some(cell_path.clone()),
+                    seed: a.seed,
+                    init_components: 12,
+                    learner: a.learner,
+                    batch: false,
+                    force: true,
+                    allow_outside_paths: a.allow_outside_paths,
+                    worker: a.worker.clone(),
+                    lines: held.clone(),
+                },
+                &Quiet,
+            )
+        })
+        .collect();
+    for ((unit, k, _, held), o) in learning.iter().zip(learned) {
+        lines.release(held);
+        let o = o?;
         note(&mut warned, o);
-        stages.finish(&unit, &k, o)?;
+        stages.finish(unit, k, o)?;
         computed += 1;
     }
     let mut sims = Vec::new();

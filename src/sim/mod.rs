@@ -70,6 +70,39 @@ use crate::track::{Resampled, Segment};
 use cause::{Cause, DeliveryDiag, Ending};
 use nalgebra::{Vector2, Vector4};
 
+/// The largest standard deviation of a forecast: the square root of the
+/// largest eigenvalue over its steps' covariances (nalgebra's symmetric
+/// eigenvalues, floored at 0). The closed form of a 2x2 eigenvalue picks the
+/// steps that can hold the largest (within 1e-9 of the covariances' scale,
+/// far beyond either method's rounding); only those are decomposed, so the
+/// result is the same to the bit as decomposing every step.
+pub fn largest_std(forecast: &[crate::predict::gmr::Step]) -> f64 {
+    let exact = |c: &nalgebra::Matrix2<f64>| c.symmetric_eigenvalues().max().max(0.0).sqrt();
+    let closed = |c: &nalgebra::Matrix2<f64>| {
+        let (a, d, b) = (c[(0, 0)], c[(1, 1)], c[(1, 0)]);
+        let h = 0.5 * (a - d);
+        0.5 * (a + d) + (h * h + b * b).sqrt()
+    };
+    let top = forecast
+        .iter()
+        .map(|s| closed(&s.cov))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let scale = forecast.iter().map(|s| s.cov.amax()).fold(0.0, f64::max);
+    if !(top.is_finite() && scale.is_finite()) {
+        return forecast.iter().map(|s| exact(&s.cov)).fold(0.0, f64::max);
+    }
+    let floor = top - 1e-9 * scale;
+    forecast
+        .iter()
+        // (A NaN step is kept: decomposed, it adds 0 as before.)
+        .filter(|s| {
+            let v = closed(&s.cov);
+            v.is_nan() || v >= floor
+        })
+        .map(|s| exact(&s.cov))
+        .fold(0.0, f64::max)
+}
+
 /// What the robot is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RobotState {
@@ -987,13 +1020,7 @@ impl<'a> Loop<'a> {
     /// mean and the largest predicted standard deviation over the horizon.
     fn row_prediction(&self, have: bool) -> (Option<Vector2<f64>>, Option<f64>) {
         let pred = have.then(|| self.op.rollout()[0].mean);
-        let sigma = have.then(|| {
-            self.op
-                .rollout()
-                .iter()
-                .map(|s| s.cov.symmetric_eigenvalues().max().max(0.0).sqrt())
-                .fold(0.0, f64::max)
-        });
+        let sigma = have.then(|| largest_std(self.op.rollout()));
         (pred, sigma)
     }
 
@@ -1267,6 +1294,63 @@ mod tests {
     use super::*;
     use crate::plan::solver::SolveOptions;
     use crate::plan::Avoidance;
+    use crate::predict::gmr::Step;
+    use nalgebra::Matrix2;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(512))]
+        /// `largest_std` equals decomposing every step, to the bit: on
+        /// random covariances, near ties (one matrix rotated, so the same
+        /// eigenvalues from other entries, and scaled by a few ulps),
+        /// indefinite ones, zeros and NaNs.
+        #[test]
+        fn the_largest_std_equals_decomposing_every_step(
+            n in 1usize..80, seed in 0u64..100_000, kind in 0usize..5,
+        ) {
+            let mut s = seed.wrapping_mul(2862933555777941757).wrapping_add(3037000493);
+            let mut rnd = move || {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (s >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let base = {
+                let (a, b, r) = (0.3 * rnd(), 0.3 * rnd(), 2.0 * rnd() - 1.0);
+                Matrix2::new(a * a, r * a * b, r * a * b, b * b)
+            };
+            let forecast: Vec<Step> = (0..n)
+                .map(|k| {
+                    let cov = match kind {
+                        0 => {
+                            let (a, b, r) = (rnd(), rnd(), 2.0 * rnd() - 1.0);
+                            Matrix2::new(a * a, r * a * b, r * a * b, b * b)
+                        }
+                        1 => {
+                            let t = 6.3 * rnd();
+                            let q = Matrix2::new(t.cos(), -t.sin(), t.sin(), t.cos());
+                            let c = q * base * q.transpose();
+                            (c + c.transpose()) * 0.5
+                        }
+                        2 => base * (1.0 + (k % 5) as f64 * f64::EPSILON),
+                        3 => {
+                            let (a, b) = (rnd() - 0.5, rnd() - 0.5);
+                            Matrix2::new(a, b, b, rnd() - 0.5)
+                        }
+                        _ => match k % 7 {
+                            0 => Matrix2::zeros(),
+                            1 => Matrix2::new(f64::NAN, 0.0, 0.0, 1.0),
+                            _ => base,
+                        },
+                    };
+                    Step { mean: Vector2::zeros(), cov }
+                })
+                .collect();
+            let every = forecast
+                .iter()
+                .map(|s| s.cov.symmetric_eigenvalues().max().max(0.0).sqrt())
+                .fold(0.0, f64::max);
+            prop_assert_eq!(largest_std(&forecast).to_bits(), every.to_bits());
+        }
+    }
 
     /// The worker is at Task 1 for three samples and then at Task 2: no
     /// movement from home could have finished, and the delivery says so.
