@@ -12,8 +12,12 @@ use super::{Mode, ModelInputs, ModelRun, Outcome};
 use crate::io::manifest::InputRef;
 use crate::io::table::{write_csv, write_parquet};
 use crate::predict::baselines::{Anchor, KalmanCv, WindowCv};
-use crate::predict::model::{evaluate, Accuracy, ConstantVelocity, Metrics};
+use crate::predict::gmr::{Compiled, RolloutMode};
+use crate::predict::model::{
+    evaluate, Accuracy, Adaptive, Calibrated, Calibration, ConstantVelocity, GmrForecaster, Metrics,
+};
 use crate::predict::online;
+use crate::predict::tape::{Recorder, Replayer};
 use crate::track::Resampled;
 use anyhow::Result;
 use polars::prelude::Column;
@@ -100,6 +104,10 @@ pub fn run(a: &Predict) -> Result<Outcome> {
     .filter(|&m| m != mode && !untrained)
     .map(|m| Ok((m, super::forecaster(predictor, calibration, m, cell)?)))
     .collect::<Result<Vec<_>>>()?;
+    let both = |m: Mode| others.iter().any(|(o, _)| *o == m);
+    let shared_mm = (both(Mode::Calibrated) && both(Mode::Adaptive))
+        .then(|| predictor.gmr.compile(1e-9))
+        .transpose()?;
     let names: Vec<String> = cell.positions().iter().map(|p| p.name.clone()).collect();
     let (mut rows, mut json) = (Vec::new(), Vec::new());
     let mut totals: Vec<(String, Accuracy)> = Vec::new();
@@ -159,8 +167,18 @@ pub fn run(a: &Predict) -> Result<Outcome> {
             .count() as f64
             / abn.len().max(1) as f64;
         let mut per = vec![(label.clone(), r.accuracy.clone())];
+        // The calibrated and adaptive rows scale the same moment-matching
+        // rollouts: when both are scored, each anchor's is computed once.
+        let shared = shared_mm
+            .as_ref()
+            .map(|c| calibrated_and_adaptive(c, calibration, &track, t_p));
         for (m, g) in others.iter_mut() {
-            per.push((format!("gmr_{m:?}"), evaluate(g.as_mut(), &track, t_p, 1)));
+            let acc = match (*m, &shared) {
+                (Mode::Calibrated, Some((c, _))) => c.clone(),
+                (Mode::Adaptive, Some((_, ad))) => ad.clone(),
+                _ => evaluate(g.as_mut(), &track, t_p, 1),
+            };
+            per.push((format!("gmr_{m:?}"), acc));
         }
         per.push((
             "constant_velocity".to_string(),
@@ -302,4 +320,63 @@ fn row(
         o(abn.map(|a| a.1)),
         o(abn.map(|a| a.2)),
     ]
+}
+
+/// The `calibrated` and `adaptive` rows of one track from a single
+/// moment-matching rollout per anchor: the calibrated evaluation records the
+/// rollouts it scales, the adaptive one replays them (the same calls, so the
+/// same values as two separate forecasters).
+fn calibrated_and_adaptive(
+    compiled: &Compiled,
+    calibration: Option<&Calibration>,
+    track: &Resampled,
+    t_p: usize,
+) -> (Accuracy, Accuracy) {
+    let mut mm = GmrForecaster {
+        compiled: compiled.clone(),
+        mode: RolloutMode::MomentMatching,
+    };
+    let mut cal = Calibrated::new(Recorder::new(&mut mm), calibration);
+    let calibrated = evaluate(&mut cal, track, t_p, 1);
+    let tape = cal.inner.into_tape();
+    let mut live = GmrForecaster {
+        compiled: compiled.clone(),
+        mode: RolloutMode::MomentMatching,
+    };
+    let mut ad = Adaptive::new(Replayer::new(&mut live, &tape));
+    let adaptive = evaluate(&mut ad, track, t_p, 1);
+    (calibrated, adaptive)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shared rollouts give the rows two separate forecasters give,
+    /// with and without a calibration, and the adaptive row is not the
+    /// calibrated one (the replay feeds each wrapper its own scaling).
+    #[test]
+    fn calibrated_and_adaptive_rows_equal_separate_forecasters() {
+        let (cell, tr, pred, _) = crate::predict::online::walk_fixture(60);
+        let t_p = cell.params().predictor.t_p_steps;
+        let compiled = pred.gmr.compile(1e-9).expect("compile");
+        let mm = || GmrForecaster {
+            compiled: compiled.clone(),
+            mode: RolloutMode::MomentMatching,
+        };
+        let scaled = Calibration {
+            quantile: 0.9,
+            scale: (0..t_p).map(|h| 1.0 + 0.05 * h as f64).collect(),
+            samples: 100,
+            regions: (0..t_p).map(|_| [1.4, 4.6, 6.0]).collect(),
+        };
+        for c in [None, Some(&scaled)] {
+            let (cal, ad) = calibrated_and_adaptive(&compiled, c, &tr, t_p);
+            assert_eq!(cal, evaluate(&mut Calibrated::new(mm(), c), &tr, t_p, 1));
+            assert_eq!(ad, evaluate(&mut Adaptive::new(mm()), &tr, t_p, 1));
+            assert!(cal.anchors() > 100, "{}", cal.anchors());
+        }
+        let (cal, ad) = calibrated_and_adaptive(&compiled, Some(&scaled), &tr, t_p);
+        assert_ne!(cal, ad);
+    }
 }
