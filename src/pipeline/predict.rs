@@ -17,7 +17,7 @@ use crate::predict::model::{
     evaluate, Accuracy, Adaptive, Calibrated, Calibration, ConstantVelocity, GmrForecaster, Metrics,
 };
 use crate::predict::online;
-use crate::predict::tape::{Recorder, Replayer};
+use crate::predict::tape::{PrefixReplayer, Recorder, Replayer, Tape};
 use crate::track::Resampled;
 use anyhow::Result;
 use polars::prelude::Column;
@@ -122,14 +122,17 @@ pub fn run(a: &Predict) -> Result<Outcome> {
                 .and_then(|sg| names.iter().position(|n| *n == sg.task))
         };
         let has_truth = !t.segments.is_empty();
-        let r = online::run(
-            predictor,
-            f.as_mut(),
-            &track,
-            cell,
-            has_truth.then_some(&truth as &dyn Fn(f64) -> Option<usize>),
-            a.table_stride,
-        );
+        // With moment matching as the causal mode its rollouts are recorded:
+        // the calibrated and adaptive rows below scale the same ones.
+        let truth = has_truth.then_some(&truth as &dyn Fn(f64) -> Option<usize>);
+        let (r, causal_mm) = if shared_mm.is_some() && mode == Mode::MomentMatching {
+            let mut rec = Recorder::new(f.as_mut());
+            let r = online::run(predictor, &mut rec, &track, cell, truth, a.table_stride);
+            (r, Some(rec.into_tape()))
+        } else {
+            let r = online::run(predictor, f.as_mut(), &track, cell, truth, a.table_stride);
+            (r, None)
+        };
         let tb = &r.table;
         let cols = vec![
             Column::new("t_s".into(), &tb.t_s),
@@ -171,7 +174,7 @@ pub fn run(a: &Predict) -> Result<Outcome> {
         // rollouts: when both are scored, each anchor's is computed once.
         let shared = shared_mm
             .as_ref()
-            .map(|c| calibrated_and_adaptive(c, calibration, &track, t_p));
+            .map(|c| calibrated_and_adaptive(c, calibration, &track, t_p, causal_mm.as_ref()));
         for (m, g) in others.iter_mut() {
             let acc = match (*m, &shared) {
                 (Mode::Calibrated, Some((c, _))) => c.clone(),
@@ -325,18 +328,24 @@ fn row(
 /// The `calibrated` and `adaptive` rows of one track from a single
 /// moment-matching rollout per anchor: the calibrated evaluation records the
 /// rollouts it scales, the adaptive one replays them (the same calls, so the
-/// same values as two separate forecasters).
+/// same values as two separate forecasters). With `causal`, the causal
+/// run's moment-matching rollouts of the same track, the calibrated
+/// evaluation takes its rollouts from there (each the first steps of the
+/// causal run's at the same anchor).
 fn calibrated_and_adaptive(
     compiled: &Compiled,
     calibration: Option<&Calibration>,
     track: &Resampled,
     t_p: usize,
+    causal: Option<&Tape>,
 ) -> (Accuracy, Accuracy) {
     let mut mm = GmrForecaster {
         compiled: compiled.clone(),
         mode: RolloutMode::MomentMatching,
     };
-    let mut cal = Calibrated::new(Recorder::new(&mut mm), calibration);
+    let empty = Tape::default();
+    let mut from_causal = PrefixReplayer::new(&mut mm, causal.unwrap_or(&empty));
+    let mut cal = Calibrated::new(Recorder::new(&mut from_causal), calibration);
     let calibrated = evaluate(&mut cal, track, t_p, 1);
     let tape = cal.inner.into_tape();
     let mut live = GmrForecaster {
@@ -370,13 +379,28 @@ mod tests {
             samples: 100,
             regions: (0..t_p).map(|_| [1.4, 4.6, 6.0]).collect(),
         };
+        // The causal run's moment-matching rollouts, as `run` records them.
+        let mut live = mm();
+        let mut rec = Recorder::new(&mut live);
+        online::run(&pred, &mut rec, &tr, &cell, None, 10);
+        let causal = rec.into_tape();
         for c in [None, Some(&scaled)] {
-            let (cal, ad) = calibrated_and_adaptive(&compiled, c, &tr, t_p);
-            assert_eq!(cal, evaluate(&mut Calibrated::new(mm(), c), &tr, t_p, 1));
-            assert_eq!(ad, evaluate(&mut Adaptive::new(mm()), &tr, t_p, 1));
-            assert!(cal.anchors() > 100, "{}", cal.anchors());
+            let cal_alone = evaluate(&mut Calibrated::new(mm(), c), &tr, t_p, 1);
+            let ad_alone = evaluate(&mut Adaptive::new(mm()), &tr, t_p, 1);
+            for tape in [None, Some(&causal)] {
+                let (cal, ad) = calibrated_and_adaptive(&compiled, c, &tr, t_p, tape);
+                assert_eq!(cal, cal_alone);
+                assert_eq!(ad, ad_alone);
+            }
+            assert!(cal_alone.anchors() > 100, "{}", cal_alone.anchors());
         }
-        let (cal, ad) = calibrated_and_adaptive(&compiled, Some(&scaled), &tr, t_p);
+        let (cal, ad) = calibrated_and_adaptive(&compiled, Some(&scaled), &tr, t_p, None);
         assert_ne!(cal, ad);
+        // Every calibrated call is served from the causal tape (each
+        // anchor's rollout is the first steps of the causal one).
+        let mut inner = mm();
+        let mut pr = PrefixReplayer::new(&mut inner, &causal);
+        let n = evaluate(&mut pr, &tr, t_p, 1).anchors();
+        assert_eq!(pr.served() as u64, n);
     }
 }

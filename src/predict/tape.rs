@@ -179,6 +179,65 @@ impl Forecaster for Replayer<'_> {
     }
 }
 
+/// Serves each call of a *stateless* forecaster (its answer depends on the
+/// call alone, as the compiled GMR's does) from a tape of the same
+/// forecaster's calls with full-length outputs: the next call on the tape,
+/// within a few, with the same history and at least as many steps gives its
+/// first steps (a rollout's steps do not depend on how many follow). Any
+/// other call is answered by `inner`. So the answers are always `inner`'s.
+pub struct PrefixReplayer<'a> {
+    inner: &'a mut dyn Forecaster,
+    tape: &'a Tape,
+    pos: usize,
+    served: usize,
+}
+
+/// How many tape calls [`PrefixReplayer`] looks past for a match (a causal
+/// evaluation skips each segment's last anchor, which has no later sample).
+const PREFIX_LOOKAHEAD: usize = 4;
+
+impl<'a> PrefixReplayer<'a> {
+    /// Replays `tape` for `inner`, which must be stateless.
+    pub fn new(inner: &'a mut dyn Forecaster, tape: &'a Tape) -> Self {
+        Self {
+            inner,
+            tape,
+            pos: 0,
+            served: 0,
+        }
+    }
+
+    /// Calls answered from the tape.
+    pub fn served(&self) -> usize {
+        self.served
+    }
+}
+
+impl Forecaster for PrefixReplayer<'_> {
+    fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
+        let end = (self.pos + PREFIX_LOOKAHEAD).min(self.tape.len());
+        for i in self.pos..end {
+            let (r, o) = self.tape.call(i);
+            if r == recent && o.len() >= out.len() {
+                out.copy_from_slice(&o[..out.len()]);
+                self.pos = i + 1;
+                self.served += 1;
+                return;
+            }
+        }
+        self.inner.forecast(recent, out);
+    }
+    fn history_len(&self) -> usize {
+        self.inner.history_len()
+    }
+    fn inflation(&self) -> f64 {
+        self.inner.inflation()
+    }
+    fn regions(&self) -> Option<&[[f64; 3]]> {
+        self.inner.regions()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
