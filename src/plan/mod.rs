@@ -995,7 +995,7 @@ pub(crate) mod tests {
 
     /// Uniform numbers in [-1, 1) from a 64-bit LCG seeded with `seed` (the
     /// property tests' controls, reproducible from the case's seed).
-    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+    pub(crate) fn uniform(seed: u64) -> impl FnMut() -> f64 {
         let mut s = seed;
         move || {
             s = s

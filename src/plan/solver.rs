@@ -742,26 +742,14 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
     let (side_a, side_v, side_p) = (&side_a[..n], &side_v[..=n], &side_p[..=n]);
     let (kff_all, kfb_all) = (&mut kff_all[..n], &mut kfb_all[..n]);
     let (da_all, dx_all) = (&mut da_all[..n], &mut dx_all[..=n]);
-    // State terms at k: smooth part plus the speed hinges on their sides.
+    // State terms at k: smooth part plus the hinges on their sides.
     let state_q = |k: usize| -> (Vector4<f64>, Matrix4<f64>) {
-        let mut q = sx[k];
-        let mut qq = sxx[k];
+        let (mut q, mut qq) = (sx[k], sxx[k]);
         if k >= 1 {
-            for i in 0..2 {
-                let s = side_v[k][i];
-                if s != 0 {
-                    let m = c.max_velocity[i];
-                    q[2 + i] += c.r_joint[i] * (x[k][2 + i] - f64::from(s) * m);
-                    qq[(2 + i, 2 + i)] += c.r_joint[i];
-                }
-                if let (Some([lo, hi]), sp) = (c.joint_limits, side_p[k][i]) {
-                    if sp != 0 {
-                        let bound = if sp > 0 { hi[i] } else { lo[i] };
-                        q[i] += c.r_joint[i] * (x[k][i] - bound);
-                        qq[(i, i)] += c.r_joint[i];
-                    }
-                }
-            }
+            active_state_hinges(c, &x[k], side_v[k], side_p[k], |i, g, h| {
+                q[i] += g;
+                qq[(i, i)] += h;
+            });
         }
         (q, qq)
     };
@@ -824,21 +812,10 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
             sxx[k][(3, 3)],
         ];
         if k >= 1 {
-            for i in 0..2 {
-                let s = side_v[k][i];
-                if s != 0 {
-                    let m = c.max_velocity[i];
-                    lx[2 + i] += c.r_joint[i] * (x[k][2 + i] - f64::from(s) * m);
-                    ld[2 + i] += c.r_joint[i];
-                }
-                if let (Some([lo, hi]), sp) = (c.joint_limits, side_p[k][i]) {
-                    if sp != 0 {
-                        let bound = if sp > 0 { hi[i] } else { lo[i] };
-                        lx[i] += c.r_joint[i] * (x[k][i] - bound);
-                        ld[i] += c.r_joint[i];
-                    }
-                }
-            }
+            active_state_hinges(c, &x[k], side_v[k], side_p[k], |i, g, h| {
+                lx[i] += g;
+                ld[i] += h;
+            });
         }
         let atv = [vx[0], vx[1], dt * vx[0] + vx[2], dt * vx[1] + vx[3]];
         vx = std::array::from_fn(|i| lx[i] + atv[i] + (qax[0][i] * kff[0] + qax[1][i] * kff[1]));
@@ -863,19 +840,60 @@ fn lq_step(p: &Problem, ws: &mut Workspace, mu: f64) -> bool {
             [e03, e13, e23, e33],
         ];
     }
-    dx_all[0] = State::zeros();
-    for k in 0..n {
-        let d = dx_all[k];
-        let da = kff_all[k] + kfb_all[k] * d;
-        da_all[k] = da;
-        dx_all[k + 1] = d + dt * Vector4::new(d[2], d[3], da.x, da.y);
-    }
+    lq_forward(dt, kff_all, kfb_all, da_all, dx_all);
     true
+}
+
+/// The joint-speed and joint-limit hinges active on their fixed sides at a
+/// state (k >= 1): `add(index, gradient, curvature)` for each, the speed
+/// hinge of joint i (index 2 + i) before its limit (index i).
+#[inline]
+fn active_state_hinges(
+    c: &super::CostParams,
+    x: &State,
+    side_v: [i8; 2],
+    side_p: [i8; 2],
+    mut add: impl FnMut(usize, f64, f64),
+) {
+    for i in 0..2 {
+        let s = side_v[i];
+        if s != 0 {
+            let m = c.max_velocity[i];
+            add(
+                2 + i,
+                c.r_joint[i] * (x[2 + i] - f64::from(s) * m),
+                c.r_joint[i],
+            );
+        }
+        if let (Some([lo, hi]), sp) = (c.joint_limits, side_p[i]) {
+            if sp != 0 {
+                let bound = if sp > 0 { hi[i] } else { lo[i] };
+                add(i, c.r_joint[i] * (x[i] - bound), c.r_joint[i]);
+            }
+        }
+    }
+}
+
+/// The LQ forward pass from the gains: `da` and `dx` from dx_0 = 0.
+fn lq_forward(
+    dt: f64,
+    kff: &[Vector2<f64>],
+    kfb: &[Matrix2x4<f64>],
+    da: &mut [Vector2<f64>],
+    dx: &mut [State],
+) {
+    dx[0] = State::zeros();
+    for k in 0..kff.len() {
+        let d = dx[k];
+        let a = kff[k] + kfb[k] * d;
+        da[k] = a;
+        dx[k + 1] = d + dt * Vector4::new(d[2], d[3], a.x, a.y);
+    }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::tests::{setup, walking_worker};
+    use super::super::tests::{setup, uniform, walking_worker};
     use super::*;
 
     fn home(arm: &crate::arm::Arm) -> State {
@@ -888,49 +906,18 @@ mod tests {
         let n = ws.len();
         let dt = p.dt;
         let c = p.cost;
-        // The buffers as slices of their exact lengths, so that the loops below
-        // index them without bounds checks.
-        let Workspace {
-            x,
-            a,
-            sx,
-            sxx,
-            side_a,
-            side_v,
-            side_p,
-            kff: kff_all,
-            kfb: kfb_all,
-            da: da_all,
-            dx: dx_all,
-            ..
-        } = ws;
-        let (x, a, sx, sxx) = (&x[..=n], &a[..n], &sx[..=n], &sxx[..=n]);
-        let (side_a, side_v, side_p) = (&side_a[..n], &side_v[..=n], &side_p[..=n]);
-        let (kff_all, kfb_all) = (&mut kff_all[..n], &mut kfb_all[..n]);
-        let (da_all, dx_all) = (&mut da_all[..n], &mut dx_all[..=n]);
-        // State terms at k: smooth part plus the speed hinges on their sides.
+        let (a, side_a) = (&ws.a, &ws.side_a);
         let state_q = |k: usize| -> (Vector4<f64>, Matrix4<f64>) {
-            let mut q = sx[k];
-            let mut qq = sxx[k];
+            let (mut q, mut qq) = (ws.sx[k], ws.sxx[k]);
             if k >= 1 {
-                for i in 0..2 {
-                    let s = side_v[k][i];
-                    if s != 0 {
-                        let m = c.max_velocity[i];
-                        q[2 + i] += c.r_joint[i] * (x[k][2 + i] - f64::from(s) * m);
-                        qq[(2 + i, 2 + i)] += c.r_joint[i];
-                    }
-                    if let (Some([lo, hi]), sp) = (c.joint_limits, side_p[k][i]) {
-                        if sp != 0 {
-                            let bound = if sp > 0 { hi[i] } else { lo[i] };
-                            q[i] += c.r_joint[i] * (x[k][i] - bound);
-                            qq[(i, i)] += c.r_joint[i];
-                        }
-                    }
-                }
+                active_state_hinges(c, &ws.x[k], ws.side_v[k], ws.side_p[k], |i, g, h| {
+                    q[i] += g;
+                    qq[(i, i)] += h;
+                });
             }
             (q, qq)
         };
+        let (mut kff_all, mut kfb_all) = (vec![Vector2::zeros(); n], vec![Matrix2x4::zeros(); n]);
         let (mut vx, mut vxx) = state_q(n);
         for k in (0..n).rev() {
             // A = [[I, dt I], [0, I]], B = [0; dt I], written out.
@@ -981,13 +968,9 @@ mod tests {
                 e03, e13, e23, e33,
             );
         }
-        dx_all[0] = State::zeros();
-        for k in 0..n {
-            let d = dx_all[k];
-            let da = kff_all[k] + kfb_all[k] * d;
-            da_all[k] = da;
-            dx_all[k + 1] = d + dt * Vector4::new(d[2], d[3], da.x, da.y);
-        }
+        ws.kff[..n].copy_from_slice(&kff_all);
+        ws.kfb[..n].copy_from_slice(&kfb_all);
+        lq_forward(dt, &kff_all, &kfb_all, &mut ws.da[..n], &mut ws.dx[..=n]);
         true
     }
 
@@ -1011,11 +994,7 @@ mod tests {
                 worker: &worker,
                 points: &pts,
             };
-            let mut r = seed;
-            let mut u = move || {
-                r = r.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((r >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-            };
+            let mut u = uniform(seed);
             let mut ws = Workspace::new(n);
             ws.resize(n);
             for k in 0..=n {
