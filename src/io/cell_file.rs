@@ -70,7 +70,8 @@ pub fn load(path: &Path) -> Result<Cell, CellFileError> {
         path: path.to_owned(),
         source,
     })?;
-    parse(&text, path)
+    static PARSED: crate::io::memo::Memo<Cell> = crate::io::memo::Memo::new();
+    PARSED.get_or(path, &text, 0, || parse(&text, path))
 }
 
 #[cfg(test)]

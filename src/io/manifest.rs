@@ -388,7 +388,10 @@ impl Manifest {
             path: file.clone(),
             source,
         })?;
-        let m = Self::parse_with(&text, &file, policy)?;
+        static PARSED: crate::io::memo::Memo<Manifest> = crate::io::memo::Memo::new();
+        let m = PARSED.get_or(&file, &text, u64::from(policy.allow_outside), || {
+            Self::parse_with(&text, &file, policy)
+        })?;
         let root = file.parent().map(PathBuf::from).unwrap_or_default();
         for (i, t) in m.trials.iter().enumerate() {
             resolve_inside(&root, &t.path, policy).map_err(|e| ManifestError::BadEntry {

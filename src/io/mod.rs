@@ -8,6 +8,7 @@ pub mod csv_track;
 pub mod db3;
 pub mod manifest;
 pub mod mcap_scan;
+pub mod memo;
 pub mod model_file;
 pub mod msg;
 pub mod panic_guard;

@@ -667,6 +667,9 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         computed += 1;
     }
     stage("tables");
+    // The participants' partitions are independent: written in parallel,
+    // their lines and stage marks in participant order.
+    let mut tabling = Vec::new();
     for p in &mine {
         let (unit, k) = (format!("{p}/tables"), key(p, "tables"));
         all_keys.push(k.clone());
@@ -676,15 +679,22 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
             continue;
         }
         stages.start(&unit)?;
-        let trials = m
+        let trials: std::collections::BTreeMap<String, u32> = m
             .trials
             .iter()
             .filter(|t| &t.participant == p)
             .map(|t| (t.path.clone(), t.index))
             .collect();
-        let n = super::partitions::write_participant(&out, p, &trials, &run_id)?;
+        tabling.push((unit, k, p.clone(), trials));
+    }
+    let tabled: Vec<Result<usize>> = tabling
+        .par_iter()
+        .map(|(_, _, p, trials)| super::partitions::write_participant(&out, p, trials, &run_id))
+        .collect();
+    for ((unit, k, p, _), n) in tabling.iter().zip(tabled) {
+        let n = n?;
         lines.out(&format!("participant {p}: {n} partition files"));
-        stages.finish(&unit, &k, Outcome::Ok)?;
+        stages.finish(unit, k, Outcome::Ok)?;
         computed += 1;
     }
     let doc = RunDoc {

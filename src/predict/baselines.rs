@@ -224,29 +224,55 @@ impl Axis {
 
     /// Predict one step, then update with `z`: the innovation and its variance.
     fn step(&mut self, z: f64, k: &KfParams) -> (f64, f64) {
-        let dt = k.dt_s;
         let [x0, v0] = self.x;
+        let (s, g0, g1) = self.cov_step(k);
+        let xp = [x0 + k.dt_s * v0, v0];
+        let nu = z - xp[0];
+        self.x = [xp[0] + g0 * nu, xp[1] + g1 * nu];
+        (nu, s)
+    }
+
+    /// The covariance's part of [`Axis::step`], which does not depend on
+    /// the measurement: P updated, the innovation variance and the gains.
+    fn cov_step(&mut self, k: &KfParams) -> (f64, f64, f64) {
+        let dt = k.dt_s;
         let p = self.p;
-        let xp = [x0 + dt * v0, v0];
         // F P F' + Q, Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]].
         let p00 = p[0][0] + 2.0 * dt * p[0][1] + dt * dt * p[1][1] + k.q * dt.powi(3) / 3.0;
         let p01 = p[0][1] + dt * p[1][1] + k.q * dt * dt / 2.0;
         let p11 = p[1][1] + k.q * dt;
-        let nu = z - xp[0];
         let s = p00 + k.r;
         let (g0, g1) = (p00 / s, p01 / s);
-        self.x = [xp[0] + g0 * nu, xp[1] + g1 * nu];
         self.p = [
             [(1.0 - g0) * p00, (1.0 - g0) * p01],
             [(1.0 - g0) * p01, p11 - g1 * p01],
         ];
-        (nu, s)
+        (s, g0, g1)
     }
 }
 
 /// Log-likelihood of the innovations of both axes over `tracks` (each
 /// segment a run from its first sample).
+///
+/// A run's covariances, gains and innovation variances do not depend on
+/// its measurements, only on `k` and the number of steps since its start
+/// (every run starts from the same prior, [`Axis::start`]), so they are
+/// computed once per call for the longest segment and shared by every
+/// segment and axis; only the state mean is run per segment. Each
+/// quantity is the same expression as in [`Axis::step`], so the result is
+/// the same to the bit as stepping every axis on its own
+/// (`schedule_likelihood_equals_stepping_each_axis`); the fit evaluates
+/// this about a thousand times per participant, and the shared schedule
+/// saves the covariance update and one logarithm per sample.
 pub fn kf_log_likelihood(tracks: &[&Resampled], k: &KfParams) -> f64 {
+    let longest = tracks
+        .iter()
+        .flat_map(|t| t.segments.iter())
+        .map(|s| s.points.len())
+        .max()
+        .unwrap_or(0);
+    let sched = Schedule::new(k, longest.saturating_sub(1));
+    let dt = k.dt_s;
     let mut ll = 0.0;
     for tr in tracks {
         for s in &tr.segments {
@@ -254,15 +280,51 @@ pub fn kf_log_likelihood(tracks: &[&Resampled], k: &KfParams) -> f64 {
                 let Some(first) = s.points.first() else {
                     continue;
                 };
-                let mut a = Axis::start(first[axis], k);
-                for p in &s.points[1..] {
-                    let (nu, var) = a.step(p[axis], k);
-                    ll -= 0.5 * ((2.0 * std::f64::consts::PI * var).ln() + nu * nu / var);
+                let [mut x0, mut v0] = [first[axis], 0.0];
+                for (p, st) in s.points[1..].iter().zip(&sched.steps) {
+                    let xp = x0 + dt * v0;
+                    let nu = p[axis] - xp;
+                    x0 = xp + st.g0 * nu;
+                    v0 += st.g1 * nu;
+                    ll -= 0.5 * (st.log_2pi_s + nu * nu / st.s);
                 }
             }
         }
     }
     ll
+}
+
+/// One step of a run's data-independent part: the innovation variance,
+/// its `ln(2 pi s)` and the gains.
+#[derive(Debug, Clone, Copy)]
+struct ScheduleStep {
+    s: f64,
+    log_2pi_s: f64,
+    g0: f64,
+    g1: f64,
+}
+
+/// The first `n` steps of a run's covariance recursion ([`Axis::cov_step`]).
+struct Schedule {
+    steps: Vec<ScheduleStep>,
+}
+
+impl Schedule {
+    fn new(k: &KfParams, n: usize) -> Self {
+        let mut a = Axis::start(0.0, k);
+        let steps = (0..n)
+            .map(|_| {
+                let (s, g0, g1) = a.cov_step(k);
+                ScheduleStep {
+                    s,
+                    log_2pi_s: (2.0 * std::f64::consts::PI * s).ln(),
+                    g0,
+                    g1,
+                }
+            })
+            .collect();
+        Self { steps }
+    }
 }
 
 /// The maximum-likelihood (q, r) on `tracks`: log10 q over [-4, 2] and
@@ -466,6 +528,75 @@ mod tests {
 
     /// The innovation likelihood prefers the true noise: data simulated
     /// with q = 0.5 m^2/s^3 and r = (5 mm)^2 are fitted within a factor 2.
+    /// The shared schedule gives the likelihood of stepping every axis of
+    /// every segment through [`Axis::step`] on its own, to the bit, on
+    /// segments of different lengths (one of a single sample, one empty).
+    #[test]
+    fn schedule_likelihood_equals_stepping_each_axis() {
+        let reference = |tracks: &[&Resampled], k: &KfParams| -> f64 {
+            let mut ll = 0.0;
+            for tr in tracks {
+                for s in &tr.segments {
+                    for axis in 0..2 {
+                        let Some(first) = s.points.first() else {
+                            continue;
+                        };
+                        let mut a = Axis::start(first[axis], k);
+                        for p in &s.points[1..] {
+                            let (nu, var) = a.step(p[axis], k);
+                            ll -= 0.5 * ((2.0 * std::f64::consts::PI * var).ln() + nu * nu / var);
+                        }
+                    }
+                }
+            }
+            ll
+        };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut tracks = Vec::new();
+        for n in [[40usize, 1, 0], [300, 7, 120], [2, 2, 2]] {
+            let segments = n
+                .iter()
+                .map(|&len| {
+                    let (mut x, mut y) = (rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0));
+                    let points = (0..len)
+                        .map(|_| {
+                            x += rng.gen_range(-0.05..0.05);
+                            y += rng.gen_range(-0.05..0.05);
+                            [x, y]
+                        })
+                        .collect();
+                    Segment { t0_s: 0.0, points }
+                })
+                .collect();
+            tracks.push(Resampled {
+                dt_s: 0.03,
+                segments,
+            });
+        }
+        let refs: Vec<&Resampled> = tracks.iter().collect();
+        for (q, r) in [(1e-4, 1e-7), (0.32, 1e-4), (100.0, 1e-2), (0.5, 2.5e-5)] {
+            // (Through black_box: with the period a compile-time constant
+            // the optimiser folds dt.powi(3) in one of the two inlined
+            // copies and not in the other, to another last bit.)
+            let k = std::hint::black_box(KfParams { q, r, dt_s: 0.03 });
+            let (a, b) = (kf_log_likelihood(&refs, &k), reference(&refs, &k));
+            assert!(a.is_finite(), "{a}");
+            assert_eq!(a.to_bits(), b.to_bits(), "q {q} r {r}: {a} against {b}");
+        }
+        // Nothing to score: zero, as before.
+        assert_eq!(
+            kf_log_likelihood(
+                &[],
+                &KfParams {
+                    q: 1.0,
+                    r: 1.0,
+                    dt_s: 0.03
+                }
+            ),
+            0.0
+        );
+    }
+
     #[test]
     fn kalman_ml_fit_recovers_the_simulated_noise() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(11);
