@@ -173,8 +173,8 @@ impl WindowCv {
 impl Forecaster for WindowCv {
     fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
         self.run.observe(recent, self.window);
-        let pts: Vec<Vector2<f64>> = self.run.points.iter().copied().collect();
-        let (fit, v) = ls_line(&pts);
+        // (The window in place, oldest first: no copy per forecast.)
+        let (fit, v) = ls_line(self.run.points.make_contiguous());
         let start = match self.anchor {
             Anchor::Last => recent[0],
             Anchor::Fitted => fit,
