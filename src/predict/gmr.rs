@@ -928,11 +928,14 @@ impl<const H: usize> CompiledH<H> {
 
     /// Eq. 7-11 at history `h`, with the history covariance `p` propagated
     /// (zero for the paper's rule); returns the step, the cross-covariance
-    /// `sum w A p` and the weighted map `sum w A` (both zero without `p`).
+    /// `sum w A p` and the weighted map `sum w A` (both zero without `p`;
+    /// the map only with `with_map`: the velocity frame's rollout needs it,
+    /// the absolute frame's does not).
     fn step(
         &mut self,
         h: &SVector<f64, H>,
         p: Option<&SMatrix<f64, H, H>>,
+        with_map: bool,
     ) -> (Step, SMatrix<f64, 2, H>, SMatrix<f64, 2, H>) {
         for (w, r) in self.w.iter_mut().zip(&self.regs) {
             *w = r.log_pi + r.hist.log_pdf(h);
@@ -964,7 +967,9 @@ impl<const H: usize> CompiledH<H> {
                 let ap = r.a * p;
                 c += ap * r.a.transpose();
                 cross += ap * *w;
-                abar += r.a * *w;
+                if with_map {
+                    abar += r.a * *w;
+                }
             }
             cov += c * *w;
         }
@@ -1031,8 +1036,8 @@ impl<const H: usize> CompiledH<H> {
         let mut p = SMatrix::<f64, H, H>::zeros();
         for o in out.iter_mut() {
             let (s, cross, _) = match mode {
-                RolloutMode::Paper => self.step(&h, None),
-                RolloutMode::MomentMatching => self.step(&h, Some(&p)),
+                RolloutMode::Paper => self.step(&h, None, false),
+                RolloutMode::MomentMatching => self.step(&h, Some(&p), false),
             };
             *o = s;
             h = Self::shift_mean(&h, &s.mean);
@@ -1058,7 +1063,7 @@ impl<const H: usize> CompiledH<H> {
         for o in out.iter_mut() {
             match mode {
                 RolloutMode::Paper => {
-                    let (s, _, _) = self.step(&h, None);
+                    let (s, _, _) = self.step(&h, None, false);
                     x += s.mean;
                     h = Self::shift_mean(&h, &s.mean);
                     *o = Step {
@@ -1067,7 +1072,7 @@ impl<const H: usize> CompiledH<H> {
                     };
                 }
                 RolloutMode::MomentMatching => {
-                    let (s, cvh, abar) = self.step(&h, Some(&phh));
+                    let (s, cvh, abar) = self.step(&h, Some(&phh), true);
                     // Cov(x, v) = P_xh Abar^T.
                     let cxv = pxh * abar.transpose();
                     x += s.mean;
