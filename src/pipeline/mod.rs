@@ -261,14 +261,23 @@ pub fn forecaster(
     if p.is_untrained() {
         return Ok(Box::new(crate::predict::model::Untrained::from_cell(cell)));
     }
-    let g = crate::predict::model::GmrForecaster {
-        compiled: p.gmr.compile(1e-9)?,
-        mode: RolloutMode::from(mode),
-    };
+    let g = gmr_forecaster(p, mode)?;
     Ok(match mode {
         Mode::Calibrated => Box::new(crate::predict::model::Calibrated::new(g, calibration)),
         Mode::Adaptive => Box::new(crate::predict::model::Adaptive::new(g)),
         _ => Box::new(g),
+    })
+}
+
+/// The compiled GMR of `p` in `mode`'s rollout, without a calibration or
+/// an adaptive wrapper: what [`forecaster`] wraps.
+pub fn gmr_forecaster(
+    p: &crate::predict::model::Predictor,
+    mode: Mode,
+) -> Result<crate::predict::model::GmrForecaster> {
+    Ok(crate::predict::model::GmrForecaster {
+        compiled: p.gmr.compile(1e-9)?,
+        mode: RolloutMode::from(mode),
     })
 }
 

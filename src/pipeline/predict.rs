@@ -40,7 +40,15 @@ pub struct Predict {
 
 /// Runs the snapshot causally over the selected trials.
 pub fn run(a: &Predict) -> Result<Outcome> {
+    run_with(a, &super::simulate::ForecastCache::new(0))
+}
+
+/// [`run`], the causal moment-matching rollouts replayed from (or recorded
+/// into) `cache`, which `coworker run` shares with the closed loops of the
+/// same snapshot ([`super::simulate::raw_rollout_key`]).
+pub fn run_with(a: &Predict, cache: &super::simulate::ForecastCache) -> Result<Outcome> {
     let inp = ModelInputs::load(&a.run)?;
+    let model_ref = InputRef::of(&a.run.model)?;
     let (model, predictor, cell, trials, root) = (
         &inp.model,
         &inp.predictor,
@@ -126,9 +134,12 @@ pub fn run(a: &Predict) -> Result<Outcome> {
         // the calibrated and adaptive rows below scale the same ones.
         let truth = has_truth.then_some(&truth as &dyn Fn(f64) -> Option<usize>);
         let (r, causal_mm) = if shared_mm.is_some() && mode == Mode::MomentMatching {
-            let mut rec = Recorder::new(f.as_mut());
-            let r = online::run(predictor, &mut rec, &track, cell, truth, a.table_stride);
-            (r, Some(rec.into_tape()))
+            let key = super::simulate::raw_rollout_key(&model_ref, &root.join(&t.path));
+            cache.with_forecasts(Some(key), f.as_mut(), |f| {
+                let mut rec = Recorder::new(f);
+                let r = online::run(predictor, &mut rec, &track, cell, truth, a.table_stride);
+                Ok::<_, std::convert::Infallible>((r, Some(rec.into_tape())))
+            })?
         } else {
             let r = online::run(predictor, f.as_mut(), &track, cell, truth, a.table_stride);
             (r, None)

@@ -652,7 +652,7 @@ pub fn run(a: &Run, obs: Progress) -> Result<RunSummary> {
         .into_par_iter()
         .map(|(unit, k, w)| {
             let o = match &w {
-                Work::Predict(pa) => super::predict::run(pa),
+                Work::Predict(pa) => super::predict::run_with(pa, &forecasts),
                 Work::Simulate(s) => simulate::run_with(s, &Quiet, &forecasts),
             }
             .and_then(|o| stages.finish(&unit, &k, o).map(|()| o));

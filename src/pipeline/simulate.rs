@@ -101,6 +101,17 @@ pub struct Simulate {
     pub force: bool,
 }
 
+/// The cache key of the plain moment-matching rollouts of the snapshot
+/// `model` over the recording at `recording` (shared by `predict`'s causal
+/// run and the closed loop's adaptive forecaster).
+pub(crate) fn raw_rollout_key(model: &InputRef, recording: &std::path::Path) -> String {
+    format!(
+        "{}\u{0}moment-matching rollouts\u{0}{}",
+        model.sha256,
+        recording.display()
+    )
+}
+
 /// Largest memory [`ForecastCache::new`] lets its tapes hold: about 140
 /// trials of the shipped cell's length (1.8 MB each), far more than the
 /// handful a run works on at once.
@@ -112,7 +123,10 @@ pub const FORECAST_CACHE_BYTES: usize = 256 << 20;
 /// mixture out again ([`crate::predict::tape`]: replay is exact, call by
 /// call). A cache serves one cell. The oldest tapes are dropped once the
 /// tapes held exceed the cap. Simulations with `learn_online` (the model
-/// changes between trials) neither use nor fill it.
+/// changes between trials) neither use nor fill it. It also holds the plain
+/// moment-matching rollouts of each test trial ([`raw_rollout_key`]), which
+/// `predict`'s causal run makes and the closed loops' adaptive forecaster
+/// wraps: whichever comes first records them for the other.
 #[derive(Debug)]
 pub struct ForecastCache {
     cap_bytes: usize,
@@ -142,8 +156,9 @@ impl ForecastCache {
 
     /// Runs `sim` with `f`'s forecasts replayed from the tape of `key` when
     /// there is one, and otherwise recorded into one for the next
-    /// simulation (kept only when `sim` succeeds). Without a key, `f` alone.
-    fn with_forecasts<T, E>(
+    /// simulation (kept only when `sim` succeeds and made a call). Without a
+    /// key, `f` alone.
+    pub(crate) fn with_forecasts<T, E>(
         &self,
         key: Option<String>,
         f: &mut dyn Forecaster,
@@ -165,7 +180,8 @@ impl ForecastCache {
 
     fn put(&self, key: String, tape: Tape) {
         let size = tape.bytes();
-        if size > self.cap_bytes {
+        // (An empty tape: the calls were answered by an outer tape.)
+        if size > self.cap_bytes || tape.is_empty() {
             return;
         }
         let mut c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
@@ -300,7 +316,6 @@ pub fn run_with(a: &Simulate, bar: Progress, cache: &ForecastCache) -> Result<Ou
         planner.set_separation(separation);
         planner.set_guard_every(a.guard_every);
         planner.set_sigma_const(sigma_const);
-        let mut f = super::forecaster(predictor, inp.model.calibration.as_ref(), mode, &inp.cell)?;
         // The forecasts depend on the model, the rollout mode and the track
         // only (the replay checks the track call by call); with
         // --learn-online the model changes between trials.
@@ -311,11 +326,38 @@ pub fn run_with(a: &Simulate, bar: Progress, cache: &ForecastCache) -> Result<Ou
                 inp.root.join(&t.path).display()
             )
         });
-        let r = cache
-            .with_forecasts(key, f.as_mut(), |f| {
-                simulate(predictor, f, &track, &inp.cell, &mut planner, &settings)
+        let closed_loop = |f: &mut dyn Forecaster| {
+            simulate(predictor, f, &track, &inp.cell, &mut planner, &settings)
+        };
+        // A test trial's adaptive forecasts wrap the plain moment-matching
+        // rollouts that `predict`'s causal run of the same snapshot makes
+        // (`coworker run` predicts in moment matching with the same cache):
+        // when this trial's own tape is not there yet, those rollouts are
+        // replayed from (or recorded for) `predict` under their own key.
+        let raw_key = key
+            .as_ref()
+            .filter(|_| {
+                mode == Mode::Adaptive
+                    && t.role == crate::io::manifest::Role::Test
+                    && !predictor.is_untrained()
             })
-            .with_context(|| format!("simulating {}", t.path))?;
+            .filter(|k| cache.get(k).is_none())
+            .map(|_| raw_rollout_key(&model_ref, &inp.root.join(&t.path)));
+        let r = match raw_key {
+            Some(raw) => {
+                let mut g = super::gmr_forecaster(predictor, Mode::MomentMatching)?;
+                cache.with_forecasts(Some(raw), &mut g, |g| {
+                    let mut ad = crate::predict::model::Adaptive::new(g);
+                    cache.with_forecasts(key, &mut ad, closed_loop)
+                })
+            }
+            None => {
+                let mut f =
+                    super::forecaster(predictor, inp.model.calibration.as_ref(), mode, &inp.cell)?;
+                cache.with_forecasts(key, f.as_mut(), closed_loop)
+            }
+        }
+        .with_context(|| format!("simulating {}", t.path))?;
         let prov = serde_json::json!({
             "command": "coworker simulate",
             "model": model_ref,

@@ -759,6 +759,24 @@ pub trait Forecaster {
     }
 }
 
+/// A borrowed forecaster forecasts as the forecaster itself (so a wrapper
+/// such as [`Adaptive`] can hold a `&mut dyn Forecaster`, e.g. a tape's
+/// recorder or replayer).
+impl<F: Forecaster + ?Sized> Forecaster for &mut F {
+    fn forecast(&mut self, recent: &[Vector2<f64>], out: &mut [Step]) {
+        (**self).forecast(recent, out)
+    }
+    fn history_len(&self) -> usize {
+        (**self).history_len()
+    }
+    fn inflation(&self) -> f64 {
+        (**self).inflation()
+    }
+    fn regions(&self) -> Option<&[[f64; 3]]> {
+        (**self).regions()
+    }
+}
+
 /// Per-horizon covariance scales that make a forecaster's ellipses hold
 /// their nominal coverage on data it did not learn from (post-hoc
 /// calibration, beyond the paper). Fitted on prequential rollouts: each

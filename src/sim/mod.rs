@@ -1451,6 +1451,60 @@ mod tests {
         );
     }
 
+    /// `coworker run` shares one trial's plain moment-matching rollouts
+    /// between `predict`'s causal run (`predict::online::run`) and the
+    /// closed loop's adaptive forecaster, which wraps them: recorded by
+    /// either and replayed under the other, every call is served from the
+    /// tape and both give what their own forecasters give.
+    #[test]
+    fn predict_and_the_closed_loop_share_the_plain_rollouts() {
+        use crate::predict::model::Adaptive;
+        use crate::predict::tape::{Recorder, Replayer};
+        let (cell, tr, pred, _) = crate::predict::online::walk_fixture(40);
+        let plain = || crate::predict::model::GmrForecaster {
+            compiled: pred.gmr.compile(1e-9).expect("compile"),
+            mode: crate::predict::gmr::RolloutMode::MomentMatching,
+        };
+        let closed = |f: &mut dyn crate::predict::model::Forecaster| {
+            let mut planner =
+                Planner::new(&cell, Avoidance::Predicted, SolveOptions::closed_loop(), 0);
+            let mut r = simulate(
+                &pred,
+                &mut Adaptive::new(f),
+                &tr,
+                &cell,
+                &mut planner,
+                &SimSettings::default(),
+            )
+            .expect("simulate");
+            (r.solver.wall_total_s, r.solver.wall_max_s) = (0.0, 0.0);
+            format!("{r:?}")
+        };
+        let causal = |f: &mut dyn crate::predict::model::Forecaster| {
+            crate::predict::online::run(&pred, f, &tr, &cell, None, 1)
+        };
+        let (own_closed, own_causal) = (closed(&mut plain()), causal(&mut plain()));
+        // Recorded by predict, replayed in the closed loop.
+        let mut g = plain();
+        let mut rec = Recorder::new(&mut g);
+        assert_eq!(causal(&mut rec), own_causal);
+        let tape = rec.into_tape();
+        assert!(tape.len() > 30, "{} rollouts", tape.len());
+        let mut g = plain();
+        let mut rp = Replayer::new(&mut g, &tape);
+        assert_eq!(closed(&mut rp), own_closed);
+        assert!(!rp.diverged() && rp.replayed() == tape.len());
+        // Recorded by the closed loop, replayed in predict.
+        let mut g = plain();
+        let mut rec = Recorder::new(&mut g);
+        assert_eq!(closed(&mut rec), own_closed);
+        let tape = rec.into_tape();
+        let mut g = plain();
+        let mut rp = Replayer::new(&mut g, &tape);
+        assert_eq!(causal(&mut rp), own_causal);
+        assert!(!rp.diverged() && rp.replayed() == tape.len());
+    }
+
     #[test]
     fn delivers_to_task_1_and_measures_waiting_and_distance() {
         let (cell, tr, pred, mut f) = crate::predict::online::walk_fixture(40);
