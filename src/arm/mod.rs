@@ -817,7 +817,15 @@ mod tests {
                 x += v * h;
                 t += h;
             }
-            prop_assert!(t >= t_star - 0.02, "rollout {t} s < bound {t_star} s");
+            // The rollout stops inside the tolerance (1e-3 rad, 1e-2 rad/s),
+            // the bound is to the goal itself: from inside the tolerance the
+            // goal is at most a stop and a rest-to-rest move of 1e-3 rad
+            // away, 2 sqrt(1e-3 / amax) + 1e-2 / amax = 0.039 s (a rollout
+            // that brakes to rest 1 mrad past the goal ends that much before
+            // the bound: delta 0.6278, v0 1.9877 ends at 0.630 s, the bound
+            // 0.669 s).
+            let reach = 2.0 * (1e-3 / amax).sqrt() + 1e-2 / amax;
+            prop_assert!(t + reach >= t_star - 0.02, "rollout {t} s < bound {t_star} s");
             prop_assert!(t <= t_star + 0.2, "rollout {t} s far above {t_star} s");
         }
     }
