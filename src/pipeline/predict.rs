@@ -159,7 +159,7 @@ pub fn run_with(a: &Predict, cache: &super::simulate::ForecastCache) -> Result<O
             Column::new("t_a_steps".into(), &tb.t_a_steps),
             Column::new("abnormality_d2".into(), &tb.abnormality_d2),
         ];
-        let prov = serde_json::json!({"command": "coworker predict", "model": InputRef::of(&a.run.model)?, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "forecaster": if untrained { "untrained" } else { "gmr" }, "participant": t.participant, "trial": t.index, "label": t.label});
+        let prov = serde_json::json!({"command": "coworker predict", "model": &model_ref, "recording": InputRef { path: t.path.clone(), ..InputRef::of(&root.join(&t.path))? }, "mode": format!("{mode:?}"), "forecaster": if untrained { "untrained" } else { "gmr" }, "participant": t.participant, "trial": t.index, "label": t.label});
         let out = crate::io::untrusted::out_path(
             &a.out,
             &[
@@ -288,7 +288,7 @@ pub fn run_with(a: &Predict, cache: &super::simulate::ForecastCache) -> Result<O
         &a.out.join("metrics.json"),
         &PredictMetrics {
             header: Header::new(METRICS_FORMAT, METRICS_SCHEMA),
-            model: InputRef::of(&a.run.model)?,
+            model: model_ref.clone(),
             baselines: (!training.is_empty()).then_some(baselines),
             rows: json,
         },

@@ -334,14 +334,12 @@ pub fn run_with(a: &Simulate, bar: Progress, cache: &ForecastCache) -> Result<Ou
         // (`coworker run` predicts in moment matching with the same cache):
         // when this trial's own tape is not there yet, those rollouts are
         // replayed from (or recorded for) `predict` under their own key.
+        let shares_rollouts = mode == Mode::Adaptive
+            && t.role == crate::io::manifest::Role::Test
+            && !predictor.is_untrained();
         let raw_key = key
             .as_ref()
-            .filter(|_| {
-                mode == Mode::Adaptive
-                    && t.role == crate::io::manifest::Role::Test
-                    && !predictor.is_untrained()
-            })
-            .filter(|k| cache.get(k).is_none())
+            .filter(|k| shares_rollouts && cache.get(k).is_none())
             .map(|_| raw_rollout_key(&model_ref, &inp.root.join(&t.path)));
         let r = match raw_key {
             Some(raw) => {

@@ -271,7 +271,7 @@ pub fn kf_log_likelihood(tracks: &[&Resampled], k: &KfParams) -> f64 {
         .map(|s| s.points.len())
         .max()
         .unwrap_or(0);
-    let sched = Schedule::new(k, longest.saturating_sub(1));
+    let sched = schedule(k, longest.saturating_sub(1));
     let dt = k.dt_s;
     let mut ll = 0.0;
     for tr in tracks {
@@ -281,7 +281,7 @@ pub fn kf_log_likelihood(tracks: &[&Resampled], k: &KfParams) -> f64 {
                     continue;
                 };
                 let [mut x0, mut v0] = [first[axis], 0.0];
-                for (p, st) in s.points[1..].iter().zip(&sched.steps) {
+                for (p, st) in s.points[1..].iter().zip(&sched) {
                     let xp = x0 + dt * v0;
                     let nu = p[axis] - xp;
                     x0 = xp + st.g0 * nu;
@@ -305,26 +305,19 @@ struct ScheduleStep {
 }
 
 /// The first `n` steps of a run's covariance recursion ([`Axis::cov_step`]).
-struct Schedule {
-    steps: Vec<ScheduleStep>,
-}
-
-impl Schedule {
-    fn new(k: &KfParams, n: usize) -> Self {
-        let mut a = Axis::start(0.0, k);
-        let steps = (0..n)
-            .map(|_| {
-                let (s, g0, g1) = a.cov_step(k);
-                ScheduleStep {
-                    s,
-                    log_2pi_s: (2.0 * std::f64::consts::PI * s).ln(),
-                    g0,
-                    g1,
-                }
-            })
-            .collect();
-        Self { steps }
-    }
+fn schedule(k: &KfParams, n: usize) -> Vec<ScheduleStep> {
+    let mut a = Axis::start(0.0, k);
+    (0..n)
+        .map(|_| {
+            let (s, g0, g1) = a.cov_step(k);
+            ScheduleStep {
+                s,
+                log_2pi_s: (2.0 * std::f64::consts::PI * s).ln(),
+                g0,
+                g1,
+            }
+        })
+        .collect()
 }
 
 /// The maximum-likelihood (q, r) on `tracks`: log10 q over [-4, 2] and
@@ -526,8 +519,6 @@ mod tests {
         assert!(evaluate(&mut w2, &line, 10, 1).ade(0.3) < 1e-9);
     }
 
-    /// The innovation likelihood prefers the true noise: data simulated
-    /// with q = 0.5 m^2/s^3 and r = (5 mm)^2 are fitted within a factor 2.
     /// The shared schedule gives the likelihood of stepping every axis of
     /// every segment through [`Axis::step`] on its own, to the bit, on
     /// segments of different lengths (one of a single sample, one empty).
@@ -597,6 +588,8 @@ mod tests {
         );
     }
 
+    /// The innovation likelihood prefers the true noise: data simulated
+    /// with q = 0.5 m^2/s^3 and r = (5 mm)^2 are fitted within a factor 2.
     #[test]
     fn kalman_ml_fit_recovers_the_simulated_noise() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(11);
